@@ -81,7 +81,9 @@ write_wrapper() { # DIR MODULE VERSION LOCALVER_FN
       [[ "$arrow" == "=>" ]] || continue
       local from="${lhs}"
       if [[ "$rhs" == ./* || "$rhs" == ../* ]]; then
-        printf '\t%s => %s %s\n' "$from" "$from" "$("$fn" "$from")"
+        # An empty local version means "drop it" (e.g. etcd's FORBIDDEN_DEPENDENCY guards).
+        local lv; lv="$("$fn" "$from")"
+        if [[ -n "$lv" ]]; then printf '\t%s => %s %s\n' "$from" "$from" "$lv"; fi
       else
         printf '\t%s => %s %s\n' "$from" "$rhs" "$rest"
       fi
@@ -129,7 +131,8 @@ build_kubernetes() {
   local pkgs=()
   for c in "${want[@]}"; do pkgs+=("k8s.io/kubernetes/cmd/$c"); done
   log "resolving modules (go get) ..."
-  (cd "$dir" && go get "${pkgs[@]}" >"$dir/go-get.log" 2>&1) || { tail -n 30 "$dir/go-get.log" >&2; die "go get failed"; }
+  # Pin the version on each package: a bare "go get pkg" would upgrade it.
+  (cd "$dir" && go get "${pkgs[@]/%/@$K8S_VERSION}" >"$dir/go-get.log" 2>&1) || { tail -n 30 "$dir/go-get.log" >&2; die "go get failed"; }
   local minor major ld p
   major="${K8S_VERSION#v}"; major="${major%%.*}"
   minor="${K8S_VERSION#v*.}"; minor="${minor%%.*}"
@@ -144,7 +147,11 @@ build_kubernetes() {
 }
 
 # ---------------------------------------------------------------------- etcd
-etcd_local_version() { printf '%s\n' "$ETCD_VERSION"; }
+etcd_local_version() { # only the release's own /v3 modules
+  if [[ "$1" == go.etcd.io/etcd/*/v3 || "$1" == go.etcd.io/etcd/client/pkg/v3 ]]; then
+    printf '%s\n' "$ETCD_VERSION"
+  fi
+}
 
 build_etcd() {
   if is_cached etcd "$ETCD_VERSION" && is_cached etcdctl "$ETCD_VERSION"; then
@@ -154,7 +161,7 @@ build_etcd() {
   local dir="$SRC/etcd-$ETCD_VERSION"
   write_wrapper "$dir" go.etcd.io/etcd/server/v3 "$ETCD_VERSION" etcd_local_version
   # etcdctl is a separate module of the same release; server's replaces cover it.
-  (cd "$dir" && go get go.etcd.io/etcd/server/v3 "go.etcd.io/etcd/etcdctl/v3@$ETCD_VERSION" >"$dir/go-get.log" 2>&1) \
+  (cd "$dir" && go get "go.etcd.io/etcd/server/v3@$ETCD_VERSION" "go.etcd.io/etcd/etcdctl/v3@$ETCD_VERSION" >"$dir/go-get.log" 2>&1) \
     || { tail -n 30 "$dir/go-get.log" >&2; die "go get failed"; }
   local out="$dir/out"; rm -rf "$out"; mkdir -p "$out"
   (cd "$dir" && go_build "$dir/build-etcd.log" -ldflags "-s -w" -o "$out/etcd" go.etcd.io/etcd/server/v3)
@@ -171,7 +178,7 @@ build_crictl() {
   log "building crictl $CRICTL_VERSION"
   local dir="$SRC/cri-tools-$CRICTL_VERSION"
   write_wrapper "$dir" sigs.k8s.io/cri-tools "$CRICTL_VERSION" crictl_local_version
-  (cd "$dir" && go get sigs.k8s.io/cri-tools/cmd/crictl >"$dir/go-get.log" 2>&1) \
+  (cd "$dir" && go get "sigs.k8s.io/cri-tools/cmd/crictl@$CRICTL_VERSION" >"$dir/go-get.log" 2>&1) \
     || { tail -n 30 "$dir/go-get.log" >&2; die "go get failed"; }
   local out="$dir/out"; rm -rf "$out"; mkdir -p "$out"
   (cd "$dir" && go_build "$dir/build.log" \

@@ -1,0 +1,697 @@
+#!/usr/bin/env bash
+# A single-node Kubernetes for the e2e suite, built from upstream release sources
+# (see build.sh) and run with its own containerd instance.
+#
+#   cluster.sh up                 start (idempotent); prints the kubeconfig path
+#   cluster.sh down               stop everything it started, remove its state
+#   cluster.sh status             component pids and node status (exit 0 if all up)
+#   cluster.sh verify-clean       exit 0 only if nothing of the cluster is left
+#   cluster.sh kubeconfig         print the admin kubeconfig path
+#   cluster.sh import-image FILE  import an OCI archive into the cluster's containerd
+#   cluster.sh kubectl ARGS...    run the cluster's kubectl with its kubeconfig
+#   cluster.sh crictl ARGS...     run crictl against the cluster's containerd
+#
+# Environment: EDGE_MPC_CACHE (default /var/cache/edge-mpc) for built binaries,
+# EDGE_MPC_CLUSTER_STATE (default /var/lib/edge-mpc/cluster) for everything the
+# running cluster owns, EDGE_MPC_UP_TIMEOUT (seconds, default 300).
+set -euo pipefail
+
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+# shellcheck source=versions.sh
+source "$HERE/versions.sh"
+
+S="$EDGE_MPC_CLUSTER_STATE"
+PKI="$S/pki"
+LOGS="$S/logs"
+RUN="$S/run"                       # pid files
+CTRD="$S/containerd"
+CTRD_SOCK="$CTRD/containerd.sock"
+RUNC_ROOT="$CTRD/runc"
+CNI_CONF_DIR="$S/cni/net.d"
+CNI_BRIDGE="${EDGE_MPC_CNI_BRIDGE:-edgempc0}"
+POD_CIDR="${EDGE_MPC_POD_CIDR:-10.244.77.0/24}"
+SERVICE_CIDR="${EDGE_MPC_SERVICE_CIDR:-10.233.0.0/24}"
+CGROUP_PARENT="edge-mpc"           # kubelet cgroupRoot: /edge-mpc in every hierarchy
+KUBECONFIG_PATH="$S/kubeconfig"
+API_PORT="${EDGE_MPC_API_PORT:-6443}"
+ETCD_PORT="${EDGE_MPC_ETCD_PORT:-12379}"
+ETCD_PEER_PORT="${EDGE_MPC_ETCD_PEER_PORT:-12380}"
+KUBELET_PORT="${EDGE_MPC_KUBELET_PORT:-10250}"
+KUBELET_HEALTHZ_PORT="${EDGE_MPC_KUBELET_HEALTHZ_PORT:-10248}"
+KCM_PORT="${EDGE_MPC_KCM_PORT:-10257}"
+SCHED_PORT="${EDGE_MPC_SCHEDULER_PORT:-10259}"
+UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
+PAUSE_IMAGE="localhost/edge-mpc/pause:$PAUSE_VERSION"
+BUILDAH_ROOT="$EDGE_MPC_CACHE/buildah"
+NODE_NAME="$(hostname | tr '[:upper:]' '[:lower:]')"
+HUGETLB_MARK="/run/edge-mpc-cluster-mounted-hugetlb"
+SYSCTL_SAVE="/run/edge-mpc-cluster-sysctls"
+# Sysctls that the kubelet or the CNI bridge plugin change; restored by down.
+SAVED_SYSCTLS=(vm.overcommit_memory vm.panic_on_oom kernel.panic kernel.panic_on_oops
+               kernel.keys.root_maxkeys kernel.keys.root_maxbytes net.ipv4.ip_forward)
+
+# Order matters: started left to right, stopped right to left.
+COMPONENTS=(containerd etcd kube-apiserver kube-controller-manager kube-scheduler kubelet)
+
+log() { printf '[cluster %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
+die() { log "ERROR: $*"; exit 1; }
+
+need_root() { [[ $EUID -eq 0 ]] || die "must run as root (it starts containerd and the kubelet)"; }
+
+comp_bin() { # COMPONENT -> binary path
+  case "$1" in
+    containerd) command -v containerd || echo /usr/bin/containerd ;;
+    etcd|etcdctl) bin_path "$1" "$ETCD_VERSION" ;;
+    crictl) bin_path crictl "$CRICTL_VERSION" ;;
+    pause) bin_path pause "$PAUSE_VERSION" ;;
+    *) bin_path "$1" "$K8S_VERSION" ;;
+  esac
+}
+
+KUBECTL() { "$(comp_bin kubectl)" --kubeconfig "$KUBECONFIG_PATH" "$@"; }
+CRICTL() { "$(comp_bin crictl)" --runtime-endpoint "unix://$CTRD_SOCK" --image-endpoint "unix://$CTRD_SOCK" --timeout 10s "$@"; }
+CTR() { ctr -a "$CTRD_SOCK" -n k8s.io "$@"; }
+
+# ------------------------------------------------------------------ processes
+pid_of() { # COMPONENT -> pid if its recorded process is alive and is that binary
+  local f="$RUN/$1.pid" pid exe
+  [[ -f "$f" ]] || return 1
+  pid="$(<"$f")"
+  [[ "$pid" =~ ^[0-9]+$ ]] || return 1
+  exe="$(readlink "/proc/$pid/exe" 2>/dev/null)" || return 1
+  [[ "$exe" == "$(readlink -f "$(comp_bin "$1")")" ]] || return 1
+  printf '%s\n' "$pid"
+}
+
+start_comp() { # COMPONENT ARGS...
+  local c="$1"; shift
+  if pid_of "$c" >/dev/null; then
+    log "$c already running (pid $(pid_of "$c"))"; return 0
+  fi
+  local bin; bin="$(comp_bin "$c")"
+  [[ -x "$bin" ]] || die "$c binary missing: $bin (run e2e/cluster/build.sh)"
+  log "starting $c (log: $LOGS/$c.log)"
+  {
+    printf '\n===== %s start %s\n' "$c" "$(date -u +%FT%TZ)"
+  } >>"$LOGS/$c.log"
+  # setsid: own session, so the caller's terminal or job control never signals it.
+  setsid "$bin" "$@" >>"$LOGS/$c.log" 2>&1 </dev/null &
+  echo $! >"$RUN/$c.pid"
+  sleep 0.3
+  pid_of "$c" >/dev/null || fail_with "$c" "exited right after start"
+}
+
+stop_pid() { # NAME PID
+  local name="$1" pid="$2" i
+  kill -TERM "$pid" 2>/dev/null || return 0
+  for ((i = 0; i < 150; i++)); do
+    kill -0 "$pid" 2>/dev/null || { log "stopped $name (pid $pid)"; return 0; }
+    sleep 0.1
+  done
+  log "$name (pid $pid) ignored SIGTERM for 15s; sending SIGKILL"
+  kill -KILL "$pid" 2>/dev/null || true
+  for ((i = 0; i < 50; i++)); do kill -0 "$pid" 2>/dev/null || return 0; sleep 0.1; done
+  log "WARNING: $name (pid $pid) still alive"
+}
+
+stop_comp() {
+  local pid
+  if pid="$(pid_of "$1")"; then stop_pid "$1" "$pid"; fi
+  rm -f "$RUN/$1.pid"
+}
+
+fail_with() { # COMPONENT MESSAGE
+  log "ERROR: $1: $2"
+  if [[ -f "$LOGS/$1.log" ]]; then
+    log "---- last 40 lines of $LOGS/$1.log ----"
+    tail -n 40 "$LOGS/$1.log" >&2
+    log "---- end of $1 log ----"
+  fi
+  log "the cluster is left as it is for inspection; run '$0 down' to clean up"
+  exit 1
+}
+
+wait_for() { # COMPONENT DESCRIPTION TIMEOUT COMMAND...
+  local c="$1" what="$2" timeout="$3"; shift 3
+  local t0=$SECONDS next=$((SECONDS + 10))
+  until "$@" >/dev/null 2>&1; do
+    if [[ "$c" != - ]] && ! pid_of "$c" >/dev/null; then fail_with "$c" "process died while waiting for $what"; fi
+    if (( SECONDS - t0 >= timeout )); then fail_with "$c" "timed out after ${timeout}s waiting for $what"; fi
+    if (( SECONDS >= next )); then log "  waiting for $what ($(( SECONDS - t0 ))s)"; next=$((SECONDS + 10)); fi
+    sleep 1
+  done
+  log "$what: ok ($(( SECONDS - t0 ))s)"
+}
+
+# ---------------------------------------------------------------- host setup
+ensure_packages() {
+  local missing=() p
+  local -A need=([containerd]=containerd [ctr]=containerd [runc]=runc [openssl]=openssl
+                 [buildah]=buildah [curl]=curl [ip]=iproute2 [findmnt]=util-linux [iptables]=iptables)
+  for p in "${!need[@]}"; do command -v "$p" >/dev/null || missing+=("${need[$p]}"); done
+  [[ -x /usr/lib/cni/bridge && -x /usr/lib/cni/host-local && -x /usr/lib/cni/loopback ]] \
+    || missing+=(containernetworking-plugins)
+  if (( ${#missing[@]} )); then
+    mapfile -t missing < <(printf '%s\n' "${missing[@]}" | sort -u)
+    log "installing Debian packages: ${missing[*]}"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get install -y -q --no-install-recommends "${missing[@]}" >&2 \
+      || { apt-get update -q >&2 && apt-get install -y -q --no-install-recommends "${missing[@]}" >&2; } \
+      || die "cannot install ${missing[*]}"
+  fi
+}
+
+ensure_binaries() {
+  local c absent=0
+  for c in "${K8S_COMPONENTS[@]}" etcd crictl pause; do
+    [[ -x "$(comp_bin "$c")" ]] || absent=1
+  done
+  if (( absent )); then
+    log "building missing binaries (e2e/cluster/build.sh; a cold build takes 15-30 min)"
+    "$HERE/build.sh" all
+  fi
+}
+
+save_sysctls() {
+  [[ -f "$SYSCTL_SAVE" ]] && return 0
+  local k v
+  for k in "${SAVED_SYSCTLS[@]}"; do
+    if v="$(sysctl -n "$k" 2>/dev/null)"; then printf '%s=%s\n' "$k" "$v"; fi
+  done >"$SYSCTL_SAVE.tmp"
+  mv "$SYSCTL_SAVE.tmp" "$SYSCTL_SAVE"
+}
+
+restore_sysctls() {
+  [[ -f "$SYSCTL_SAVE" ]] || return 0
+  local line
+  while IFS= read -r line; do
+    [[ "$(sysctl -n "${line%%=*}" 2>/dev/null)" == "${line#*=}" ]] && continue
+    if sysctl -q -w "$line" >/dev/null 2>&1; then log "restored sysctl $line"; else log "WARNING: cannot restore sysctl $line"; fi
+  done <"$SYSCTL_SAVE"
+  rm -f "$SYSCTL_SAVE"
+}
+
+cgroup_v1_dirs() { # every mounted cgroup hierarchy directory
+  findmnt -rn -t cgroup,cgroup2 -o TARGET | grep '^/sys/fs/cgroup/' || true
+}
+
+ensure_cgroups() {
+  [[ "$(stat -fc %T /sys/fs/cgroup)" == cgroup2fs ]] && die "this script targets cgroup v1 hosts (see cluster-notes.md); /sys/fs/cgroup is cgroup2"
+  if ! findmnt -rn /sys/fs/cgroup/hugetlb >/dev/null && grep -qw hugetlb /proc/cgroups; then
+    log "mounting the hugetlb cgroup controller (it is compiled in but not mounted)"
+    mkdir -p /sys/fs/cgroup/hugetlb
+    mount -t cgroup -o hugetlb cgroup /sys/fs/cgroup/hugetlb
+    touch "$HUGETLB_MARK"
+  fi
+  local d
+  while IFS= read -r d; do mkdir -p "$d/$CGROUP_PARENT"; done < <(cgroup_v1_dirs)
+}
+
+remove_cgroups() {
+  local d
+  while IFS= read -r d; do
+    [[ -d "$d/$CGROUP_PARENT" ]] || continue
+    # Depth first; a cgroup dir is removed with rmdir only (never rm -r).
+    find "$d/$CGROUP_PARENT" -depth -type d -exec rmdir {} + 2>/dev/null || true
+    [[ -d "$d/$CGROUP_PARENT" ]] && log "WARNING: cannot remove cgroup $d/$CGROUP_PARENT (tasks left?)"
+  done < <(cgroup_v1_dirs)
+  if [[ -f "$HUGETLB_MARK" ]]; then
+    if umount /sys/fs/cgroup/hugetlb 2>/dev/null; then log "unmounted /sys/fs/cgroup/hugetlb"; else log "WARNING: cannot unmount /sys/fs/cgroup/hugetlb"; fi
+    rmdir /sys/fs/cgroup/hugetlb 2>/dev/null || true
+    rm -f "$HUGETLB_MARK"
+  fi
+}
+
+# ----------------------------------------------------------------------- PKI
+host_ips() { ip -o -4 addr show scope global | awk '{split($4,a,"/"); print a[1]}'; }
+
+gen_cert() { # NAME CN ORG SANS(comma list or -) USAGE(server|client|both)
+  local name="$1" cn="$2" org="$3" sans="$4" usage="$5"
+  [[ -f "$PKI/$name.crt" && -f "$PKI/$name.key" ]] && return 0
+  local subj="/CN=$cn"; [[ "$org" != - ]] && subj="/O=$org$subj"
+  local ext="$PKI/$name.ext" eku
+  case "$usage" in server) eku=serverAuth ;; client) eku=clientAuth ;; *) eku=serverAuth,clientAuth ;; esac
+  {
+    echo "basicConstraints=critical,CA:FALSE"
+    echo "keyUsage=critical,digitalSignature,keyEncipherment"
+    echo "extendedKeyUsage=$eku"
+    [[ "$sans" != - ]] && echo "subjectAltName=$sans"
+  } >"$ext"
+  openssl genrsa -out "$PKI/$name.key" 2048 2>/dev/null
+  openssl req -new -key "$PKI/$name.key" -subj "$subj" -out "$PKI/$name.csr" 2>/dev/null
+  openssl x509 -req -in "$PKI/$name.csr" -CA "$PKI/ca.crt" -CAkey "$PKI/ca.key" -CAcreateserial \
+    -days 365 -sha256 -extfile "$ext" -out "$PKI/$name.crt" 2>/dev/null
+  rm -f "$PKI/$name.csr" "$ext"
+}
+
+write_kubeconfig() { # FILE USER CERTNAME
+  local f="$1" user="$2" cert="$3"
+  cat >"$f" <<EOF
+apiVersion: v1
+kind: Config
+clusters:
+- name: edge-mpc
+  cluster:
+    server: https://127.0.0.1:$API_PORT
+    certificate-authority-data: $(base64 -w0 "$PKI/ca.crt")
+users:
+- name: $user
+  user:
+    client-certificate-data: $(base64 -w0 "$PKI/$cert.crt")
+    client-key-data: $(base64 -w0 "$PKI/$cert.key")
+contexts:
+- name: edge-mpc
+  context:
+    cluster: edge-mpc
+    user: $user
+current-context: edge-mpc
+EOF
+  chmod 0600 "$f"
+}
+
+ensure_pki() {
+  mkdir -p "$PKI"; chmod 0700 "$PKI"
+  if [[ ! -f "$PKI/ca.crt" ]]; then
+    log "generating CA, component certificates and the service-account key pair"
+    openssl genrsa -out "$PKI/ca.key" 2048 2>/dev/null
+    openssl req -x509 -new -key "$PKI/ca.key" -subj "/CN=edge-mpc-e2e-ca" -days 365 -sha256 \
+      -addext "basicConstraints=critical,CA:TRUE" -addext "keyUsage=critical,keyCertSign,cRLSign,digitalSignature" \
+      -out "$PKI/ca.crt" 2>/dev/null
+  fi
+  local sans="DNS:localhost,DNS:kubernetes,DNS:kubernetes.default,DNS:kubernetes.default.svc,DNS:kubernetes.default.svc.cluster.local,DNS:$NODE_NAME,IP:127.0.0.1,IP:${SERVICE_CIDR%.*}.1" ip
+  for ip in $(host_ips); do sans+=",IP:$ip"; done
+  gen_cert apiserver kube-apiserver - "$sans" server
+  gen_cert apiserver-kubelet-client kube-apiserver-kubelet-client system:masters - client
+  gen_cert admin edge-mpc-admin system:masters - client
+  gen_cert controller-manager system:kube-controller-manager - - client
+  gen_cert scheduler system:kube-scheduler - - client
+  gen_cert kubelet "system:node:$NODE_NAME" system:nodes - client
+  local ksans="DNS:$NODE_NAME,DNS:localhost,IP:127.0.0.1"
+  for ip in $(host_ips); do ksans+=",IP:$ip"; done
+  gen_cert kubelet-serving "$NODE_NAME" - "$ksans" server
+  if [[ ! -f "$PKI/sa.key" ]]; then
+    openssl genrsa -out "$PKI/sa.key" 2048 2>/dev/null
+    openssl rsa -in "$PKI/sa.key" -pubout -out "$PKI/sa.pub" 2>/dev/null
+  fi
+  write_kubeconfig "$S/controller-manager.kubeconfig" system:kube-controller-manager controller-manager
+  write_kubeconfig "$S/scheduler.kubeconfig" system:kube-scheduler scheduler
+  write_kubeconfig "$S/kubelet.kubeconfig" "system:node:$NODE_NAME" kubelet
+  write_kubeconfig "$KUBECONFIG_PATH.tmp" edge-mpc-admin admin
+}
+
+# ---------------------------------------------------------------- containerd
+write_containerd_config() {
+  mkdir -p "$CTRD/root" "$CTRD/state" "$RUNC_ROOT" "$CTRD/opt" "$CNI_CONF_DIR" "$S/cni/ipam"
+  cat >"$CTRD/config.toml" <<EOF
+# containerd for the edge-mpc e2e cluster only: every path is its own, so a
+# containerd running with the default paths is never touched.
+version = 2
+root = "$CTRD/root"
+state = "$CTRD/state"
+oom_score = 0
+disabled_plugins = ["io.containerd.snapshotter.v1.aufs", "io.containerd.snapshotter.v1.btrfs",
+                    "io.containerd.snapshotter.v1.zfs", "io.containerd.snapshotter.v1.devmapper"]
+
+[grpc]
+  address = "$CTRD_SOCK"
+
+[ttrpc]
+  address = "$CTRD_SOCK.ttrpc"
+
+[debug]
+  address = "$CTRD/debug.sock"
+
+[metrics]
+  address = ""
+
+[plugins."io.containerd.internal.v1.opt"]
+  path = "$CTRD/opt"
+
+[plugins."io.containerd.runtime.v1.linux"]
+  runtime_root = "$CTRD/runc-v1"
+
+[plugins."io.containerd.grpc.v1.cri"]
+  sandbox_image = "$PAUSE_IMAGE"
+  # Root here lacks CAP_SYS_RESOURCE: without this every sandbox fails in runc.
+  restrict_oom_score_adj = true
+  netns_mounts_under_state_dir = true
+  stream_server_address = "127.0.0.1"
+  stream_server_port = "0"
+  enable_selinux = false
+  [plugins."io.containerd.grpc.v1.cri".containerd]
+    snapshotter = "overlayfs"
+    default_runtime_name = "runc"
+    [plugins."io.containerd.grpc.v1.cri".containerd.runtimes.runc]
+      runtime_type = "io.containerd.runc.v2"
+      [plugins."io.containerd.grpc.v1.cri".containerd.runtimes.runc.options]
+        BinaryName = "$(command -v runc)"
+        Root = "$RUNC_ROOT"
+        SystemdCgroup = false
+  [plugins."io.containerd.grpc.v1.cri".cni]
+    bin_dir = "/usr/lib/cni"
+    conf_dir = "$CNI_CONF_DIR"
+    max_conf_num = 1
+EOF
+  cat >"$CNI_CONF_DIR/10-edge-mpc.conflist" <<EOF
+{
+  "cniVersion": "1.0.0",
+  "name": "edge-mpc",
+  "plugins": [
+    {
+      "type": "bridge",
+      "bridge": "$CNI_BRIDGE",
+      "isGateway": true,
+      "ipMasq": false,
+      "hairpinMode": true,
+      "ipam": {
+        "type": "host-local",
+        "dataDir": "$S/cni/ipam",
+        "ranges": [[{"subnet": "$POD_CIDR"}]],
+        "routes": [{"dst": "0.0.0.0/0"}]
+      }
+    },
+    {"type": "loopback"}
+  ]
+}
+EOF
+}
+
+ensure_pause_image() {
+  CTR images ls -q 2>/dev/null | grep -qx "$PAUSE_IMAGE" && return 0
+  local archive="$EDGE_MPC_CACHE/images/pause-$PAUSE_VERSION.oci.tar"
+  if [[ ! -f "$archive" ]]; then
+    log "building the pause image $PAUSE_IMAGE"
+    local ctx; ctx="$(mktemp -d)"
+    cp "$(comp_bin pause)" "$ctx/pause"
+    printf 'FROM scratch\nCOPY pause /pause\nUSER 65535:65535\nENTRYPOINT ["/pause"]\n' >"$ctx/Containerfile"
+    mkdir -p "$(dirname "$archive")"
+    buildah --root "$BUILDAH_ROOT/root" --runroot "$BUILDAH_ROOT/run" --storage-driver vfs \
+      bud -q --isolation chroot -t "$PAUSE_IMAGE" -f "$ctx/Containerfile" "$ctx" >/dev/null
+    buildah --root "$BUILDAH_ROOT/root" --runroot "$BUILDAH_ROOT/run" --storage-driver vfs \
+      push -q "$PAUSE_IMAGE" "oci-archive:$archive.tmp:$PAUSE_IMAGE"
+    mv "$archive.tmp" "$archive"
+    rm -rf "$ctx"
+  fi
+  import_image "$archive"
+}
+
+import_image() { # FILE
+  local f="$1"
+  [[ -f "$f" ]] || die "no such image archive: $f"
+  [[ -S "$CTRD_SOCK" ]] || die "the cluster's containerd is not running (run '$0 up' first)"
+  log "importing $f into the cluster's containerd"
+  CTR images import --digests "$f" | sed 's/^/  /' >&2
+}
+
+# ------------------------------------------------------------------------ up
+etcd_healthy() { curl -fsS "http://127.0.0.1:$ETCD_PORT/health" | grep -q '"health":"true"'; }
+api_ready() { curl -fsS --cacert "$PKI/ca.crt" --cert "$PKI/admin.crt" --key "$PKI/admin.key" "https://127.0.0.1:$API_PORT/readyz" | grep -qx ok; }
+node_ready() {
+  [[ "$(KUBECTL get node "$NODE_NAME" -o 'jsonpath={.status.conditions[?(@.type=="Ready")].status}' 2>/dev/null)" == True ]]
+}
+default_sa() { KUBECTL -n default get serviceaccount default >/dev/null 2>&1; }
+
+wait_node_ready() {
+  local t0=$SECONDS next=$((SECONDS + 10)) c
+  until node_ready; do
+    for c in "${COMPONENTS[@]}"; do pid_of "$c" >/dev/null || fail_with "$c" "process died while waiting for node $NODE_NAME to be Ready"; done
+    if (( SECONDS - t0 >= UP_TIMEOUT )); then
+      KUBECTL describe node "$NODE_NAME" 2>&1 | sed -n '/Conditions:/,/Addresses:/p' >&2 || true
+      fail_with kubelet "timed out after ${UP_TIMEOUT}s waiting for node $NODE_NAME to be Ready"
+    fi
+    if (( SECONDS >= next )); then
+      log "  waiting for node $NODE_NAME to be Ready ($(( SECONDS - t0 ))s): $(KUBECTL get node "$NODE_NAME" --no-headers 2>&1 | head -n1)"
+      next=$((SECONDS + 10))
+    fi
+    sleep 1
+  done
+  log "node $NODE_NAME is Ready ($(( SECONDS - t0 ))s)"
+}
+
+cmd_up() {
+  need_root
+  local t0=$SECONDS
+  ensure_packages
+  ensure_binaries
+  mkdir -p "$S" "$LOGS" "$RUN"
+  save_sysctls
+  ensure_cgroups
+  ensure_pki
+
+  # containerd
+  write_containerd_config
+  start_comp containerd --config "$CTRD/config.toml"
+  wait_for containerd "containerd socket" 60 CTR version
+  ensure_pause_image
+
+  # etcd
+  start_comp etcd --name edge-mpc --data-dir "$S/etcd" \
+    --listen-client-urls "http://127.0.0.1:$ETCD_PORT" --advertise-client-urls "http://127.0.0.1:$ETCD_PORT" \
+    --listen-peer-urls "http://127.0.0.1:$ETCD_PEER_PORT" --initial-advertise-peer-urls "http://127.0.0.1:$ETCD_PEER_PORT" \
+    --initial-cluster "edge-mpc=http://127.0.0.1:$ETCD_PEER_PORT" --listen-metrics-urls "" \
+    --unsafe-no-fsync --quota-backend-bytes 2147483648 --log-level warn
+  wait_for etcd "etcd health" 60 etcd_healthy
+
+  # kube-apiserver
+  start_comp kube-apiserver \
+    --etcd-servers "http://127.0.0.1:$ETCD_PORT" \
+    --secure-port "$API_PORT" \
+    --service-cluster-ip-range "$SERVICE_CIDR" \
+    --authorization-mode Node,RBAC \
+    --enable-admission-plugins NodeRestriction \
+    --allow-privileged=true \
+    --client-ca-file "$PKI/ca.crt" \
+    --tls-cert-file "$PKI/apiserver.crt" --tls-private-key-file "$PKI/apiserver.key" \
+    --kubelet-client-certificate "$PKI/apiserver-kubelet-client.crt" \
+    --kubelet-client-key "$PKI/apiserver-kubelet-client.key" \
+    --kubelet-preferred-address-types InternalIP,Hostname \
+    --service-account-issuer https://kubernetes.default.svc.cluster.local \
+    --service-account-key-file "$PKI/sa.pub" \
+    --service-account-signing-key-file "$PKI/sa.key" \
+    --cert-dir "$PKI/apiserver-generated" \
+    --profiling=false \
+    --v 1
+  wait_for kube-apiserver "kube-apiserver /readyz" 120 api_ready
+  mv -f "$KUBECONFIG_PATH.tmp" "$KUBECONFIG_PATH" 2>/dev/null || true
+
+  start_comp kube-controller-manager \
+    --kubeconfig "$S/controller-manager.kubeconfig" \
+    --authentication-kubeconfig "$S/controller-manager.kubeconfig" \
+    --authorization-kubeconfig "$S/controller-manager.kubeconfig" \
+    --bind-address 127.0.0.1 --secure-port "$KCM_PORT" \
+    --leader-elect=false \
+    --use-service-account-credentials=true \
+    --service-account-private-key-file "$PKI/sa.key" \
+    --root-ca-file "$PKI/ca.crt" \
+    --cluster-signing-cert-file "$PKI/ca.crt" --cluster-signing-key-file "$PKI/ca.key" \
+    --service-cluster-ip-range "$SERVICE_CIDR" \
+    --cert-dir "$S/controller-manager-certs" \
+    --controllers '*' \
+    --v 1
+
+  start_comp kube-scheduler \
+    --kubeconfig "$S/scheduler.kubeconfig" \
+    --authentication-kubeconfig "$S/scheduler.kubeconfig" \
+    --authorization-kubeconfig "$S/scheduler.kubeconfig" \
+    --bind-address 127.0.0.1 --secure-port "$SCHED_PORT" \
+    --leader-elect=false \
+    --v 1
+
+  # kubelet
+  mkdir -p "$S/kubelet" "$S/pod-logs"
+  cat >"$S/kubelet-config.yaml" <<EOF
+apiVersion: kubelet.config.k8s.io/v1beta1
+kind: KubeletConfiguration
+containerRuntimeEndpoint: unix://$CTRD_SOCK
+imageServiceEndpoint: unix://$CTRD_SOCK
+cgroupDriver: cgroupfs
+cgroupRoot: /$CGROUP_PARENT
+oomScoreAdj: 0
+failSwapOn: false
+address: 0.0.0.0
+port: $KUBELET_PORT
+readOnlyPort: 0
+healthzBindAddress: 127.0.0.1
+healthzPort: $KUBELET_HEALTHZ_PORT
+tlsCertFile: $PKI/kubelet-serving.crt
+tlsPrivateKeyFile: $PKI/kubelet-serving.key
+authentication:
+  anonymous:
+    enabled: false
+  webhook:
+    enabled: true
+  x509:
+    clientCAFile: $PKI/ca.crt
+authorization:
+  mode: Webhook
+clusterDomain: cluster.local
+resolvConf: /etc/resolv.conf
+podLogsDir: $S/pod-logs
+# Imported images can never be pulled again: never garbage-collect them.
+imageGCHighThresholdPercent: 100
+imageGCLowThresholdPercent: 99
+imageMinimumGCAge: 87600h
+evictionHard:
+  memory.available: "100Mi"
+  nodefs.available: "1%"
+  nodefs.inodesFree: "1%"
+  imagefs.available: "1%"
+serializeImagePulls: false
+maxPods: 50
+EOF
+  start_comp kubelet \
+    --config "$S/kubelet-config.yaml" \
+    --kubeconfig "$S/kubelet.kubeconfig" \
+    --root-dir "$S/kubelet" \
+    --hostname-override "$NODE_NAME" \
+    --v 1
+
+  wait_node_ready
+  wait_for kube-controller-manager "default ServiceAccount in namespace default" 120 default_sa
+  log "cluster up in $(( SECONDS - t0 ))s: Kubernetes $K8S_VERSION, etcd $ETCD_VERSION, node $NODE_NAME"
+  log "kubeconfig: $KUBECONFIG_PATH"
+  printf '%s\n' "$KUBECONFIG_PATH"
+}
+
+# ---------------------------------------------------------------------- down
+# Processes that belong to this cluster although they were not recorded (for
+# example after a crash): our binaries, containerd and its shims whose command
+# line names this cluster's state dir or socket, and any process inside the
+# cluster's pod cgroups. Never matched by a bare program name.
+stray_pids() {
+  local p pid cmd exe bins=() c
+  for c in etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy containerd; do
+    bins+=("$(readlink -f "$(comp_bin "$c")")")
+  done
+  for p in /proc/[0-9]*; do
+    pid="${p#/proc/}"
+    [[ "$pid" == "$$" || "$pid" == "$BASHPID" ]] && continue
+    exe="$(readlink "$p/exe" 2>/dev/null)" || continue
+    if grep -qE "^[0-9]+:[^:]*:/$CGROUP_PARENT(/|\$)" "$p/cgroup" 2>/dev/null; then
+      printf '%s %s\n' "$pid" "${exe##*/}"; continue
+    fi
+    cmd="$(tr '\0' ' ' <"$p/cmdline" 2>/dev/null)" || continue
+    [[ "$cmd" == *"$S/"* ]] || continue
+    if [[ "${exe##*/}" == containerd-shim* ]] || printf '%s\n' "${bins[@]}" | grep -qxF "$exe"; then
+      printf '%s %s\n' "$pid" "${exe##*/}"
+    fi
+  done
+}
+
+our_mounts() { # mount points under the state dir, deepest first
+  findmnt -rn -o TARGET | grep -F "$S/" | sort -r || true
+}
+
+cmd_down() {
+  need_root
+  local c pid name
+  if [[ ! -d "$S" ]] && [[ -z "$(stray_pids)" ]]; then
+    restore_sysctls; remove_cgroups
+    ip link show "$CNI_BRIDGE" >/dev/null 2>&1 && ip link delete "$CNI_BRIDGE"
+    log "nothing to stop (no state at $S)"
+    return 0
+  fi
+  log "stopping the cluster (state: $S)"
+  stop_comp kubelet
+  # Remove pods while containerd still runs, so containers stop cleanly.
+  if pid_of containerd >/dev/null && [[ -x "$(comp_bin crictl)" ]]; then
+    local pods
+    pods="$(CRICTL pods -q 2>/dev/null || true)"
+    # shellcheck disable=SC2086 # one argument per pod id
+    [[ -n "$pods" ]] && { CRICTL stopp $pods >/dev/null 2>&1 || true; }
+    CRICTL rmp --force --all >/dev/null 2>&1 || true
+  fi
+  for c in kube-scheduler kube-controller-manager kube-apiserver etcd containerd; do stop_comp "$c"; done
+
+  # After a crash: containers still known to our runc root, then stray processes.
+  if [[ -d "$RUNC_ROOT" ]]; then
+    local root id
+    for root in "$RUNC_ROOT"/*/; do
+      [[ -d "$root" ]] || continue
+      for id in $(runc --root "$root" list -q 2>/dev/null); do
+        log "removing leftover container $id"
+        runc --root "$root" kill "$id" KILL >/dev/null 2>&1 || true
+        runc --root "$root" delete --force "$id" >/dev/null 2>&1 || true
+      done
+    done
+  fi
+  while read -r pid name; do
+    [[ -n "$pid" ]] || continue
+    stop_pid "$name" "$pid"
+  done < <(stray_pids)
+
+  # Mounts (netns, shm, overlay rootfs, projected volumes) under the state dir.
+  local m
+  while IFS= read -r m; do
+    [[ -n "$m" ]] || continue
+    umount "$m" 2>/dev/null || umount -l "$m" 2>/dev/null || log "WARNING: cannot unmount $m"
+  done < <(our_mounts)
+
+  if ip link show "$CNI_BRIDGE" >/dev/null 2>&1; then
+    ip link delete "$CNI_BRIDGE" && log "removed CNI bridge $CNI_BRIDGE"
+  fi
+  remove_cgroups
+  restore_sysctls
+
+  # Keep the logs of the last run next to the state dir for debugging.
+  if [[ -d "$LOGS" ]]; then
+    rm -rf "$S.last-logs"; cp -a "$LOGS" "$S.last-logs" 2>/dev/null || true
+  fi
+  if [[ -n "$(our_mounts)" ]]; then
+    log "WARNING: mounts remain under $S; not removing it"
+  else
+    rm -rf "$S"
+    log "removed $S (logs of this run kept in $S.last-logs)"
+  fi
+  cmd_verify_clean
+}
+
+# -------------------------------------------------------------------- checks
+cmd_verify_clean() {
+  local problems=0 d
+  local strays; strays="$(stray_pids)"
+  if [[ -n "$strays" ]]; then log "LEFT: processes: $(tr '\n' ';' <<<"$strays")"; problems=1; fi
+  if [[ -n "$(our_mounts)" ]]; then log "LEFT: mounts: $(our_mounts | tr '\n' ' ')"; problems=1; fi
+  if ip link show "$CNI_BRIDGE" >/dev/null 2>&1; then log "LEFT: network link $CNI_BRIDGE"; problems=1; fi
+  if [[ -e "$S" ]]; then log "LEFT: state dir $S"; problems=1; fi
+  while IFS= read -r d; do
+    if [[ -d "$d/$CGROUP_PARENT" ]]; then log "LEFT: cgroup $d/$CGROUP_PARENT"; problems=1; fi
+  done < <(cgroup_v1_dirs)
+  if [[ -f "$HUGETLB_MARK" ]]; then log "LEFT: hugetlb cgroup mounted by the cluster"; problems=1; fi
+  if [[ -f "$SYSCTL_SAVE" ]]; then log "LEFT: sysctls not restored ($SYSCTL_SAVE)"; problems=1; fi
+  if (( problems )); then log "verify-clean: FAILED"; return 1; fi
+  log "verify-clean: ok (no process, mount, bridge, cgroup or state of the cluster left)"
+}
+
+cmd_status() {
+  local c pid ok=1
+  for c in "${COMPONENTS[@]}"; do
+    if pid="$(pid_of "$c")"; then printf '%-24s running (pid %s)\n' "$c" "$pid"
+    else printf '%-24s not running\n' "$c"; ok=0; fi
+  done
+  if (( ok )); then
+    KUBECTL get nodes -o wide 2>&1 || ok=0
+    printf 'kubeconfig: %s\n' "$KUBECONFIG_PATH"
+  fi
+  (( ok ))
+}
+
+usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+
+main() {
+  local cmd="${1:-}"; shift || true
+  case "$cmd" in
+    up) cmd_up ;;
+    down) cmd_down ;;
+    status) cmd_status ;;
+    verify-clean) cmd_verify_clean ;;
+    kubeconfig) [[ -f "$KUBECONFIG_PATH" ]] || die "no kubeconfig at $KUBECONFIG_PATH (run '$0 up')"; printf '%s\n' "$KUBECONFIG_PATH" ;;
+    import-image) [[ $# -ge 1 ]] || die "usage: $0 import-image FILE..."; local f; for f in "$@"; do import_image "$f"; done ;;
+    kubectl) KUBECTL "$@" ;;
+    crictl) CRICTL "$@" ;;
+    -h|--help|help) usage ;;
+    *) usage >&2; exit 2 ;;
+  esac
+}
+
+main "$@"
