@@ -1,0 +1,15 @@
+//! edge-mpc's controller service: a ROS1 node that closes the UAV's control loop at a
+//! fixed rate and measures the three delays of the loop: uplink d1 (state stamp to
+//! arrival), execution d2 (step start to publication) and downlink d3 (command stamp
+//! to arrival at the UAV, from the UAV's latency feedback).
+//!
+//! Without the default `node` feature only [`status`], the JSON status schema, is built.
+
+#![cfg_attr(not(feature = "node"), allow(unused))]
+
+pub mod status;
+
+#[cfg(feature = "node")]
+pub mod msgs;
+#[cfg(feature = "node")]
+pub mod ros;

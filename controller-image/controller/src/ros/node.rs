@@ -1,0 +1,680 @@
+//! A ROS1 node: master registration (XML-RPC), the slave API, and TCPROS publishers and
+//! subscribers with TCP_NODELAY.
+//!
+//! The node re-registers all its topics when the master comes back after a restart
+//! (it polls the master's `getPid`), and subscriber connections reconnect while the
+//! publisher is still listed.
+
+use std::collections::{HashMap, HashSet};
+use std::marker::PhantomData;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+use tracing::{debug, info, warn};
+
+use super::msgdef;
+use super::tcpros;
+use super::wire::{DecodeError, Time};
+use super::xmlrpc::{self, RpcError, Value};
+use super::net;
+use crate::msgs::RosMessage;
+
+/// How to start a node.
+#[derive(Debug, Clone)]
+pub struct NodeOptions {
+    /// The node's ROS name (caller id), absolute, for example `/hummingbird/edge_mpc_controller`.
+    pub name: String,
+    /// `http://host:port/` of the master.
+    pub master_uri: String,
+    /// Host name or IP other nodes use to reach this one (from `ROS_IP` / `ROS_HOSTNAME`).
+    pub advertise_host: String,
+    /// Local address to listen on (the slave API and TCPROS).
+    pub bind_ip: IpAddr,
+    /// Timeout of one XML-RPC call.
+    pub call_timeout: Duration,
+    /// How often the master is checked for a restart.
+    pub master_check_interval: Duration,
+}
+
+impl NodeOptions {
+    /// Options for a node on loopback.
+    pub fn loopback(name: &str, master_uri: &str) -> Self {
+        Self {
+            name: name.into(),
+            master_uri: master_uri.into(),
+            advertise_host: "127.0.0.1".into(),
+            bind_ip: IpAddr::V4(std::net::Ipv4Addr::LOCALHOST),
+            call_timeout: Duration::from_secs(2),
+            master_check_interval: Duration::from_millis(500),
+        }
+    }
+}
+
+/// A TCPROS connection of a topic, as seen from this node.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkInfo {
+    /// The peer's caller id (subscribers) or XML-RPC URI (publishers).
+    pub peer: String,
+    /// The peer's TCP address.
+    pub addr: SocketAddr,
+    /// Whether the peer asked for TCP_NODELAY in its connection header (inbound) or this node did (outbound).
+    pub nodelay_requested: bool,
+    /// TCP_NODELAY as read back from this node's socket (`getsockopt`).
+    pub nodelay_on_socket: bool,
+}
+
+type Handler = Arc<dyn Fn(&[u8], Time) + Send + Sync>;
+
+struct PubTopic {
+    topic: String,
+    msg_type: &'static str,
+    md5: &'static str,
+    definition: &'static str,
+    /// Set TCP_NODELAY on every connection, requested or not.
+    force_nodelay: bool,
+    links: Mutex<Vec<PubLink>>,
+    next_seq: AtomicU64,
+}
+
+struct PubLink {
+    id: u64,
+    info: LinkInfo,
+    tx: mpsc::Sender<Arc<Vec<u8>>>,
+}
+
+struct SubTopic {
+    topic: String,
+    msg_type: &'static str,
+    md5: &'static str,
+    definition: &'static str,
+    handler: Handler,
+    /// Publisher URIs the master lists for the topic.
+    wanted: Mutex<HashSet<String>>,
+    /// Running connection tasks by publisher URI.
+    connections: Mutex<HashMap<String, JoinHandle<()>>>,
+    links: Mutex<HashMap<String, LinkInfo>>,
+}
+
+struct Inner {
+    opts: NodeOptions,
+    slave_uri: String,
+    tcpros_port: u16,
+    pubs: Mutex<HashMap<String, Arc<PubTopic>>>,
+    subs: Mutex<HashMap<String, Arc<SubTopic>>>,
+    registered: AtomicBool,
+    reregistrations: AtomicU64,
+    next_link: AtomicU64,
+    shutdown_tx: watch::Sender<bool>,
+    /// Set when the master (or `rosnode kill`) asked this node to shut down.
+    kill_requested: watch::Sender<bool>,
+    tasks: Mutex<Vec<JoinHandle<()>>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A running ROS1 node. Cheap to clone.
+#[derive(Clone)]
+pub struct RosNode {
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for RosNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RosNode").field("name", &self.inner.opts.name).field("uri", &self.inner.slave_uri).finish()
+    }
+}
+
+/// A typed publisher.
+pub struct Publisher<M> {
+    node: RosNode,
+    topic: Arc<PubTopic>,
+    _m: PhantomData<fn(M)>,
+}
+
+impl<M> std::fmt::Debug for Publisher<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Publisher").field("topic", &self.topic.topic).finish()
+    }
+}
+
+impl RosNode {
+    /// Binds the slave API and TCPROS ports and starts watching the master. Registration
+    /// happens in the background: [`RosNode::is_registered`] tells when it succeeded.
+    pub async fn start(opts: NodeOptions) -> std::io::Result<Self> {
+        let slave = TcpListener::bind((opts.bind_ip, 0)).await?;
+        let tcpros = TcpListener::bind((opts.bind_ip, 0)).await?;
+        let slave_uri = format!("http://{}:{}/", opts.advertise_host, slave.local_addr()?.port());
+        let (shutdown_tx, _) = watch::channel(false);
+        let (kill_requested, _) = watch::channel(false);
+        let node = RosNode {
+            inner: Arc::new(Inner {
+                tcpros_port: tcpros.local_addr()?.port(),
+                slave_uri,
+                opts,
+                pubs: Mutex::default(),
+                subs: Mutex::default(),
+                registered: AtomicBool::new(false),
+                reregistrations: AtomicU64::new(0),
+                next_link: AtomicU64::new(0),
+                shutdown_tx,
+                kill_requested,
+                tasks: Mutex::default(),
+            }),
+        };
+        let tasks = vec![
+            tokio::spawn(node.clone().serve_slave_api(slave)),
+            tokio::spawn(node.clone().serve_tcpros(tcpros)),
+            tokio::spawn(node.clone().watch_master()),
+        ];
+        lock(&node.inner.tasks).extend(tasks);
+        info!(node = %node.inner.opts.name, uri = %node.inner.slave_uri, master = %node.inner.opts.master_uri, "ROS node started");
+        Ok(node)
+    }
+
+    /// The node's name.
+    pub fn name(&self) -> &str {
+        &self.inner.opts.name
+    }
+
+    /// The node's slave API URI.
+    pub fn uri(&self) -> &str {
+        &self.inner.slave_uri
+    }
+
+    /// Whether every topic is registered with a reachable master.
+    pub fn is_registered(&self) -> bool {
+        self.inner.registered.load(Ordering::Acquire)
+    }
+
+    /// How often the node registered again after the master restarted.
+    pub fn reregistrations(&self) -> u64 {
+        self.inner.reregistrations.load(Ordering::Relaxed)
+    }
+
+    /// Resolves when the master or `rosnode kill` asked the node to shut down.
+    pub fn kill_requested(&self) -> watch::Receiver<bool> {
+        self.inner.kill_requested.subscribe()
+    }
+
+    fn shutting_down(&self) -> bool {
+        *self.inner.shutdown_tx.borrow()
+    }
+
+    /// Advertises a topic. With `force_nodelay`, TCP_NODELAY is set on every connection,
+    /// otherwise only where the subscriber asks for it.
+    pub async fn advertise<M: RosMessage>(&self, topic: &str, force_nodelay: bool) -> Publisher<M> {
+        let info = msgdef::info(M::TYPE);
+        let t = Arc::new(PubTopic {
+            topic: topic.into(),
+            msg_type: M::TYPE,
+            md5: &info.md5,
+            definition: &info.full_definition,
+            force_nodelay,
+            links: Mutex::default(),
+            next_seq: AtomicU64::new(0),
+        });
+        lock(&self.inner.pubs).insert(topic.into(), t.clone());
+        if self.is_registered()
+            && let Err(e) = self.register_publisher(&t).await
+        {
+            warn!(topic, error = %e, "registering publisher failed; will retry");
+            self.inner.registered.store(false, Ordering::Release);
+        }
+        Publisher { node: self.clone(), topic: t, _m: PhantomData }
+    }
+
+    /// Subscribes to a topic. The handler gets each message (or why it did not decode)
+    /// and the time its last byte arrived; it runs on the connection's task, so it must be quick.
+    pub async fn subscribe<M: RosMessage>(&self, topic: &str, handler: impl Fn(Result<M, DecodeError>, Time) + Send + Sync + 'static) {
+        let raw: Handler = Arc::new(move |bytes: &[u8], t: Time| handler(M::from_bytes(bytes), t));
+        self.subscribe_raw(topic, M::TYPE, raw).await;
+    }
+
+    async fn subscribe_raw(&self, topic: &str, msg_type: &'static str, handler: Handler) {
+        let info = msgdef::info(msg_type);
+        let t = Arc::new(SubTopic {
+            topic: topic.into(),
+            msg_type,
+            md5: &info.md5,
+            definition: &info.full_definition,
+            handler,
+            wanted: Mutex::default(),
+            connections: Mutex::default(),
+            links: Mutex::default(),
+        });
+        lock(&self.inner.subs).insert(topic.into(), t.clone());
+        if self.is_registered()
+            && let Err(e) = self.register_subscriber(&t).await
+        {
+            warn!(topic, error = %e, "registering subscriber failed; will retry");
+            self.inner.registered.store(false, Ordering::Release);
+        }
+    }
+
+    /// TCPROS connections of a subscribed topic.
+    pub fn subscriber_links(&self, topic: &str) -> Vec<LinkInfo> {
+        let subs = lock(&self.inner.subs);
+        subs.get(topic).map(|t| lock(&t.links).values().cloned().collect()).unwrap_or_default()
+    }
+
+    async fn master_call(&self, method: &str, params: &[Value]) -> Result<Value, RpcError> {
+        xmlrpc::ros_call(&self.inner.opts.master_uri, method, params, self.inner.opts.call_timeout).await
+    }
+
+    async fn register_publisher(&self, t: &PubTopic) -> Result<(), RpcError> {
+        let me = self.inner.opts.name.as_str();
+        self.master_call("registerPublisher", &[me.into(), t.topic.as_str().into(), t.msg_type.into(), self.uri().into()])
+            .await
+            .map(drop)
+    }
+
+    async fn register_subscriber(&self, t: &Arc<SubTopic>) -> Result<(), RpcError> {
+        let me = self.inner.opts.name.as_str();
+        let publishers = self
+            .master_call("registerSubscriber", &[me.into(), t.topic.as_str().into(), t.msg_type.into(), self.uri().into()])
+            .await?;
+        self.update_publishers(t, &publishers);
+        Ok(())
+    }
+
+    async fn register_all(&self) -> Result<(), RpcError> {
+        let pubs: Vec<_> = lock(&self.inner.pubs).values().cloned().collect();
+        let subs: Vec<_> = lock(&self.inner.subs).values().cloned().collect();
+        for t in &pubs {
+            self.register_publisher(t).await?;
+        }
+        for t in &subs {
+            self.register_subscriber(t).await?;
+        }
+        Ok(())
+    }
+
+    /// Polls the master; registers everything when it (re)appears.
+    async fn watch_master(self) {
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        let mut last_pid: Option<i32> = None;
+        let mut first = true;
+        loop {
+            let me = self.inner.opts.name.clone();
+            match self.master_call("getPid", &[me.into()]).await {
+                Ok(pid) => {
+                    let pid = pid.as_int();
+                    if !self.is_registered() || pid != last_pid {
+                        match self.register_all().await {
+                            Ok(()) => {
+                                if !first {
+                                    self.inner.reregistrations.fetch_add(1, Ordering::Relaxed);
+                                    info!(master = %self.inner.opts.master_uri, "registered again with the master");
+                                } else {
+                                    info!(master = %self.inner.opts.master_uri, "registered with the master");
+                                }
+                                first = false;
+                                last_pid = pid;
+                                self.inner.registered.store(true, Ordering::Release);
+                            }
+                            Err(e) => warn!(error = %e, "registering with the master failed"),
+                        }
+                    }
+                }
+                Err(e) => {
+                    if self.inner.registered.swap(false, Ordering::AcqRel) {
+                        warn!(error = %e, "lost the ROS master");
+                    } else {
+                        debug!(error = %e, "ROS master not reachable");
+                    }
+                }
+            }
+            tokio::select! {
+                _ = tokio::time::sleep(self.inner.opts.master_check_interval) => {}
+                _ = shutdown.changed() => return,
+            }
+        }
+    }
+
+    /// Makes the subscriber's connections follow the master's list of publishers.
+    fn update_publishers(&self, t: &Arc<SubTopic>, publishers: &Value) {
+        let uris: HashSet<String> =
+            publishers.as_array().unwrap_or_default().iter().filter_map(|v| v.as_str().map(str::to_owned)).collect();
+        *lock(&t.wanted) = uris.clone();
+        let mut conns = lock(&t.connections);
+        conns.retain(|uri, task| {
+            let keep = uris.contains(uri) && !task.is_finished();
+            if !keep {
+                task.abort();
+                lock(&t.links).remove(uri);
+            }
+            keep
+        });
+        for uri in uris {
+            if !conns.contains_key(&uri) && !self.shutting_down() {
+                let task = tokio::spawn(self.clone().follow_publisher(t.clone(), uri.clone()));
+                conns.insert(uri, task);
+            }
+        }
+    }
+
+    /// Keeps a connection to one publisher while the master lists it.
+    async fn follow_publisher(self, t: Arc<SubTopic>, uri: String) {
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        loop {
+            if self.shutting_down() || !lock(&t.wanted).contains(&uri) {
+                return;
+            }
+            match self.connect_publisher(&t, &uri).await {
+                Ok(()) => debug!(topic = %t.topic, publisher = %uri, "publisher closed the connection"),
+                Err(e) => debug!(topic = %t.topic, publisher = %uri, error = %e, "connection to publisher failed"),
+            }
+            lock(&t.links).remove(&uri);
+            tokio::select! {
+                _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+                _ = shutdown.changed() => return,
+            }
+        }
+    }
+
+    async fn connect_publisher(&self, t: &SubTopic, uri: &str) -> anyhow::Result<()> {
+        let me = self.inner.opts.name.as_str();
+        let protocols = Value::Array(vec![Value::Array(vec!["TCPROS".into()])]);
+        let answer = xmlrpc::ros_call(uri, "requestTopic", &[me.into(), t.topic.as_str().into(), protocols], self.inner.opts.call_timeout).await?;
+        let parts = answer.as_array().unwrap_or_default();
+        let (Some("TCPROS"), Some(host), Some(port)) =
+            (parts.first().and_then(Value::as_str), parts.get(1).and_then(Value::as_str), parts.get(2).and_then(Value::as_int))
+        else {
+            anyhow::bail!("publisher offered no TCPROS: {answer:?}");
+        };
+        let addr = net::resolve(host, u16::try_from(port)?)?;
+        let mut stream = TcpStream::connect(addr).await?;
+        stream.set_nodelay(true)?;
+        let header = tcpros::encode_header(&[
+            ("message_definition", t.definition),
+            ("callerid", me),
+            ("topic", &t.topic),
+            ("md5sum", t.md5),
+            ("type", t.msg_type),
+            ("tcp_nodelay", "1"),
+        ]);
+        stream.write_all(&header).await?;
+        let reply = tokio::time::timeout(self.inner.opts.call_timeout, tcpros::read_header(&mut stream)).await??;
+        if let Some(e) = reply.get("error") {
+            anyhow::bail!("publisher refused: {e}");
+        }
+        let info = LinkInfo { peer: uri.into(), addr, nodelay_requested: true, nodelay_on_socket: stream.nodelay()? };
+        lock(&t.links).insert(uri.into(), info);
+        debug!(topic = %t.topic, publisher = %uri, "connected to publisher");
+        let mut reader = BufReader::with_capacity(1 << 16, stream);
+        let mut buf = Vec::with_capacity(1024);
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        loop {
+            tokio::select! {
+                r = tcpros::read_frame(&mut reader, &mut buf) => match r {
+                    Ok(()) => (t.handler)(&buf, Time::now()),
+                    Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
+                    Err(e) => return Err(e.into()),
+                },
+                _ = shutdown.changed() => return Ok(()),
+            }
+        }
+    }
+
+    async fn serve_tcpros(self, listener: TcpListener) {
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        loop {
+            let (stream, addr) = tokio::select! {
+                r = listener.accept() => match r {
+                    Ok(s) => s,
+                    Err(e) => { warn!(error = %e, "TCPROS accept failed"); continue; }
+                },
+                _ = shutdown.changed() => return,
+            };
+            let node = self.clone();
+            tokio::spawn(async move {
+                if let Err(e) = node.serve_subscriber(stream, addr).await {
+                    debug!(peer = %addr, error = %e, "subscriber connection ended");
+                }
+            });
+        }
+    }
+
+    async fn serve_subscriber(self, mut stream: TcpStream, addr: SocketAddr) -> anyhow::Result<()> {
+        let header = tokio::time::timeout(self.inner.opts.call_timeout, tcpros::read_header(&mut stream)).await??;
+        let get = |k: &str| header.get(k).map(String::as_str).unwrap_or("");
+        let topic = lock(&self.inner.pubs).get(get("topic")).cloned();
+        let refuse = |msg: String| tcpros::encode_header(&[("error", &msg)]);
+        let Some(t) = topic else {
+            stream.write_all(&refuse(format!("{} does not publish {}", self.inner.opts.name, get("topic")))).await?;
+            anyhow::bail!("subscriber asked for unknown topic {}", get("topic"));
+        };
+        let md5 = get("md5sum");
+        if md5 != "*" && md5 != t.md5 {
+            let msg = format!("md5sum mismatch on {}: {} is {}, subscriber wants {md5} ({})", t.topic, t.msg_type, t.md5, get("type"));
+            stream.write_all(&refuse(msg.clone())).await?;
+            anyhow::bail!(msg);
+        }
+        let requested = get("tcp_nodelay") == "1";
+        if requested || t.force_nodelay {
+            stream.set_nodelay(true)?;
+        }
+        let me = self.inner.opts.name.as_str();
+        let reply = tcpros::encode_header(&[
+            ("callerid", me),
+            ("topic", &t.topic),
+            ("type", t.msg_type),
+            ("md5sum", t.md5),
+            ("message_definition", t.definition),
+            ("latching", "0"),
+        ]);
+        stream.write_all(&reply).await?;
+        let info = LinkInfo { peer: get("callerid").into(), addr, nodelay_requested: requested, nodelay_on_socket: stream.nodelay()? };
+        let id = self.inner.next_link.fetch_add(1, Ordering::Relaxed);
+        let (tx, mut rx) = mpsc::channel::<Arc<Vec<u8>>>(8);
+        lock(&t.links).push(PubLink { id, info, tx });
+        let (mut rd, mut wr) = stream.into_split();
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        let mut scratch = [0u8; 256];
+        let result = loop {
+            tokio::select! {
+                msg = rx.recv() => match msg {
+                    Some(frame) => if let Err(e) = wr.write_all(&frame).await { break Err(e.into()) },
+                    None => break Ok(()),
+                },
+                // A subscriber sends nothing after its header: a read returns only at close.
+                r = rd.read(&mut scratch) => match r {
+                    Ok(0) | Err(_) => break Ok(()),
+                    Ok(_) => {}
+                },
+                _ = shutdown.changed() => break Ok(()),
+            }
+        };
+        lock(&t.links).retain(|l| l.id != id);
+        result
+    }
+
+    async fn serve_slave_api(self, listener: TcpListener) {
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        loop {
+            let (mut stream, _) = tokio::select! {
+                r = listener.accept() => match r {
+                    Ok(s) => s,
+                    Err(e) => { warn!(error = %e, "slave API accept failed"); continue; }
+                },
+                _ = shutdown.changed() => return,
+            };
+            let node = self.clone();
+            tokio::spawn(async move {
+                let exchange = async {
+                    let (_, body) = xmlrpc::read_http(&mut stream).await?;
+                    let response = match xmlrpc::parse_call(&String::from_utf8_lossy(&body)) {
+                        Ok((method, params)) => xmlrpc::method_response(&node.slave_method(&method, &params)),
+                        Err(e) => xmlrpc::fault_response(&e.to_string()),
+                    };
+                    let http = format!(
+                        "HTTP/1.1 200 OK\r\nContent-Type: text/xml\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{response}",
+                        response.len()
+                    );
+                    stream.write_all(http.as_bytes()).await?;
+                    stream.shutdown().await
+                };
+                if let Err(e) = tokio::time::timeout(Duration::from_secs(5), exchange).await.unwrap_or_else(|_| Err(std::io::ErrorKind::TimedOut.into())) {
+                    debug!(error = %e, "slave API request failed");
+                }
+            });
+        }
+    }
+
+    fn topic_list<T>(map: &Mutex<HashMap<String, Arc<T>>>, ty: impl Fn(&T) -> &'static str) -> Value {
+        Value::Array(lock(map).iter().map(|(k, t)| Value::Array(vec![k.as_str().into(), ty(t).into()])).collect())
+    }
+
+    fn slave_method(&self, method: &str, params: &[Value]) -> Value {
+        let ok = |v: Value| Value::Array(vec![Value::Int(1), "".into(), v]);
+        let fail = |m: String| Value::Array(vec![Value::Int(-1), m.into(), Value::Int(0)]);
+        let str_param = |i: usize| params.get(i).and_then(Value::as_str).unwrap_or("");
+        match method {
+            "getPid" => ok(Value::Int(std::process::id() as i32)),
+            "getMasterUri" => ok(self.inner.opts.master_uri.as_str().into()),
+            "getPublications" => ok(Self::topic_list(&self.inner.pubs, |t| t.msg_type)),
+            "getSubscriptions" => ok(Self::topic_list(&self.inner.subs, |t| t.msg_type)),
+            "getBusStats" => ok(Value::Array(vec![Value::Array(vec![]), Value::Array(vec![]), Value::Array(vec![])])),
+            "getBusInfo" => ok(self.bus_info()),
+            "paramUpdate" => ok(Value::Int(0)),
+            "shutdown" => {
+                info!(by = str_param(0), reason = str_param(1), "shutdown requested over the slave API");
+                self.inner.kill_requested.send_replace(true);
+                ok(Value::Int(0))
+            }
+            "publisherUpdate" => {
+                let topic = str_param(1);
+                let sub = lock(&self.inner.subs).get(topic).cloned();
+                match (sub, params.get(2)) {
+                    (Some(t), Some(list)) => {
+                        self.update_publishers(&t, list);
+                        ok(Value::Int(0))
+                    }
+                    _ => fail(format!("not subscribed to {topic}")),
+                }
+            }
+            "requestTopic" => {
+                let topic = str_param(1);
+                let tcpros = params.get(2).and_then(Value::as_array).unwrap_or_default().iter().any(|p| {
+                    p.as_array().and_then(|a| a.first()).and_then(Value::as_str) == Some("TCPROS")
+                });
+                if !lock(&self.inner.pubs).contains_key(topic) {
+                    fail(format!("not a publisher of {topic}"))
+                } else if !tcpros {
+                    fail("only TCPROS is supported".into())
+                } else {
+                    ok(Value::Array(vec![
+                        "TCPROS".into(),
+                        self.inner.opts.advertise_host.as_str().into(),
+                        Value::Int(i32::from(self.inner.tcpros_port)),
+                    ]))
+                }
+            }
+            other => fail(format!("method {other} is not supported")),
+        }
+    }
+
+    fn bus_info(&self) -> Value {
+        let mut rows = vec![];
+        for t in lock(&self.inner.pubs).values() {
+            for l in lock(&t.links).iter() {
+                rows.push(Value::Array(vec![
+                    Value::Int(l.id as i32),
+                    l.info.peer.as_str().into(),
+                    "o".into(),
+                    "TCPROS".into(),
+                    t.topic.as_str().into(),
+                    Value::Bool(true),
+                ]));
+            }
+        }
+        for t in lock(&self.inner.subs).values() {
+            for (i, l) in lock(&t.links).values().enumerate() {
+                rows.push(Value::Array(vec![
+                    Value::Int(i as i32),
+                    l.peer.as_str().into(),
+                    "i".into(),
+                    "TCPROS".into(),
+                    t.topic.as_str().into(),
+                    Value::Bool(true),
+                ]));
+            }
+        }
+        Value::Array(rows)
+    }
+
+    /// Stops every connection and unregisters every topic from the master.
+    pub async fn shutdown(&self) {
+        self.inner.shutdown_tx.send_replace(true);
+        let me = self.inner.opts.name.clone();
+        let uri = self.uri().to_owned();
+        let pubs: Vec<String> = lock(&self.inner.pubs).keys().cloned().collect();
+        let subs: Vec<String> = lock(&self.inner.subs).keys().cloned().collect();
+        let mut calls = vec![];
+        for (method, topics) in [("unregisterPublisher", pubs), ("unregisterSubscriber", subs)] {
+            for topic in topics {
+                let (me, uri, master, timeout) =
+                    (me.clone(), uri.clone(), self.inner.opts.master_uri.clone(), self.inner.opts.call_timeout.min(Duration::from_millis(500)));
+                calls.push(tokio::spawn(async move {
+                    if let Err(e) = xmlrpc::ros_call(&master, method, &[me.into(), topic.as_str().into(), uri.into()], timeout).await {
+                        warn!(topic, error = %e, "{method} failed");
+                    }
+                }));
+            }
+        }
+        for c in calls {
+            let _ = c.await;
+        }
+        for t in lock(&self.inner.tasks).drain(..) {
+            t.abort();
+        }
+        for t in lock(&self.inner.subs).values() {
+            lock(&t.connections).drain().for_each(|(_, task)| task.abort());
+        }
+        for t in lock(&self.inner.pubs).values() {
+            lock(&t.links).clear();
+        }
+        self.inner.registered.store(false, Ordering::Release);
+        info!(node = %self.inner.opts.name, "ROS node shut down and unregistered");
+    }
+}
+
+impl<M: RosMessage> Publisher<M> {
+    /// Sends a message to every connected subscriber; returns how many took it.
+    /// A subscriber whose queue is full misses this message (the control loop never waits).
+    pub fn publish(&self, msg: &M) -> usize {
+        self.publish_bytes(&msg.to_bytes())
+    }
+
+    /// Sends an already serialised message (tests use it to send malformed bytes).
+    pub fn publish_bytes(&self, body: &[u8]) -> usize {
+        if self.node.shutting_down() {
+            return 0;
+        }
+        let frame = Arc::new(tcpros::frame(body));
+        lock(&self.topic.links).iter().filter(|l| l.tx.try_send(frame.clone()).is_ok()).count()
+    }
+
+    /// The next `header.seq` of this topic (counting from 0).
+    pub fn next_seq(&self) -> u32 {
+        self.topic.next_seq.fetch_add(1, Ordering::Relaxed) as u32
+    }
+
+    /// The subscribers connected now.
+    pub fn links(&self) -> Vec<LinkInfo> {
+        lock(&self.topic.links).iter().map(|l| l.info.clone()).collect()
+    }
+
+    /// The topic's name.
+    pub fn topic(&self) -> &str {
+        &self.topic.topic
+    }
+}
