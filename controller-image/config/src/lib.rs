@@ -325,6 +325,21 @@ pub struct RuntimeSettings {
     pub stale_state_after: Duration,
     /// Window of the quantiles in the JSON status.
     pub status_window: Duration,
+    /// What starts a control step: `timer` (every period, on the newest state) or
+    /// `state` (as soon as a new state arrives, and at the latest one period after the
+    /// last step, so a silent UAV still gets its hover command).
+    pub trigger: ControlTrigger,
+}
+
+/// What starts a control step.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, JsonSchema, Default)]
+#[serde(rename_all = "camelCase")]
+pub enum ControlTrigger {
+    /// A fixed-rate timer at `mpc.rateHz`, using the newest state.
+    #[default]
+    Timer,
+    /// Each new state, with the timer as a watchdog.
+    State,
 }
 
 impl Default for RuntimeSettings {
@@ -334,6 +349,7 @@ impl Default for RuntimeSettings {
             metrics_port: 9100,
             stale_state_after: Duration::from_millis(100),
             status_window: Duration::from_secs(10),
+            trigger: ControlTrigger::Timer,
         }
     }
 }
@@ -530,6 +546,14 @@ mod tests {
             let err = c.validate().expect_err(field);
             assert_eq!(err.field, field, "{err}");
         }
+    }
+
+    #[test]
+    fn control_trigger_defaults_to_the_timer() {
+        assert_eq!(ControllerConfig::default().runtime.trigger, ControlTrigger::Timer);
+        let c: ControllerConfig = serde_yaml_ng::from_str("runtime: {trigger: state}").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.runtime.trigger, ControlTrigger::State);
+        assert!(serde_yaml_ng::from_str::<ControllerConfig>("runtime: {trigger: sometimes}").is_err());
     }
 
     #[test]

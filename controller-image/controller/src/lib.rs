@@ -10,6 +10,14 @@
 pub mod status;
 
 #[cfg(feature = "node")]
+pub mod app;
+#[cfg(feature = "node")]
+pub mod control;
+#[cfg(feature = "node")]
+pub mod law;
+#[cfg(feature = "node")]
 pub mod msgs;
 #[cfg(feature = "node")]
 pub mod ros;
+#[cfg(feature = "node")]
+pub mod telemetry;

@@ -1,0 +1,338 @@
+//! Every measurement of the controller, kept once and read two ways: Prometheus
+//! histograms and counters on `/metrics`, and the JSON [`StatusReport`] with exact
+//! windowed quantiles on `/status`.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::Histogram;
+use prometheus_client::registry::Registry;
+
+use crate::status::{self, CpuTime, DelaySummary, StatusReport};
+
+/// Bucket bounds of the delay histograms, seconds: 25 us to 1 s.
+const DELAY_BUCKETS: &[f64] =
+    &[0.000025, 0.00005, 0.0001, 0.0002, 0.0003, 0.0005, 0.00075, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0];
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct StatusLabel {
+    status: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct TopicLabel {
+    topic: String,
+}
+
+/// Samples of the last `window` seconds.
+#[derive(Debug, Default)]
+struct Window {
+    samples: VecDeque<(Instant, f64)>,
+}
+
+impl Window {
+    fn push(&mut self, now: Instant, v: f64, window: Duration) {
+        self.samples.push_back((now, v));
+        self.prune(now, window);
+    }
+    fn prune(&mut self, now: Instant, window: Duration) {
+        while self.samples.front().is_some_and(|(t, _)| now.saturating_duration_since(*t) > window) {
+            self.samples.pop_front();
+        }
+    }
+    fn values(&self) -> Vec<f64> {
+        self.samples.iter().map(|(_, v)| *v).collect()
+    }
+}
+
+#[derive(Debug, Default)]
+struct Windows {
+    uplink: Window,
+    execution: Window,
+    downlink: Window,
+    solve: Window,
+    /// 1.0 for a step that missed its deadline, 0.0 otherwise.
+    steps: Window,
+}
+
+/// The counters of [`status::Counters`], as Prometheus counters.
+#[derive(Debug, Default)]
+pub struct CounterSet {
+    pub steps: Counter,
+    pub deadline_misses: Counter,
+    pub commands: Counter,
+    pub states: Counter,
+    pub stale_states: Counter,
+    pub hover_commands: Counter,
+    pub fallbacks: Counter,
+    pub solver_failures: Counter,
+    pub solve_overruns: Counter,
+    pub references: Counter,
+    pub latency_feedback: Counter,
+    pub latency_feedback_unmatched: Counter,
+    pub master_reregistrations: Counter,
+}
+
+/// The controller's measurements.
+#[derive(Debug)]
+pub struct Telemetry {
+    window: Duration,
+    registry: Registry,
+    uplink: Histogram,
+    execution: Histogram,
+    downlink: Histogram,
+    solve: Histogram,
+    iterations: Histogram,
+    solver_status: Family<StatusLabel, Counter>,
+    malformed: Family<TopicLabel, Counter>,
+    non_finite: Family<TopicLabel, Counter>,
+    malformed_total: AtomicU64,
+    non_finite_total: AtomicU64,
+    cpu_user: Gauge<f64, AtomicU64>,
+    cpu_system: Gauge<f64, AtomicU64>,
+    /// Counters since start.
+    pub counters: CounterSet,
+    windows: Mutex<Windows>,
+    last: Mutex<(String, u32)>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Telemetry {
+    /// Creates the metrics; `window` is the span of the JSON status's quantiles.
+    pub fn new(window: Duration) -> Self {
+        let delay = || Histogram::new(DELAY_BUCKETS.iter().copied());
+        let mut t = Telemetry {
+            window,
+            registry: Registry::with_prefix("edge_mpc"),
+            uplink: delay(),
+            execution: delay(),
+            downlink: delay(),
+            solve: delay(),
+            iterations: Histogram::new([1.0, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0, 30.0, 50.0, 100.0]),
+            solver_status: Family::default(),
+            malformed: Family::default(),
+            non_finite: Family::default(),
+            malformed_total: AtomicU64::new(0),
+            non_finite_total: AtomicU64::new(0),
+            cpu_user: Gauge::default(),
+            cpu_system: Gauge::default(),
+            counters: CounterSet::default(),
+            windows: Mutex::default(),
+            last: Mutex::new(("none".into(), 0)),
+        };
+        let r = &mut t.registry;
+        r.register_with_unit("uplink_delay", "d1: state arrival minus its header stamp", prometheus_client::registry::Unit::Seconds, t.uplink.clone());
+        r.register_with_unit("execution_time", "d2: control step start to command publication", prometheus_client::registry::Unit::Seconds, t.execution.clone());
+        r.register_with_unit("downlink_delay", "d3: command arrival at the UAV minus its header stamp (latency feedback)", prometheus_client::registry::Unit::Seconds, t.downlink.clone());
+        r.register_with_unit("solve_time", "time of the solver alone, part of d2", prometheus_client::registry::Unit::Seconds, t.solve.clone());
+        r.register("solver_iterations", "solver iterations per step", t.iterations.clone());
+        r.register("solver_status", "solves by how they ended", t.solver_status.clone());
+        r.register("malformed_messages", "messages that did not decode, dropped", t.malformed.clone());
+        r.register("non_finite_messages", "messages with NaN or infinite numbers, dropped", t.non_finite.clone());
+        r.register_with_unit("process_cpu_user", "user CPU time of the controller process", prometheus_client::registry::Unit::Seconds, t.cpu_user.clone());
+        r.register_with_unit("process_cpu_system", "system CPU time of the controller process", prometheus_client::registry::Unit::Seconds, t.cpu_system.clone());
+        let c = &t.counters;
+        for (name, help, counter) in [
+            ("steps", "control steps", &c.steps),
+            ("deadline_misses", "steps whose command went out after the step's deadline", &c.deadline_misses),
+            ("commands", "commands published", &c.commands),
+            ("states", "states accepted", &c.states),
+            ("stale_states", "steps that found the state stale or absent and hovered", &c.stale_states),
+            ("hover_commands", "steps that commanded a hover", &c.hover_commands),
+            ("fallbacks", "steps that sent the previous plan's next input", &c.fallbacks),
+            ("solver_failures", "solves that failed or hit the time limit", &c.solver_failures),
+            ("solve_overruns", "solves longer than the solve budget", &c.solve_overruns),
+            ("references", "reference messages accepted", &c.references),
+            ("latency_feedback", "latency feedback messages accepted", &c.latency_feedback),
+            ("latency_feedback_unmatched", "latency feedback for unknown commands, ignored", &c.latency_feedback_unmatched),
+            ("master_reregistrations", "registrations again after a master restart", &c.master_reregistrations),
+        ] {
+            r.register(name, help, counter.clone());
+        }
+        t
+    }
+
+    fn push(&self, now: Instant, f: impl FnOnce(&mut Windows) -> &mut Window, v: f64) {
+        let mut w = lock(&self.windows);
+        f(&mut w).push(now, v, self.window);
+    }
+
+    /// Records d1 of an accepted state.
+    pub fn uplink(&self, now: Instant, seconds: f64) {
+        self.uplink.observe(seconds.max(0.0));
+        self.push(now, |w| &mut w.uplink, seconds);
+        self.counters.states.inc();
+    }
+
+    /// Records d3 from a latency feedback message.
+    pub fn downlink(&self, now: Instant, seconds: f64) {
+        self.downlink.observe(seconds.max(0.0));
+        self.push(now, |w| &mut w.downlink, seconds);
+        self.counters.latency_feedback.inc();
+    }
+
+    /// Records a step: d2, whether it missed its deadline, and the solve.
+    pub fn step(&self, now: Instant, execution: f64, missed: bool, solve: Option<(f64, u32, &'static str)>) {
+        self.execution.observe(execution);
+        self.counters.steps.inc();
+        if missed {
+            self.counters.deadline_misses.inc();
+        }
+        let mut w = lock(&self.windows);
+        w.execution.push(now, execution, self.window);
+        w.steps.push(now, if missed { 1.0 } else { 0.0 }, self.window);
+        if let Some((seconds, iterations, status)) = solve {
+            self.solve.observe(seconds);
+            self.iterations.observe(f64::from(iterations));
+            w.solve.push(now, seconds, self.window);
+            drop(w);
+            self.solver_status.get_or_create(&StatusLabel { status: status.into() }).inc();
+            *lock(&self.last) = (status.into(), iterations);
+        }
+    }
+
+    /// Counts a message that did not decode.
+    pub fn malformed(&self, topic: &str) {
+        self.malformed.get_or_create(&TopicLabel { topic: topic.into() }).inc();
+        self.malformed_total.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a message with non-finite numbers.
+    pub fn non_finite(&self, topic: &str) {
+        self.non_finite.get_or_create(&TopicLabel { topic: topic.into() }).inc();
+        self.non_finite_total.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// The Prometheus text exposition.
+    pub fn prometheus_text(&self) -> String {
+        let cpu = cpu_time();
+        self.cpu_user.set(cpu.user_seconds);
+        self.cpu_system.set(cpu.system_seconds);
+        let mut out = String::new();
+        if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
+            out.clear();
+        }
+        out
+    }
+
+    /// The JSON status at `now`; the caller fills the link and identity fields.
+    pub fn report(&self, now: Instant) -> StatusReport {
+        let mut guard = lock(&self.windows);
+        let w = &mut *guard;
+        let window = self.window;
+        for win in [&mut w.uplink, &mut w.execution, &mut w.downlink, &mut w.solve, &mut w.steps] {
+            win.prune(now, window);
+        }
+        let steps = w.steps.samples.len() as u64;
+        let misses = w.steps.samples.iter().filter(|(_, m)| *m > 0.5).count() as u64;
+        let summary = |win: &Window| DelaySummary::from_seconds(&win.values());
+        let (uplink, execution, downlink, solve) = (summary(&w.uplink), summary(&w.execution), summary(&w.downlink), summary(&w.solve));
+        drop(guard);
+        let c = &self.counters;
+        let (last_status, last_iterations) = lock(&self.last).clone();
+        StatusReport {
+            window_seconds: window.as_secs_f64(),
+            uplink,
+            execution,
+            downlink,
+            solve,
+            steps,
+            deadline_misses: misses,
+            deadline_miss_ratio: if steps == 0 { 0.0 } else { misses as f64 / steps as f64 },
+            solver: status::SolverSummary { last_status, last_iterations },
+            cpu: cpu_time(),
+            counters: status::Counters {
+                steps_total: c.steps.get(),
+                deadline_misses_total: c.deadline_misses.get(),
+                commands_total: c.commands.get(),
+                states_total: c.states.get(),
+                stale_states_total: c.stale_states.get(),
+                hover_commands_total: c.hover_commands.get(),
+                fallbacks_total: c.fallbacks.get(),
+                solver_failures_total: c.solver_failures.get(),
+                solve_overruns_total: c.solve_overruns.get(),
+                malformed_messages_total: self.malformed_total.load(Ordering::Relaxed),
+                non_finite_messages_total: self.non_finite_total.load(Ordering::Relaxed),
+                references_total: c.references.get(),
+                latency_feedback_total: c.latency_feedback.get(),
+                latency_feedback_unmatched_total: c.latency_feedback_unmatched.get(),
+                master_reregistrations_total: c.master_reregistrations.get(),
+            },
+            ..StatusReport::default()
+        }
+    }
+}
+
+/// User and system CPU time of this process, from `/proc/self/stat` (in USER_HZ = 100 ticks).
+pub fn cpu_time() -> CpuTime {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    parse_proc_stat(&stat).unwrap_or_default()
+}
+
+/// Parses `utime` and `stime` (fields 14 and 15) of a `/proc/<pid>/stat` line.
+pub fn parse_proc_stat(stat: &str) -> Option<CpuTime> {
+    // The command name (field 2) may hold spaces and parentheses: split after the last ')'.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<u64>().ok()).map(|t| t as f64 / 100.0);
+    Some(CpuTime { user_seconds: ticks(11)?, system_seconds: ticks(12)? })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_quantiles_forget_old_samples() {
+        let t = Telemetry::new(Duration::from_secs(10));
+        let t0 = Instant::now();
+        t.uplink(t0, 0.100);
+        for i in 1..=100 {
+            t.uplink(t0 + Duration::from_secs(5), f64::from(i) * 1e-3);
+        }
+        let r = t.report(t0 + Duration::from_secs(5));
+        assert_eq!(r.uplink.samples, 101);
+        assert_eq!(r.uplink.max_ms, Some(100.0));
+        let r = t.report(t0 + Duration::from_secs(11));
+        assert_eq!(r.uplink.samples, 100);
+        assert_eq!(r.uplink.p50_ms, Some(50.0));
+        assert_eq!(r.uplink.p99_ms, Some(99.0));
+        assert_eq!(r.counters.states_total, 101);
+    }
+
+    #[test]
+    fn deadline_miss_ratio_and_prometheus_agree() {
+        let t = Telemetry::new(Duration::from_secs(10));
+        let now = Instant::now();
+        for i in 0..10 {
+            t.step(now, 0.001, i == 3, Some((0.0005, 4, "solved")));
+        }
+        t.malformed("/odom");
+        let r = t.report(now);
+        assert_eq!((r.steps, r.deadline_misses, r.deadline_miss_ratio), (10, 1, 0.1));
+        assert_eq!(r.solver.last_iterations, 4);
+        assert_eq!(r.counters.malformed_messages_total, 1);
+        let text = t.prometheus_text();
+        assert!(text.contains("edge_mpc_execution_time_seconds_count 10"), "{text}");
+        assert!(text.contains("edge_mpc_deadline_misses_total 1"), "{text}");
+        assert!(text.contains("edge_mpc_solver_status_total{status=\"solved\"} 10"), "{text}");
+        assert!(text.contains("edge_mpc_malformed_messages_total{topic=\"/odom\"} 1"), "{text}");
+        assert!(text.contains("edge_mpc_process_cpu_user_seconds"), "{text}");
+    }
+
+    #[test]
+    fn proc_stat_parses() {
+        let line = "42 (a b) c) S 1 42 42 0 -1 4194560 1000 0 0 0 250 37 0 0 20 0 4 0 100 0 0";
+        assert_eq!(parse_proc_stat(line), Some(CpuTime { user_seconds: 2.5, system_seconds: 0.37 }));
+        assert!(cpu_time().user_seconds >= 0.0);
+    }
+}
