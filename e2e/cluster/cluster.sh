@@ -400,7 +400,7 @@ import_image() { # FILE
   [[ -f "$f" ]] || die "no such image archive: $f"
   [[ -S "$CTRD_SOCK" ]] || die "the cluster's containerd is not running (run '$0 up' first)"
   log "importing $f into the cluster's containerd"
-  CTR images import --digests "$f" | sed 's/^/  /' >&2
+  CTR images import "$f" | sed 's/^/  /' >&2
 }
 
 # ------------------------------------------------------------------------ up

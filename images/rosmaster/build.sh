@@ -60,9 +60,11 @@ if [[ -f "$ROOTFS" ]]; then
 else
   log "building the root filesystem with mmdebstrap ($SUITE: ${PACKAGES[*]})"
   mkdir -p "$(dirname "$ROOTFS")"
-  mmdebstrap "${MMDEBSTRAP_OPTS[@]}" "$SUITE" "$ROOTFS.tmp" "${SOURCES[@]}" >&2 \
-    || { rm -f "$ROOTFS.tmp"; die "mmdebstrap failed"; }
-  mv "$ROOTFS.tmp" "$ROOTFS"
+  tmp="${ROOTFS%.tar}.tmp.tar"   # mmdebstrap picks the output format from the name
+  rm -rf "$tmp"
+  mmdebstrap --format=tar "${MMDEBSTRAP_OPTS[@]}" "$SUITE" "$tmp" "${SOURCES[@]}" >&2 \
+    || { rm -rf "$tmp"; die "mmdebstrap failed"; }
+  mv "$tmp" "$ROOTFS"
   log "root filesystem: $ROOTFS ($(du -h "$ROOTFS" | cut -f1))"
 fi
 
