@@ -1,0 +1,360 @@
+//! The `MpcController` custom resource: what a user asks for and what the operator reports.
+
+use std::collections::BTreeMap;
+
+use edge_mpc_config::{Duration, MpcParams, UavSpec};
+use k8s_openapi::api::core::v1::{Affinity, ResourceRequirements, Toleration};
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition;
+use kube::CustomResource;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// API group of the resource.
+pub const GROUP: &str = "edgempc.io";
+/// Default image of the ROS master pod (built from `images/rosmaster`).
+pub const DEFAULT_ROSMASTER_IMAGE: &str = "localhost/edge-mpc/rosmaster:0.1.0";
+/// Default image of the MPC pod (built from `controller-image/Containerfile`).
+pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0";
+
+/// A model predictive controller for one UAV, run on the edge: a ROS master pod and an
+/// MPC pod with host networking, rolled back to the last good configuration when its
+/// latency objectives are breached.
+#[derive(CustomResource, Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[kube(
+    group = "edgempc.io",
+    version = "v1alpha1",
+    kind = "MpcController",
+    plural = "mpccontrollers",
+    singular = "mpccontroller",
+    shortname = "mpc",
+    category = "edgempc",
+    namespaced,
+    status = "MpcControllerStatus",
+    printcolumn(name = "Ready", type_ = "string", json_path = ".status.conditions[?(@.type==\"Ready\")].status"),
+    printcolumn(name = "Horizon", type_ = "integer", json_path = ".spec.mpc.horizon"),
+    printcolumn(name = "Rate", type_ = "number", json_path = ".spec.mpc.rateHz", description = "control rate in Hz"),
+    printcolumn(name = "Exec-P99", type_ = "string", json_path = ".status.latency.execution.p99", description = "p99 execution time of one control step"),
+    printcolumn(name = "Revision", type_ = "string", json_path = ".status.currentRevision"),
+    printcolumn(name = "Phase", type_ = "string", json_path = ".status.phase", priority = 1),
+    printcolumn(name = "Age", type_ = "date", json_path = ".metadata.creationTimestamp")
+)]
+#[serde(rename_all = "camelCase")]
+pub struct MpcControllerSpec {
+    /// The target UAV: its name, ROS namespace, topics and mass. Defaults to the RotorS hummingbird.
+    #[serde(default)]
+    pub uav: UavSpec,
+    /// The model predictive controller: horizon, rate, weights, constraints, model and solver.
+    /// Defaults to the paper's NMPC (N = 100 at 100 Hz).
+    #[serde(default)]
+    pub mpc: MpcParams,
+    /// The ROS master the controller and the UAV register with: a pod the operator manages, or an external one.
+    #[serde(default)]
+    pub ros_master: RosMasterSpec,
+    /// The MPC pod: image, resources, placement and ports.
+    #[serde(default)]
+    pub controller: ControllerPodSpec,
+    /// Latency objectives of the controller, measured by the controller itself.
+    #[serde(default)]
+    pub slo: SloSpec,
+    /// How a configuration change is rolled out and rolled back.
+    #[serde(default)]
+    pub rollout: RolloutSpec,
+}
+
+/// The ROS master: managed by the operator as a hostNetwork pod, or an external one.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase", default)]
+#[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "self.managed || has(self.uri)", "message": "rosMaster.uri is required when rosMaster.managed is false"},
+    {"rule": "!(self.managed && has(self.uri))", "message": "rosMaster.uri names an external master: set rosMaster.managed to false to use it"}
+]))]
+pub struct RosMasterSpec {
+    /// Run a ROS master pod (rosmaster --core) for this controller. When false, `uri` names an external master.
+    pub managed: bool,
+    /// TCP port of the managed master on the node's network (hostNetwork).
+    #[schemars(range(min = 1024, max = 65535))]
+    pub port: u16,
+    /// Image of the managed master; any image with `rosmaster` on its PATH works.
+    #[schemars(length(min = 1))]
+    pub image: String,
+    /// URI of an external ROS master, for example http://10.0.0.5:11311.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schemars(regex(pattern = r"^https?://[^\s/:]+(:[0-9]{1,5})?/?$"))]
+    pub uri: Option<String>,
+    /// Compute resources of the master container.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resources: Option<ResourceRequirements>,
+}
+
+impl Default for RosMasterSpec {
+    fn default() -> Self {
+        Self { managed: true, port: 11311, image: DEFAULT_ROSMASTER_IMAGE.into(), uri: None, resources: None }
+    }
+}
+
+/// The MPC pod.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase", default)]
+#[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "duration(self.staleStateAfter) > duration('0s')", "message": "controller.staleStateAfter must be a positive duration such as 100ms"}
+]))]
+pub struct ControllerPodSpec {
+    /// Image of the MPC controller.
+    #[schemars(length(min = 1))]
+    pub image: String,
+    /// Image pull policy; IfNotPresent suits images imported into the node without a registry.
+    pub image_pull_policy: PullPolicy,
+    /// Compute resources. Requests equal to limits give the pod the Guaranteed QoS class,
+    /// which keeps the control loop's CPU from being taken by best-effort pods.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resources: Option<ResourceRequirements>,
+    /// Node labels the MPC pod must be scheduled on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub node_selector: Option<BTreeMap<String, String>>,
+    /// Tolerations of the MPC and master pods (edge nodes are often tainted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tolerations: Option<Vec<Toleration>>,
+    /// Affinity of the MPC pod.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub affinity: Option<Affinity>,
+    /// Port of the controller's HTTP server (/metrics, /status, /healthz, /readyz) on the node's network.
+    #[schemars(range(min = 1024, max = 65535))]
+    pub metrics_port: u16,
+    /// A UAV state older than this is stale: the controller then commands a hover.
+    pub stale_state_after: Duration,
+    /// Log filter of the controller (RUST_LOG syntax), for example info or edge_mpc_controller=debug.
+    pub log_level: String,
+}
+
+impl Default for ControllerPodSpec {
+    fn default() -> Self {
+        Self {
+            image: DEFAULT_CONTROLLER_IMAGE.into(),
+            image_pull_policy: PullPolicy::IfNotPresent,
+            resources: None,
+            node_selector: None,
+            tolerations: None,
+            affinity: None,
+            metrics_port: 9100,
+            stale_state_after: Duration::from_millis(100),
+            log_level: "info".into(),
+        }
+    }
+}
+
+/// Image pull policy of a container.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, JsonSchema)]
+pub enum PullPolicy {
+    Always,
+    IfNotPresent,
+    Never,
+}
+
+impl PullPolicy {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Always => "Always",
+            Self::IfNotPresent => "IfNotPresent",
+            Self::Never => "Never",
+        }
+    }
+}
+
+/// Latency objectives. Each threshold is optional; an unset one is not evaluated.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+#[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "duration(self.window) > duration('0s')", "message": "slo.window must be a positive duration such as 10s"},
+    {"rule": "duration(self.interval) > duration('0s')", "message": "slo.interval must be a positive duration such as 2s"},
+    {"rule": "duration(self.interval) <= duration(self.window)", "message": "slo.interval must not be longer than slo.window"},
+    {"rule": "!has(self.executionP99) || duration(self.executionP99) > duration('0s')", "message": "slo.executionP99 must be positive"},
+    {"rule": "!has(self.uplinkP99) || duration(self.uplinkP99) > duration('0s')", "message": "slo.uplinkP99 must be positive"},
+    {"rule": "!has(self.downlinkP99) || duration(self.downlinkP99) > duration('0s')", "message": "slo.downlinkP99 must be positive"}
+]))]
+pub struct SloSpec {
+    /// Largest allowed p99 of the execution time of one control step (d2: step start to publish).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub execution_p99: Option<Duration>,
+    /// Largest allowed p99 of the uplink delay (d1: odometry stamp to arrival at the controller).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uplink_p99: Option<Duration>,
+    /// Largest allowed p99 of the downlink delay (d3: command stamp to arrival at the UAV).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub downlink_p99: Option<Duration>,
+    /// Largest allowed share of control steps that miss their period, from 0 to 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub deadline_miss_ratio: Option<f64>,
+    /// Window over which the quantiles of one evaluation are computed.
+    #[serde(default = "SloSpec::default_window")]
+    pub window: Duration,
+    /// Fewest samples in a window for an evaluation to count; fewer is Inconclusive.
+    #[serde(default = "SloSpec::default_min_samples")]
+    #[schemars(range(min = 1, max = 1000000))]
+    pub min_samples: u32,
+    /// Failed evaluations in a row that make a breach.
+    #[serde(default = "SloSpec::default_consecutive_breaches")]
+    #[schemars(range(min = 1, max = 100))]
+    pub consecutive_breaches: u32,
+    /// Time between two evaluations.
+    #[serde(default = "SloSpec::default_interval")]
+    pub interval: Duration,
+    /// What a missing measurement (too few samples, endpoint unreachable) means.
+    #[serde(default)]
+    pub no_data: NoDataPolicy,
+}
+
+impl SloSpec {
+    fn default_window() -> Duration {
+        Duration::from_secs(10)
+    }
+    fn default_min_samples() -> u32 {
+        200
+    }
+    fn default_consecutive_breaches() -> u32 {
+        3
+    }
+    fn default_interval() -> Duration {
+        Duration::from_secs(2)
+    }
+}
+
+impl Default for SloSpec {
+    /// The objectives for N = 100 at 100 Hz on an edge node.
+    fn default() -> Self {
+        Self {
+            execution_p99: Some(Duration::from_millis(5)),
+            uplink_p99: Some(Duration::from_millis(30)),
+            downlink_p99: Some(Duration::from_millis(30)),
+            deadline_miss_ratio: Some(0.01),
+            window: Self::default_window(),
+            min_samples: Self::default_min_samples(),
+            consecutive_breaches: Self::default_consecutive_breaches(),
+            interval: Self::default_interval(),
+            no_data: NoDataPolicy::Inconclusive,
+        }
+    }
+}
+
+/// What an evaluation without enough data counts as.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, JsonSchema, Default)]
+pub enum NoDataPolicy {
+    /// Neither a pass nor a failure: the analysis waits for data.
+    #[default]
+    Inconclusive,
+    /// Counts as a failed evaluation.
+    Breach,
+    /// Counts as a passed evaluation.
+    Pass,
+}
+
+/// Rollout and rollback settings.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase", default)]
+#[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "duration(self.analysis) > duration('0s')", "message": "rollout.analysis must be a positive duration such as 30s"}
+]))]
+pub struct RolloutSpec {
+    /// Put the last revision that met its SLOs back when a new one breaches them.
+    pub auto_rollback: bool,
+    /// How long a new revision must meet its SLOs before it becomes stable.
+    pub analysis: Duration,
+    /// How many old revisions (ControllerRevisions) to keep.
+    #[schemars(range(min = 1, max = 100))]
+    pub revision_history_limit: u32,
+}
+
+impl Default for RolloutSpec {
+    fn default() -> Self {
+        Self { auto_rollback: true, analysis: Duration::from_secs(30), revision_history_limit: 10 }
+    }
+}
+
+/// What the operator observed and did.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct MpcControllerStatus {
+    /// The generation of the spec this status describes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_generation: Option<i64>,
+    /// Ready, Progressing and Degraded (metav1.Condition).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schemars(extend("x-kubernetes-list-type" = "map", "x-kubernetes-list-map-keys" = ["type"]))]
+    pub conditions: Vec<Condition>,
+    /// One word for `kubectl get`: Pending, Progressing, Running, Degraded or Failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<String>,
+    /// URI of the ROS master the controller is registered with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros_master_uri: Option<String>,
+    /// The revision (configuration hash) the running MPC pod has.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub current_revision: Option<String>,
+    /// The revision the spec asks for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub update_revision: Option<String>,
+    /// The ROS master pod.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros_master: Option<PodStatusSummary>,
+    /// The MPC pod.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<PodStatusSummary>,
+    /// Live latency summary of the controller.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency: Option<LatencySummary>,
+}
+
+/// A child pod as seen by the operator.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct PodStatusSummary {
+    /// Name of the pod.
+    pub name: String,
+    /// Pod phase: Pending, Running, Succeeded, Failed or Unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<String>,
+    /// Whether all its containers are ready.
+    pub ready: bool,
+    /// IP of the node it runs on (its own IP, with host networking).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host_ip: Option<String>,
+    /// Node it runs on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node_name: Option<String>,
+    /// Container restarts.
+    pub restarts: i32,
+    /// Why it is not ready, when the kubelet says (for example ImagePullBackOff, CrashLoopBackOff).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waiting_reason: Option<String>,
+}
+
+/// p50, p99 and max of one delay over the status window, as Go durations.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Quantiles {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p50: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p99: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<String>,
+    pub samples: u64,
+}
+
+/// Latency of the control loop, measured by the controller.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct LatencySummary {
+    /// d1: odometry stamp to arrival at the controller.
+    pub uplink: Quantiles,
+    /// d2: control step start to command published.
+    pub execution: Quantiles,
+    /// d3: command stamp to arrival at the UAV.
+    pub downlink: Quantiles,
+    /// Share of control steps that missed their period.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deadline_miss_ratio: Option<f64>,
+    /// Window of these numbers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<String>,
+}

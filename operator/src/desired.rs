@@ -1,0 +1,348 @@
+//! The children an `MpcController` should have, as pure functions of its spec.
+//!
+//! Nothing here talks to the API server: values in, objects out. The reconciler applies
+//! them with server-side apply.
+
+use std::collections::BTreeMap;
+
+use edge_mpc_config::{ControllerConfig, RuntimeSettings};
+use k8s_openapi::api::core::v1::{
+    Capabilities, ConfigMap, ConfigMapVolumeSource, Container, ContainerPort, EmptyDirVolumeSource, EnvVar,
+    EnvVarSource, HTTPGetAction, ObjectFieldSelector, Pod, PodSecurityContext, PodSpec, Probe, SeccompProfile,
+    SecurityContext, Volume, VolumeMount,
+};
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::{ObjectMeta, OwnerReference};
+use k8s_openapi::apimachinery::pkg::util::intstr::IntOrString;
+use kube::{Resource, ResourceExt};
+use sha2::{Digest, Sha256};
+
+use crate::crd::MpcController;
+
+/// Label on every child: the name of its MpcController.
+pub const LABEL_CONTROLLER: &str = "edgempc.io/mpccontroller";
+/// Label on every child: its role (`rosmaster`, `mpc`).
+pub const LABEL_COMPONENT: &str = "app.kubernetes.io/component";
+/// Label and annotation on the MPC pod and its ConfigMap: the configuration hash (the revision).
+pub const LABEL_REVISION: &str = "edgempc.io/revision";
+/// Annotation on the ROS master pod: hash of its spec, to tell when it must be replaced.
+pub const ANNOTATION_SPEC_HASH: &str = "edgempc.io/spec-hash";
+/// Key of the controller's config file in its ConfigMap.
+pub const CONFIG_KEY: &str = "controller.yaml";
+/// Where the MPC pod mounts its config.
+pub const CONFIG_DIR: &str = "/etc/edge-mpc";
+/// Numeric non-root user the pods run as.
+pub const RUN_AS_USER: i64 = 65532;
+
+const MANAGED_BY: (&str, &str) = ("app.kubernetes.io/managed-by", "edge-mpc-operator");
+
+/// Name of the ROS master pod of an MpcController.
+pub fn rosmaster_pod_name(mpc: &MpcController) -> String {
+    format!("{}-rosmaster", mpc.name_any())
+}
+
+/// Name of the MPC pod of an MpcController.
+pub fn controller_pod_name(mpc: &MpcController) -> String {
+    format!("{}-mpc", mpc.name_any())
+}
+
+/// Name of the ConfigMap that holds one revision's config.
+pub fn config_map_name(mpc: &MpcController, revision: &str) -> String {
+    format!("{}-mpc-{revision}", mpc.name_any())
+}
+
+fn owner_reference(mpc: &MpcController) -> Option<OwnerReference> {
+    mpc.controller_owner_ref(&())
+}
+
+fn labels(mpc: &MpcController, component: &str) -> BTreeMap<String, String> {
+    BTreeMap::from([
+        (LABEL_CONTROLLER.to_owned(), mpc.name_any()),
+        (LABEL_COMPONENT.to_owned(), component.to_owned()),
+        ("app.kubernetes.io/name".to_owned(), "edge-mpc".to_owned()),
+        (MANAGED_BY.0.to_owned(), MANAGED_BY.1.to_owned()),
+    ])
+}
+
+fn metadata(mpc: &MpcController, name: String, component: &str) -> ObjectMeta {
+    ObjectMeta {
+        name: Some(name),
+        namespace: mpc.namespace(),
+        labels: Some(labels(mpc, component)),
+        owner_references: owner_reference(mpc).map(|o| vec![o]),
+        ..ObjectMeta::default()
+    }
+}
+
+/// Short, stable hash of a serialisable value: the first 10 hex digits of its JSON's SHA-256.
+pub fn short_hash<T: serde::Serialize>(value: &T) -> String {
+    // serde_json writes struct fields in declaration order and maps sorted (BTreeMap), so
+    // the same value always gives the same text.
+    let text = serde_json::to_vec(value).unwrap_or_default();
+    let digest = Sha256::digest(&text);
+    digest.iter().take(5).map(|b| format!("{b:02x}")).collect()
+}
+
+/// A container security context that needs no privileges: host networking does not.
+fn restricted_security_context() -> SecurityContext {
+    SecurityContext {
+        allow_privilege_escalation: Some(false),
+        read_only_root_filesystem: Some(true),
+        run_as_non_root: Some(true),
+        run_as_user: Some(RUN_AS_USER),
+        run_as_group: Some(RUN_AS_USER),
+        capabilities: Some(Capabilities { drop: Some(vec!["ALL".into()]), add: None }),
+        privileged: Some(false),
+        ..SecurityContext::default()
+    }
+}
+
+fn pod_security_context() -> PodSecurityContext {
+    PodSecurityContext {
+        run_as_non_root: Some(true),
+        run_as_user: Some(RUN_AS_USER),
+        run_as_group: Some(RUN_AS_USER),
+        fs_group: Some(RUN_AS_USER),
+        seccomp_profile: Some(SeccompProfile { type_: "RuntimeDefault".into(), localhost_profile: None }),
+        ..PodSecurityContext::default()
+    }
+}
+
+fn env(name: &str, value: impl Into<String>) -> EnvVar {
+    EnvVar { name: name.into(), value: Some(value.into()), value_from: None }
+}
+
+fn env_from_field(name: &str, field_path: &str) -> EnvVar {
+    EnvVar {
+        name: name.into(),
+        value: None,
+        value_from: Some(EnvVarSource {
+            field_ref: Some(ObjectFieldSelector { field_path: field_path.into(), api_version: None }),
+            ..EnvVarSource::default()
+        }),
+    }
+}
+
+fn tcp_port(name: &str, port: u16) -> ContainerPort {
+    // With host networking the host port must equal the container port; declaring it
+    // lets the scheduler refuse a second pod that wants the same port on the node.
+    ContainerPort {
+        name: Some(name.into()),
+        container_port: i32::from(port),
+        host_port: Some(i32::from(port)),
+        protocol: Some("TCP".into()),
+        host_ip: None,
+    }
+}
+
+/// The ROS master pod, or `None` when the spec names an external master.
+pub fn rosmaster_pod(mpc: &MpcController) -> Option<Pod> {
+    let spec = &mpc.spec.ros_master;
+    if !spec.managed {
+        return None;
+    }
+    let port = spec.port;
+    let container = Container {
+        name: "rosmaster".into(),
+        image: Some(spec.image.clone()),
+        image_pull_policy: Some(mpc.spec.controller.image_pull_policy.as_str().into()),
+        command: Some(vec!["rosmaster".into(), "--core".into(), "-p".into(), port.to_string()]),
+        env: Some(vec![env("HOME", "/ros-home"), env("ROS_HOME", "/ros-home"), env("ROS_LOG_DIR", "/ros-home/log")]),
+        ports: Some(vec![tcp_port("ros-master", port)]),
+        readiness_probe: Some(tcp_probe(port, 1, 2)),
+        liveness_probe: Some(Probe { initial_delay_seconds: Some(10), ..tcp_probe(port, 10, 3) }),
+        resources: spec.resources.clone(),
+        security_context: Some(restricted_security_context()),
+        volume_mounts: Some(vec![VolumeMount {
+            name: "ros-home".into(),
+            mount_path: "/ros-home".into(),
+            ..VolumeMount::default()
+        }]),
+        ..Container::default()
+    };
+    let pod_spec = PodSpec {
+        host_network: Some(true),
+        dns_policy: Some("ClusterFirstWithHostNet".into()),
+        containers: vec![container],
+        volumes: Some(vec![Volume {
+            name: "ros-home".into(),
+            empty_dir: Some(EmptyDirVolumeSource::default()),
+            ..Volume::default()
+        }]),
+        restart_policy: Some("Always".into()),
+        security_context: Some(pod_security_context()),
+        automount_service_account_token: Some(false),
+        enable_service_links: Some(false),
+        termination_grace_period_seconds: Some(5),
+        node_selector: mpc.spec.controller.node_selector.clone(),
+        tolerations: mpc.spec.controller.tolerations.clone(),
+        ..PodSpec::default()
+    };
+    let mut meta = metadata(mpc, rosmaster_pod_name(mpc), "rosmaster");
+    meta.annotations = Some(BTreeMap::from([(ANNOTATION_SPEC_HASH.to_owned(), short_hash(&pod_spec))]));
+    Some(Pod { metadata: meta, spec: Some(pod_spec), status: None })
+}
+
+fn tcp_probe(port: u16, period: i32, failures: i32) -> Probe {
+    Probe {
+        tcp_socket: Some(k8s_openapi::api::core::v1::TCPSocketAction {
+            port: IntOrString::Int(i32::from(port)),
+            host: None,
+        }),
+        period_seconds: Some(period),
+        failure_threshold: Some(failures),
+        timeout_seconds: Some(1),
+        ..Probe::default()
+    }
+}
+
+fn http_probe(path: &str, port: u16, period: i32, failures: i32) -> Probe {
+    Probe {
+        http_get: Some(HTTPGetAction {
+            path: Some(path.into()),
+            port: IntOrString::Int(i32::from(port)),
+            scheme: Some("HTTP".into()),
+            ..HTTPGetAction::default()
+        }),
+        period_seconds: Some(period),
+        failure_threshold: Some(failures),
+        timeout_seconds: Some(1),
+        ..Probe::default()
+    }
+}
+
+/// The URI of the ROS master the controller must use: the external one, or the managed
+/// master pod's host IP (with host networking the pod listens on its node's address).
+/// `None` while the managed master has no host IP yet.
+pub fn ros_master_uri(mpc: &MpcController, master_host_ip: Option<&str>) -> Option<String> {
+    let spec = &mpc.spec.ros_master;
+    if !spec.managed {
+        return spec.uri.clone();
+    }
+    master_host_ip.map(|ip| {
+        if ip.contains(':') { format!("http://[{ip}]:{}", spec.port) } else { format!("http://{ip}:{}", spec.port) }
+    })
+}
+
+/// The controller's config file, rendered from the spec.
+pub fn controller_config(mpc: &MpcController, master_uri: &str) -> ControllerConfig {
+    let spec = &mpc.spec;
+    ControllerConfig {
+        uav: spec.uav.clone(),
+        mpc: spec.mpc.clone(),
+        runtime: RuntimeSettings {
+            ros_master_uri: master_uri.to_owned(),
+            metrics_port: spec.controller.metrics_port,
+            stale_state_after: spec.controller.stale_state_after,
+            status_window: spec.slo.window,
+            ..RuntimeSettings::default()
+        },
+    }
+}
+
+/// One configuration of the MPC pod: everything that ends up in it, and its hash.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Revision {
+    /// Hash of the configuration; names the revision.
+    pub hash: String,
+    /// The config file.
+    pub config: ControllerConfig,
+    /// The config file as it is written into the ConfigMap.
+    pub config_yaml: String,
+    /// The MPC pod's spec (before the revision's ConfigMap name is filled in).
+    pub pod_spec: PodSpec,
+}
+
+/// The revision the spec asks for, given where the ROS master is.
+pub fn revision(mpc: &MpcController, master_uri: &str) -> Revision {
+    let config = controller_config(mpc, master_uri);
+    let config_yaml = serde_yaml_ng::to_string(&config).unwrap_or_default();
+    let pod_spec = controller_pod_spec(mpc, master_uri);
+    let hash = short_hash(&(&config, &pod_spec));
+    Revision { hash, config, config_yaml, pod_spec }
+}
+
+fn controller_pod_spec(mpc: &MpcController, master_uri: &str) -> PodSpec {
+    let c = &mpc.spec.controller;
+    let port = c.metrics_port;
+    let container = Container {
+        name: "mpc".into(),
+        image: Some(c.image.clone()),
+        image_pull_policy: Some(c.image_pull_policy.as_str().into()),
+        args: Some(vec!["--config".into(), format!("{CONFIG_DIR}/{CONFIG_KEY}")]),
+        env: Some(vec![
+            env("ROS_MASTER_URI", master_uri),
+            env_from_field("ROS_IP", "status.hostIP"),
+            env("RUST_LOG", c.log_level.clone()),
+            env_from_field("EDGE_MPC_POD_NAME", "metadata.name"),
+        ]),
+        ports: Some(vec![tcp_port("http", port)]),
+        readiness_probe: Some(http_probe("/readyz", port, 1, 3)),
+        liveness_probe: Some(Probe { initial_delay_seconds: Some(5), ..http_probe("/healthz", port, 5, 3) }),
+        resources: c.resources.clone(),
+        security_context: Some(restricted_security_context()),
+        volume_mounts: Some(vec![VolumeMount {
+            name: "config".into(),
+            mount_path: CONFIG_DIR.into(),
+            read_only: Some(true),
+            ..VolumeMount::default()
+        }]),
+        termination_message_policy: Some("FallbackToLogsOnError".into()),
+        ..Container::default()
+    };
+    PodSpec {
+        host_network: Some(true),
+        dns_policy: Some("ClusterFirstWithHostNet".into()),
+        containers: vec![container],
+        restart_policy: Some("Always".into()),
+        security_context: Some(pod_security_context()),
+        automount_service_account_token: Some(false),
+        enable_service_links: Some(false),
+        termination_grace_period_seconds: Some(5),
+        node_selector: c.node_selector.clone(),
+        tolerations: c.tolerations.clone(),
+        affinity: c.affinity.clone(),
+        ..PodSpec::default()
+    }
+}
+
+/// The ConfigMap of one revision. Immutable: a new configuration is a new ConfigMap,
+/// so a pod never sees its config change under it.
+pub fn config_map(mpc: &MpcController, rev: &Revision) -> ConfigMap {
+    let mut meta = metadata(mpc, config_map_name(mpc, &rev.hash), "mpc");
+    meta.labels.get_or_insert_with(BTreeMap::new).insert(LABEL_REVISION.into(), rev.hash.clone());
+    ConfigMap {
+        metadata: meta,
+        data: Some(BTreeMap::from([(CONFIG_KEY.to_owned(), rev.config_yaml.clone())])),
+        immutable: Some(true),
+        ..ConfigMap::default()
+    }
+}
+
+/// The MPC pod of one revision.
+pub fn controller_pod(mpc: &MpcController, rev: &Revision) -> Pod {
+    let mut spec = rev.pod_spec.clone();
+    spec.volumes = Some(vec![Volume {
+        name: "config".into(),
+        config_map: Some(ConfigMapVolumeSource {
+            name: config_map_name(mpc, &rev.hash),
+            ..ConfigMapVolumeSource::default()
+        }),
+        ..Volume::default()
+    }]);
+    if let Some(container) = spec.containers.first_mut() {
+        container.env.get_or_insert_with(Vec::new).push(env("EDGE_MPC_REVISION", rev.hash.clone()));
+    }
+    let mut meta = metadata(mpc, controller_pod_name(mpc), "mpc");
+    meta.labels.get_or_insert_with(BTreeMap::new).insert(LABEL_REVISION.into(), rev.hash.clone());
+    Pod { metadata: meta, spec: Some(spec), status: None }
+}
+
+/// The revision a live MPC pod runs, from its label.
+pub fn pod_revision(pod: &Pod) -> Option<&str> {
+    pod.metadata.labels.as_ref()?.get(LABEL_REVISION).map(String::as_str)
+}
+
+/// The spec hash a live ROS master pod was made from.
+pub fn pod_spec_hash(pod: &Pod) -> Option<&str> {
+    pod.metadata.annotations.as_ref()?.get(ANNOTATION_SPEC_HASH).map(String::as_str)
+}

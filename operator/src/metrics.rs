@@ -1,0 +1,75 @@
+//! Prometheus metrics of the operator.
+
+use std::time::Duration;
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ResultLabel {
+    /// `ok` or the error's metric label.
+    pub result: String,
+}
+
+/// The operator's metrics, registered once.
+#[derive(Debug)]
+pub struct Metrics {
+    pub registry: Registry,
+    pub reconciles: Family<ResultLabel, Counter>,
+    pub reconcile_failures: Counter,
+    pub reconcile_duration: Histogram,
+    pub leader: Gauge,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        let mut registry = Registry::with_prefix("edge_mpc_operator");
+        let reconciles = Family::<ResultLabel, Counter>::default();
+        let reconcile_failures = Counter::default();
+        let reconcile_duration = Histogram::new(exponential_buckets(0.001, 2.0, 14));
+        let leader = Gauge::default();
+        registry.register("reconciles", "Reconcile passes by result", reconciles.clone());
+        registry.register("reconcile_failures", "Reconcile passes that failed and were requeued", reconcile_failures.clone());
+        registry.register("reconcile_duration_seconds", "Duration of one reconcile pass", reconcile_duration.clone());
+        registry.register("leader", "1 while this replica holds the leader lease", leader.clone());
+        Self { registry, reconciles, reconcile_failures, reconcile_duration, leader }
+    }
+}
+
+impl Metrics {
+    pub fn observe_reconcile(&self, took: Duration, error: Option<&str>) {
+        self.reconcile_duration.observe(took.as_secs_f64());
+        let result = error.unwrap_or("ok").to_owned();
+        self.reconciles.get_or_create(&ResultLabel { result }).inc();
+    }
+
+    /// The metrics in the Prometheus text format.
+    pub fn encode(&self) -> String {
+        let mut out = String::new();
+        if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
+            out.clear();
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reconciles_are_counted_by_result() {
+        let m = Metrics::default();
+        m.observe_reconcile(Duration::from_millis(3), None);
+        m.observe_reconcile(Duration::from_millis(3), Some("api"));
+        m.observe_reconcile(Duration::from_millis(3), Some("api"));
+        let text = m.encode();
+        assert!(text.contains("edge_mpc_operator_reconciles_total{result=\"ok\"} 1"), "{text}");
+        assert!(text.contains("edge_mpc_operator_reconciles_total{result=\"api\"} 2"), "{text}");
+        assert!(text.contains("edge_mpc_operator_reconcile_duration_seconds_count 3"), "{text}");
+    }
+}
