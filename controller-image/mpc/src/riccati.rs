@@ -76,21 +76,30 @@ struct Value {
 #[derive(Debug, Clone, Copy, Default)]
 struct Gain {
     hxu: M83,
-    /// Lower Cholesky factor of Huu.
-    chol: M3,
     /// Huu^-1.
     huu_inv: M3,
     kx: M38,
     kp: M3,
     kff: [f64; 3],
-    /// Diagonal of R plus the barrier weight of the box.
-    r_bar: [f64; 3],
     /// Diagonal of S plus the barrier weight of the rate constraints.
     s_bar: [f64; 3],
-    /// Linear cost of u.
-    r_lin: [f64; 3],
     /// Linear cost of u - p.
     s_lin: [f64; 3],
+}
+
+/// Per-stage inequality scratch of one iteration.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pairs {
+    /// 1 / t.
+    inv_t: StageConstraints,
+    /// Linear cost of the inequalities in the LQ problem.
+    y: StageConstraints,
+    /// Products of the affine direction, Mehrotra's second-order correction.
+    corr: StageConstraints,
+    /// Direction of the slacks.
+    dt: StageConstraints,
+    /// Direction of the multipliers.
+    dl: StageConstraints,
 }
 
 /// The structure-exploiting solver, set up once for a horizon: solves allocate nothing.
@@ -99,11 +108,10 @@ pub struct RiccatiSolver {
     settings: RiccatiSettings,
     value: Vec<Value>,
     gain: Vec<Gain>,
+    pairs: Vec<Pairs>,
     x_new: Vec<State>,
     u_new: Vec<Input>,
     nu: Vec<State>,
-    corr: Vec<StageConstraints>,
-    y: Vec<StageConstraints>,
 }
 
 struct Residuals {
@@ -119,11 +127,10 @@ impl RiccatiSolver {
             settings,
             value: vec![Value::default(); n + 1],
             gain: vec![Gain::default(); n],
+            pairs: vec![Pairs::default(); n],
             x_new: vec![[0.0; 8]; n + 1],
             u_new: vec![[0.0; 3]; n],
             nu: vec![[0.0; 8]; n + 1],
-            corr: vec![[0.0; M]; n],
-            y: vec![[0.0; M]; n],
         }
     }
 
@@ -161,17 +168,17 @@ impl RiccatiSolver {
             let p = if k == 0 { qp.u_prev } else { u[k - 1] };
             let lam = &sol.multipliers[k];
             let btn = qp.stages[k].jac.bt_mul(&self.nu[k + 1]);
+            let next = (k + 1 < n).then(|| (&u[k + 1], &sol.multipliers[k + 1]));
             for i in 0..3 {
                 let mut r = w.input[i] * (u[k][i] - qp.u_hover[i]) + w.input_rate[i] * (u[k][i] - p[i]) + btn[i];
                 r += lam[i] - lam[3 + i];
-                if k + 1 < n {
-                    r -= w.input_rate[i] * (u[k + 1][i] - u[k][i]);
-                }
                 if i > 0 {
                     r += lam[5 + i] - lam[7 + i];
-                    if k + 1 < n {
-                        let next = &sol.multipliers[k + 1];
-                        r -= next[5 + i] - next[7 + i];
+                }
+                if let Some((un, ln)) = next {
+                    r -= w.input_rate[i] * (un[i] - u[k][i]);
+                    if i > 0 {
+                        r -= ln[5 + i] - ln[7 + i];
                     }
                 }
                 dual = dual.max(r.abs());
@@ -194,8 +201,8 @@ impl RiccatiSolver {
 
     /// Backward sweep. With `factor`, recomputes the factorisation from the barrier
     /// weights; the linear part (affine terms of the value functions and feed-forward)
-    /// is always recomputed from `y`, the linear cost of the inequalities.
-    fn backward(&mut self, qp: &MpcQp, sol: &QpSolution, y: &[StageConstraints], factor: bool) -> bool {
+    /// is always recomputed from `pairs.y`, the linear cost of the inequalities.
+    fn backward(&mut self, qp: &MpcQp, sol: &QpSolution, factor: bool) -> bool {
         let n = self.horizon();
         let wts = &qp.weights;
         let q_n = &wts.terminal;
@@ -210,16 +217,17 @@ impl RiccatiSolver {
             let (head, tail) = self.value.split_at_mut(k + 1);
             let next = &tail[0];
             let g = &mut self.gain[k];
-            let yk = &y[k];
-            g.r_lin = std::array::from_fn(|i| -wts.input[i] * qp.u_hover[i] + yk[i] - yk[3 + i]);
+            let pr = &self.pairs[k];
+            let yk = &pr.y;
+            let r_lin: [f64; 3] = std::array::from_fn(|i| -wts.input[i] * qp.u_hover[i] + yk[i] - yk[3 + i]);
             g.s_lin = [0.0, yk[6] - yk[8], yk[7] - yk[9]];
             if factor {
                 let lam = &sol.multipliers[k];
-                let t = &sol.slacks[k];
-                let wj: StageConstraints = std::array::from_fn(|j| lam[j] / t[j]);
-                g.r_bar = std::array::from_fn(|i| wts.input[i] + wj[i] + wj[3 + i]);
+                let wj: StageConstraints = std::array::from_fn(|j| lam[j] * pr.inv_t[j]);
+                let r_bar: [f64; 3] = std::array::from_fn(|i| wts.input[i] + wj[i] + wj[3 + i]);
                 g.s_bar = [wts.input_rate[0], wts.input_rate[1] + wj[6] + wj[8], wts.input_rate[2] + wj[7] + wj[9]];
-                if !factor_stage(&st.jac, next, g, if k == 0 { None } else { Some((qp.state_weight(k), &mut head[k])) }) {
+                let cur = if k == 0 { None } else { Some((qp.state_weight(k), &mut head[k])) };
+                if !factor_stage(&st.jac, next, g, &r_bar, cur) {
                     return false;
                 }
             }
@@ -228,8 +236,8 @@ impl RiccatiSolver {
             let e: [f64; 8] = std::array::from_fn(|i| pc[i] + next.sx[i]);
             let bte = st.jac.bt_mul(&e);
             let ptc = mul_m83t_v(&next.pxp, &st.c);
-            let hu: [f64; 3] = std::array::from_fn(|i| g.r_lin[i] + g.s_lin[i] + bte[i] + ptc[i] + next.sp[i]);
-            let z = chol_solve(&g.chol, &hu);
+            let hu: [f64; 3] = std::array::from_fn(|i| r_lin[i] + g.s_lin[i] + bte[i] + ptc[i] + next.sp[i]);
+            let z = g.huu_inv * nalgebra::Vector3::from(hu);
             g.kff = [-z[0], -z[1], -z[2]];
             if k > 0 {
                 let q = qp.state_weight(k);
@@ -253,8 +261,8 @@ impl RiccatiSolver {
             let g = &self.gain[k];
             let x = &self.x_new[k];
             let kxx = mul_m38_v(&g.kx, x);
-            let kpp = g.kp * nalgebra::Vector3::from(p);
-            let u: Input = std::array::from_fn(|i| kxx[i] + kpp[i] + g.kff[i]);
+            let kp = &g.kp.data.0;
+            let u: Input = std::array::from_fn(|i| kxx[i] + kp[0][i] * p[0] + kp[1][i] * p[1] + kp[2][i] * p[2] + g.kff[i]);
             let st = &qp.stages[k];
             let ax = st.jac.a_mul(x);
             let bu = st.jac.b_mul(&u);
@@ -264,21 +272,23 @@ impl RiccatiSolver {
         }
     }
 
-    /// For the direction from `sol` to the new point, the largest step in (0, 1] that
-    /// keeps slacks and multipliers non-negative, given `rc` (the complementarity
-    /// residual target `lambda t - sigma mu + corr`), and optionally stores the products
-    /// of the affine direction in `corr`.
-    fn step_length(&mut self, qp: &MpcQp, sol: &QpSolution, h: &StageConstraints, target: f64, store_corr: bool) -> (f64, f64) {
+    /// The slack and multiplier directions towards the new point for the
+    /// complementarity target `lambda t = target - corr` (corr only with `corrected`),
+    /// and the largest step in (0, 1] that keeps both non-negative.
+    fn directions(&mut self, qp: &MpcQp, sol: &QpSolution, h: &StageConstraints, target: f64, corrected: bool) -> f64 {
         let n = self.horizon();
         let mut alpha: f64 = 1.0;
         for k in 0..n {
             let p = if k == 0 { qp.u_prev } else { self.u_new[k - 1] };
             let g = constraint_values(&self.u_new[k], &p);
             let (lam, t) = (&sol.multipliers[k], &sol.slacks[k]);
+            let pr = &mut self.pairs[k];
             for j in 0..M {
                 let dt = h[j] - g[j] - t[j];
-                let rc = lam[j] * t[j] - target + if store_corr { 0.0 } else { self.corr[k][j] };
-                let dl = (-rc - lam[j] * dt) / t[j];
+                let corr = if corrected { pr.corr[j] } else { 0.0 };
+                let dl = (target - corr - lam[j] * (t[j] + dt)) * pr.inv_t[j];
+                pr.dt[j] = dt;
+                pr.dl[j] = dl;
                 if dt < 0.0 {
                     alpha = alpha.min(-t[j] / dt);
                 }
@@ -287,48 +297,37 @@ impl RiccatiSolver {
                 }
             }
         }
-        // complementarity after the step, for Mehrotra's centring
+        alpha
+    }
+
+    /// Mean complementarity after a step of `alpha` along the stored directions; stores
+    /// the direction products for the corrector.
+    fn complementarity_after(&mut self, sol: &QpSolution, alpha: f64) -> f64 {
         let mut comp = 0.0;
-        for k in 0..n {
-            let p = if k == 0 { qp.u_prev } else { self.u_new[k - 1] };
-            let g = constraint_values(&self.u_new[k], &p);
+        for (k, pr) in self.pairs.iter_mut().enumerate() {
             let (lam, t) = (&sol.multipliers[k], &sol.slacks[k]);
             for j in 0..M {
-                let dt = h[j] - g[j] - t[j];
-                let rc = lam[j] * t[j] - target + if store_corr { 0.0 } else { self.corr[k][j] };
-                let dl = (-rc - lam[j] * dt) / t[j];
-                comp += (lam[j] + alpha * dl) * (t[j] + alpha * dt);
-                if store_corr {
-                    self.corr[k][j] = dl * dt;
-                }
+                comp += (lam[j] + alpha * pr.dl[j]) * (t[j] + alpha * pr.dt[j]);
+                pr.corr[j] = pr.dl[j] * pr.dt[j];
             }
         }
-        (alpha, comp / (n * M) as f64)
+        comp / (self.horizon() * M) as f64
     }
 
     /// Moves `sol` by `alpha` towards the new point.
-    fn take_step(&self, qp: &MpcQp, sol: &mut QpSolution, h: &StageConstraints, target: f64, alpha: f64) {
+    fn take_step(&self, sol: &mut QpSolution, alpha: f64) {
         let n = self.horizon();
         for k in 0..n {
-            let p = if k == 0 { qp.u_prev } else { self.u_new[k - 1] };
-            let g = constraint_values(&self.u_new[k], &p);
+            let pr = &self.pairs[k];
             for j in 0..M {
-                let (lam, t) = (sol.multipliers[k][j], sol.slacks[k][j]);
-                let dt = h[j] - g[j] - t;
-                let rc = lam * t - target + self.corr[k][j];
-                let dl = (-rc - lam * dt) / t;
-                sol.slacks[k][j] = t + alpha * dt;
-                sol.multipliers[k][j] = lam + alpha * dl;
+                sol.slacks[k][j] += alpha * pr.dt[j];
+                sol.multipliers[k][j] += alpha * pr.dl[j];
             }
-        }
-        for k in 0..n {
             for i in 0..3 {
                 sol.u[k][i] += alpha * (self.u_new[k][i] - sol.u[k][i]);
             }
-        }
-        for k in 1..=n {
             for i in 0..8 {
-                sol.x[k][i] += alpha * (self.x_new[k][i] - sol.x[k][i]);
+                sol.x[k + 1][i] += alpha * (self.x_new[k + 1][i] - sol.x[k + 1][i]);
             }
         }
     }
@@ -344,10 +343,8 @@ impl RiccatiSolver {
             for j in 0..M {
                 let gap = h[j] - g[j];
                 if sol.duals_valid {
-                    let t = gap.max(s.warm_floor);
-                    let lam = sol.multipliers[k][j].max(s.warm_floor);
-                    sol.slacks[k][j] = t;
-                    sol.multipliers[k][j] = lam;
+                    sol.slacks[k][j] = gap.max(s.warm_floor);
+                    sol.multipliers[k][j] = sol.multipliers[k][j].max(s.warm_floor);
                 } else {
                     let t = gap.max(1e-2);
                     sol.slacks[k][j] = t;
@@ -383,8 +380,6 @@ impl QpSolver for RiccatiSolver {
             cost_scale = cost_scale.max((qp.weights.input[i] * qp.u_hover[i]).abs());
         }
         let tol_d = tol * (1.0 + cost_scale);
-        // the linear-cost scratch is taken out of `self` so the sweeps can borrow it mutably
-        let mut y = std::mem::take(&mut self.y);
         let mut iterations = 0;
         let status = loop {
             let r = self.residuals(qp, sol, &h);
@@ -405,40 +400,45 @@ impl QpSolver for RiccatiSolver {
             if start.elapsed() >= budget {
                 break SolveStatus::TimeLimit;
             }
-            // predictor: sigma = 0
-            for k in 0..n {
+            // predictor (sigma = 0): y = lambda - w h with w = lambda / t
+            for (k, pr) in self.pairs.iter_mut().enumerate() {
                 let (lam, t) = (&sol.multipliers[k], &sol.slacks[k]);
-                y[k] = std::array::from_fn(|j| lam[j] - lam[j] / t[j] * h[j]);
-                self.corr[k] = [0.0; M];
+                for j in 0..M {
+                    pr.inv_t[j] = 1.0 / t[j];
+                    pr.y[j] = lam[j] * (1.0 - pr.inv_t[j] * h[j]);
+                }
             }
-            if !self.backward(qp, sol, &y, true) {
+            if !self.backward(qp, sol, true) {
                 break SolveStatus::NumericalError;
             }
             self.forward(qp);
-            let (_, mu_aff) = self.step_length(qp, sol, &h, 0.0, true);
+            let alpha_aff = self.directions(qp, sol, &h, 0.0, false);
+            let mu_aff = self.complementarity_after(sol, alpha_aff);
             let sigma = (mu_aff / r.mu).clamp(0.0, 1.0).powi(3);
             let target = sigma * r.mu;
-            // corrector, on the same factorisation
-            for k in 0..n {
-                let (lam, t, c) = (&sol.multipliers[k], &sol.slacks[k], &self.corr[k]);
-                y[k] = std::array::from_fn(|j| lam[j] + (target - c[j]) / t[j] - lam[j] / t[j] * h[j]);
+            // corrector on the same factorisation: y = lambda + (target - corr) / t - w h
+            for (k, pr) in self.pairs.iter_mut().enumerate() {
+                let lam = &sol.multipliers[k];
+                for j in 0..M {
+                    pr.y[j] = lam[j] + ((target - pr.corr[j]) - lam[j] * h[j]) * pr.inv_t[j];
+                }
             }
-            self.backward(qp, sol, &y, false);
+            self.backward(qp, sol, false);
             self.forward(qp);
-            let (alpha_max, _) = self.step_length(qp, sol, &h, target, false);
+            let alpha_max = self.directions(qp, sol, &h, target, true);
             let alpha = (self.settings.step_fraction * alpha_max).min(1.0);
-            self.take_step(qp, sol, &h, target, alpha);
+            self.take_step(sol, alpha);
             iterations += 1;
         };
-        self.y = y;
         sol.duals_valid = status == SolveStatus::Solved;
         SolveReport { status, iterations }
     }
 }
 
 /// Factorises stage k given the value function of stage k+1, and (for k > 0) writes the
-/// quadratic part of the value function of stage k.
-fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, cur: Option<(&State, &mut Value)>) -> bool {
+/// quadratic part of the value function of stage k. `r_bar` is the diagonal of R plus
+/// the barrier weight of the box.
+fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, r_bar: &[f64; 3], cur: Option<(&State, &mut Value)>) -> bool {
     let p = &next.pxx.data.0;
     let pxp = &next.pxp.data.0;
     // Y = Pxx B + Pxp
@@ -449,45 +449,45 @@ fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, cur: Option<(&State, &
         ycols[2][i] = a.ba[1] * p[7][i] + pxp[2][i];
     }
     // Hxu = A' Y, Huu = diag + B'Y + (B'Pxp)' + Ppp
-    let mut huu = next.ppp;
+    let mut huu = next.ppp.data.0;
     for c in 0..3 {
-        let col = a.at_mul(&ycols[c]);
-        g.hxu.data.0[c] = col;
+        g.hxu.data.0[c] = a.at_mul(&ycols[c]);
         let by = a.bt_mul(&ycols[c]);
         let bp = a.bt_mul(&pxp[c]);
         for r in 0..3 {
-            huu[(r, c)] += by[r];
-            huu[(c, r)] += bp[r];
+            huu[c][r] += by[r];
+            huu[r][c] += bp[r];
         }
     }
     for i in 0..3 {
-        huu[(i, i)] += g.r_bar[i] + g.s_bar[i];
+        huu[i][i] += r_bar[i] + g.s_bar[i];
     }
-    let huu = 0.5 * (huu + huu.transpose());
-    let Some(l) = cholesky3(&huu) else { return false };
-    g.chol = l;
-    g.huu_inv = M3::from_fn(|_, _| 0.0);
+    let Some(li) = inverse_cholesky3(&huu) else { return false };
+    // Huu^-1 = Li' Li
+    let hi = &mut g.huu_inv.data.0;
     for c in 0..3 {
-        let mut e = [0.0; 3];
-        e[c] = 1.0;
-        let z = chol_solve(&l, &e);
-        for r in 0..3 {
-            g.huu_inv[(r, c)] = z[r];
+        for r in c..3 {
+            // (Li' Li)[r][c] = sum_k Li[k][r] Li[k][c]; Li is lower triangular
+            let v = (r.max(c)..3).map(|k| li[r][k] * li[c][k]).sum::<f64>();
+            hi[c][r] = v;
+            hi[r][c] = v;
         }
     }
-    // V' = L^-1 Hxu', Kx = -L^-T V'
+    // V = Hxu Li' (so V V' = Hxu Huu^-1 Hxu'), Kx = -Huu^-1 Hxu' = -Li' V'
+    let hxu = &g.hxu.data.0;
     let mut v = [[0.0; 3]; 8];
     for (i, vi) in v.iter_mut().enumerate() {
-        let row = [g.hxu[(i, 0)], g.hxu[(i, 1)], g.hxu[(i, 2)]];
-        *vi = forward_sub(&l, &row);
-        let kcol = back_sub(&l, vi);
-        for r in 0..3 {
-            g.kx[(r, i)] = -kcol[r];
-        }
+        let row = [hxu[0][i], hxu[1][i], hxu[2][i]];
+        // li is column-major: Li[a][b] = li[b][a]
+        *vi = [li[0][0] * row[0], li[0][1] * row[0] + li[1][1] * row[1], li[0][2] * row[0] + li[1][2] * row[1] + li[2][2] * row[2]];
+        let kcol = &mut g.kx.data.0[i];
+        kcol[0] = -(li[0][0] * vi[0] + li[0][1] * vi[1] + li[0][2] * vi[2]);
+        kcol[1] = -(li[1][1] * vi[1] + li[1][2] * vi[2]);
+        kcol[2] = -(li[2][2] * vi[2]);
     }
     for c in 0..3 {
         for r in 0..3 {
-            g.kp[(r, c)] = g.huu_inv[(r, c)] * g.s_bar[c];
+            g.kp.data.0[c][r] = hi[c][r] * g.s_bar[c];
         }
     }
     let Some((q, cur)) = cur else { return true };
@@ -517,55 +517,51 @@ fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, cur: Option<(&State, &
         }
     }
     // Pxp = Hxu Kp, Ppp = S - S Huu^-1 S
-    cur.pxp = g.hxu * g.kp;
-    cur.ppp = M3::from_fn(|r, c| {
-        let d = if r == c { g.s_bar[r] } else { 0.0 };
-        d - g.s_bar[r] * g.huu_inv[(r, c)] * g.s_bar[c]
-    });
+    let kp = &g.kp.data.0;
+    let pxp_out = &mut cur.pxp.data.0;
+    for c in 0..3 {
+        for i in 0..8 {
+            pxp_out[c][i] = hxu[0][i] * kp[c][0] + hxu[1][i] * kp[c][1] + hxu[2][i] * kp[c][2];
+        }
+    }
+    let ppp = &mut cur.ppp.data.0;
+    for c in 0..3 {
+        for r in 0..3 {
+            let d = if r == c { g.s_bar[r] } else { 0.0 };
+            ppp[c][r] = d - g.s_bar[r] * hi[c][r] * g.s_bar[c];
+        }
+    }
     true
 }
 
-fn cholesky3(a: &M3) -> Option<M3> {
-    let l00 = a[(0, 0)];
-    if !(l00 > 0.0) {
+/// The inverse of the lower Cholesky factor of a symmetric 3x3 matrix (column-major
+/// arrays), or None if it is not positive definite.
+fn inverse_cholesky3(a: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
+    let d0 = a[0][0];
+    if !(d0 > 0.0) {
         return None;
     }
-    let l00 = l00.sqrt();
-    let l10 = a[(1, 0)] / l00;
-    let l20 = a[(2, 0)] / l00;
-    let d1 = a[(1, 1)] - l10 * l10;
+    let l00 = d0.sqrt();
+    let i00 = 1.0 / l00;
+    let l10 = a[0][1] * i00;
+    let l20 = a[0][2] * i00;
+    let d1 = a[1][1] - l10 * l10;
     if !(d1 > 0.0) {
         return None;
     }
-    let l11 = d1.sqrt();
-    let l21 = (a[(2, 1)] - l20 * l10) / l11;
-    let d2 = a[(2, 2)] - l20 * l20 - l21 * l21;
-    if !(d2 > 0.0) || !d2.is_finite() {
+    let i11 = 1.0 / d1.sqrt();
+    let l21 = (a[1][2] - l20 * l10) * i11;
+    let d2 = a[2][2] - l20 * l20 - l21 * l21;
+    if !(d2 > 0.0 && d2.is_finite()) {
         return None;
     }
-    let l22 = d2.sqrt();
-    Some(M3::new(l00, 0.0, 0.0, l10, l11, 0.0, l20, l21, l22))
-}
-
-#[inline]
-fn forward_sub(l: &M3, b: &[f64; 3]) -> [f64; 3] {
-    let z0 = b[0] / l[(0, 0)];
-    let z1 = (b[1] - l[(1, 0)] * z0) / l[(1, 1)];
-    let z2 = (b[2] - l[(2, 0)] * z0 - l[(2, 1)] * z1) / l[(2, 2)];
-    [z0, z1, z2]
-}
-
-#[inline]
-fn back_sub(l: &M3, z: &[f64; 3]) -> [f64; 3] {
-    let x2 = z[2] / l[(2, 2)];
-    let x1 = (z[1] - l[(2, 1)] * x2) / l[(1, 1)];
-    let x0 = (z[0] - l[(1, 0)] * x1 - l[(2, 0)] * x2) / l[(0, 0)];
-    [x0, x1, x2]
-}
-
-#[inline]
-fn chol_solve(l: &M3, b: &[f64; 3]) -> [f64; 3] {
-    back_sub(l, &forward_sub(l, b))
+    let i22 = 1.0 / d2.sqrt();
+    // inverse of [[l00, 0, 0], [l10, l11, 0], [l20, l21, l22]]
+    let i10 = -l10 * i00 * i11;
+    let i21 = -l21 * i11 * i22;
+    let i20 = -(l20 * i00 + l21 * i10) * i22;
+    // column-major: [col][row]
+    Some([[i00, i10, i20], [0.0, i11, i21], [0.0, 0.0, i22]])
 }
 
 #[inline]

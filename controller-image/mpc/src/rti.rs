@@ -323,3 +323,146 @@ pub(crate) fn predict_on(model: &UavModel, x: &State, delay: f64, inputs: &[(f64
     }
     state
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(n: u32) -> MpcParams {
+        let mut p = MpcParams { horizon: n, ..MpcParams::default() };
+        p.solver.time_budget = Some(edge_mpc_config::Duration::from_secs(2));
+        p
+    }
+
+    fn hold(x: [f64; 3], n: usize) -> Vec<State> {
+        vec![[x[0], x[1], x[2], 0.0, 0.0, 0.0, 0.0, 0.0]; n + 1]
+    }
+
+    fn ok(r: Result<StepOutput, MpcError>) -> StepOutput {
+        r.unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn invalid_parameters_are_refused() {
+        let err = Mpc::new(&MpcParams { horizon: 0, ..MpcParams::default() }).expect_err("horizon 0");
+        assert!(matches!(err, MpcError::InvalidParams(ref f) if f.field == "mpc.horizon"), "{err}");
+    }
+
+    #[test]
+    fn bad_arguments_are_errors_and_leave_the_mpc_usable() {
+        for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
+            let mut p = params(20);
+            p.solver.kind = kind;
+            let mut mpc = Mpc::new(&p).unwrap_or_else(|e| panic!("{e}"));
+            let r = hold([0.0, 0.0, 1.0], 20);
+            let mut x = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+            x[4] = f64::NAN;
+            assert_eq!(mpc.step(&x, &r), Err(MpcError::NonFinite { what: "state", index: 4 }));
+            x[4] = 0.0;
+            let mut bad = r.clone();
+            bad[3][7] = f64::INFINITY;
+            assert_eq!(mpc.step(&x, &bad), Err(MpcError::NonFinite { what: "reference", index: 3 * 8 + 7 }));
+            assert_eq!(mpc.step(&x, &r[..20]), Err(MpcError::WrongReferenceLength { expected: 21, got: 20 }));
+            let out = ok(mpc.step(&x, &r));
+            assert_eq!(out.status, SolveStatus::Solved);
+        }
+    }
+
+    #[test]
+    fn hovering_on_the_reference_commands_hover() {
+        let mut mpc = Mpc::new(&params(50)).unwrap_or_else(|e| panic!("{e}"));
+        let x = [1.0, -2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        for _ in 0..3 {
+            let out = ok(mpc.step(&x, &hold([1.0, -2.0, 3.0], 50)));
+            assert_eq!((out.status, out.plan_used), (SolveStatus::Solved, false));
+            let h = mpc.hover_input();
+            assert!((0..3).all(|i| (out.input[i] - h[i]).abs() < 1e-4), "{:?}", out.input);
+        }
+    }
+
+    #[test]
+    fn a_reference_above_climbs_and_one_aside_tilts_the_right_way() {
+        let mut mpc = Mpc::new(&params(50)).unwrap_or_else(|e| panic!("{e}"));
+        let x = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let out = ok(mpc.step(&x, &hold([0.0, 0.0, 2.0], 50)));
+        assert!(out.input[0] > mpc.hover_input()[0] + 0.5, "{:?}", out.input);
+        mpc.reset();
+        // +x needs a positive pitch, +y a negative roll
+        let out = ok(mpc.step(&x, &hold([1.0, 1.0, 1.0], 50)));
+        assert!(out.input[2] > 0.01 && out.input[1] < -0.01, "{:?}", out.input);
+    }
+
+    #[test]
+    fn the_first_angle_change_is_limited_from_the_last_input_sent() {
+        let p = params(30);
+        let d = p.constraints.angle_change_per_step;
+        let mut mpc = Mpc::new(&p).unwrap_or_else(|e| panic!("{e}"));
+        mpc.set_last_input([9.81, 0.3, -0.3]);
+        let x = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        // far off in +x and +y: wants a positive pitch and a negative roll, the other way round
+        let out = ok(mpc.step(&x, &hold([5.0, 5.0, 1.0], 30)));
+        assert_eq!(out.status, SolveStatus::Solved);
+        assert!((out.input[1] - (0.3 - d)).abs() < 1e-4, "roll {}", out.input[1]);
+        assert!((out.input[2] - (-0.3 + d)).abs() < 1e-4, "pitch {}", out.input[2]);
+        assert_eq!(mpc.last_input(), out.input);
+        let (_, plan) = mpc.plan();
+        for w in plan.windows(2) {
+            assert!((w[1][1] - w[0][1]).abs() <= d + 1e-6 && (w[1][2] - w[0][2]).abs() <= d + 1e-6);
+        }
+        for u in plan {
+            assert!(u[0] >= p.constraints.thrust.min - 1e-6 && u[0] <= p.constraints.thrust.max + 1e-6);
+            assert!(u[1].abs() <= p.constraints.roll.max + 1e-6 && u[2].abs() <= p.constraints.pitch.max + 1e-6);
+        }
+    }
+
+    #[test]
+    fn a_failed_solve_sends_the_plans_next_input_until_the_plan_runs_out() {
+        let n = 5;
+        let mut mpc = Mpc::new(&params(n)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(mpc.planned_input(0), None);
+        let x = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let r = hold([0.5, 0.0, 1.5], n as usize);
+        let first = ok(mpc.step(&x, &r));
+        assert_eq!(first.status, SolveStatus::Solved);
+        assert_eq!(mpc.planned_input(0), Some(first.input));
+        let planned: Vec<Input> = (0..n as usize).map(|k| mpc.planned_input(k).unwrap_or_default()).collect();
+        assert_eq!(mpc.planned_input(n as usize), None);
+        mpc.set_solve_budget(Duration::ZERO);
+        for (k, want) in planned.iter().enumerate().skip(1) {
+            let out = ok(mpc.step(&x, &r));
+            assert_eq!((out.status, out.plan_used, out.input), (SolveStatus::TimeLimit, true, *want), "step {k}");
+            assert_eq!(mpc.planned_input(0), Some(*want));
+        }
+        let out = ok(mpc.step(&x, &r));
+        assert_eq!((out.plan_used, out.input), (false, mpc.hover_input()), "the plan has run out");
+        mpc.set_solve_budget(Duration::from_secs(2));
+        assert_eq!(ok(mpc.step(&x, &r)).status, SolveStatus::Solved);
+        mpc.reset();
+        assert_eq!((mpc.planned_input(0), mpc.last_input()), (None, mpc.hover_input()));
+        assert!(mpc.plan().0.is_empty());
+    }
+
+    #[test]
+    fn prediction_applies_the_sent_inputs_at_their_times() {
+        let mpc = Mpc::new(&params(10)).unwrap_or_else(|e| panic!("{e}"));
+        let m = mpc.model().clone();
+        let x = [0.0, 0.0, 1.0, 0.3, -0.2, 0.1, 0.05, -0.02];
+        assert_eq!(mpc.predict(&x, 0.0, &[]), x);
+        let h = mpc.hover_input();
+        let a = [10.5, 0.1, 0.0];
+        let b = [9.0, -0.1, 0.2];
+        let got = mpc.predict(&x, 0.05, &[(-0.01, h), (0.012, a), (0.03, b), (0.2, h)]);
+        let mut want = m.integrate(&x, &h, 0.012, 1e-3);
+        want = m.integrate(&want, &a, 0.018, 1e-3);
+        want = m.integrate(&want, &b, 0.02, 1e-3);
+        for i in 0..8 {
+            assert!((got[i] - want[i]).abs() < 1e-12, "{got:?} vs {want:?}");
+        }
+        // no inputs: hover is held; all inputs later than 0: the first is held from 0
+        let still = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert!(mpc.predict(&still, 0.3, &[]).iter().zip(still).all(|(p, q)| (p - q).abs() < 1e-12));
+        let early = mpc.predict(&x, 0.05, &[(0.02, a)]);
+        let want = m.integrate(&x, &a, 0.05, 1e-3);
+        assert!((0..8).all(|i| (early[i] - want[i]).abs() < 1e-12));
+    }
+}
