@@ -35,6 +35,9 @@ struct Args {
     /// Identity of this replica in the Lease (in a pod: its name).
     #[arg(long, env = "POD_NAME")]
     identity: Option<String>,
+    /// Reconcile MpcControllers of this namespace only (default: all namespaces).
+    #[arg(long, env = "WATCH_NAMESPACE")]
+    watch_namespace: Option<String>,
     /// Log format: text or json. The filter is RUST_LOG (default info).
     #[arg(long, env = "EDGE_MPC_LOG_FORMAT", default_value = "text")]
     log_format: String,
@@ -109,7 +112,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
         format!("{}-{}", host.trim(), std::process::id())
     });
-    let ctx = Arc::new(Context::new(client.clone(), metrics.clone(), identity.clone()));
+    let ctx = Arc::new(Context::new(client.clone(), metrics.clone(), identity.clone(), args.watch_namespace.clone()));
 
     if !args.leader_election {
         health.ready.store(true, Ordering::Relaxed);

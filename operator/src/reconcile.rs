@@ -48,6 +48,8 @@ pub struct Context {
     pub client: Client,
     pub recorder: Recorder,
     pub metrics: Arc<Metrics>,
+    /// The one namespace to reconcile, or all.
+    pub namespace: Option<String>,
 }
 
 impl std::fmt::Debug for Context {
@@ -57,9 +59,19 @@ impl std::fmt::Debug for Context {
 }
 
 impl Context {
-    pub fn new(client: Client, metrics: Arc<Metrics>, instance: String) -> Self {
+    pub fn new(client: Client, metrics: Arc<Metrics>, instance: String, namespace: Option<String>) -> Self {
         let reporter = Reporter { controller: FIELD_MANAGER.into(), instance: Some(instance) };
-        Self { recorder: Recorder::new(client.clone(), reporter), client, metrics }
+        Self { recorder: Recorder::new(client.clone(), reporter), client, metrics, namespace }
+    }
+
+    fn api<K>(&self) -> Api<K>
+    where
+        K: Resource<Scope = kube::core::NamespaceResourceScope, DynamicType = ()>,
+    {
+        match &self.namespace {
+            Some(ns) => Api::namespaced(self.client.clone(), ns),
+            None => Api::all(self.client.clone()),
+        }
     }
 
     async fn event(&self, mpc: &MpcController, type_: EventType, reason: &str, action: &str, note: String) {
@@ -209,12 +221,10 @@ pub fn error_policy(mpc: Arc<MpcController>, error: &Error, ctx: Arc<Context>) -
 
 /// Runs the controller until `shutdown` resolves.
 pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = ()> + Send + Sync + 'static) {
-    let client = ctx.client.clone();
-    let mpcs: Api<MpcController> = Api::all(client.clone());
     let owned = watcher::Config::default().labels(desired::LABEL_CONTROLLER);
-    Controller::new(mpcs, watcher::Config::default())
-        .owns(Api::<Pod>::all(client.clone()), owned.clone())
-        .owns(Api::<ConfigMap>::all(client), owned)
+    Controller::new(ctx.api::<MpcController>(), watcher::Config::default())
+        .owns(ctx.api::<Pod>(), owned.clone())
+        .owns(ctx.api::<ConfigMap>(), owned)
         .graceful_shutdown_on(shutdown)
         .run(reconcile, error_policy, ctx)
         .for_each(|result| async move {

@@ -1,0 +1,56 @@
+# edge-mpc: thin targets over cargo and the scripts.
+#   make demo   the main job: a local cluster (unless KUBECONFIG names one), the operator,
+#               an MpcController flying the simulated UAV, a flight report
+#   make test   every test: lint, unit and ROS interop tests, e2e on a real cluster
+
+CARGO ?= cargo
+export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
+
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench demo fmt
+
+all: build
+
+build:
+	$(CARGO) build --workspace --all-targets
+
+crds:
+	$(CARGO) run -q -p edge-mpc-operator --bin crdgen > crds/mpccontroller.yaml
+
+fmt:
+	$(CARGO) fmt --all
+
+lint:
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+# Unit tests, the CRD drift check, and the ROS interop tests against a real rosmaster.
+unit:
+	$(CARGO) test --workspace --exclude edge-mpc-e2e
+
+# Builds and loads the images: into the local cluster, or (KUBECONFIG set) prints the
+# archives to load into kind (kind load image-archive) or microk8s (microk8s ctr image import).
+images:
+ifeq ($(strip $(KUBECONFIG)),)
+	e2e/cluster/cluster.sh up
+	scripts/images.sh
+else
+	scripts/images.sh --no-import
+endif
+
+# End-to-end tests on a real cluster; one at a time, since the pods share the node's ports.
+e2e: images
+	$(CARGO) test -p edge-mpc-e2e -- --test-threads=1
+
+test: lint unit e2e
+
+cluster-up:
+	e2e/cluster/cluster.sh up
+
+cluster-down:
+	e2e/cluster/cluster.sh down
+
+bench:
+	$(CARGO) bench -p edge-mpc --bench solvers
+
+demo:
+	scripts/demo.sh

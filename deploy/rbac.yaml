@@ -1,0 +1,66 @@
+# Least privilege: the operator reads its MpcControllers, writes their status, and owns
+# the pods, ConfigMaps and ControllerRevisions it creates for them; it records Events
+# and holds one Lease in its own namespace for leader election.
+apiVersion: v1
+kind: ServiceAccount
+metadata:
+  name: edge-mpc-operator
+  namespace: edge-mpc-system
+---
+apiVersion: rbac.authorization.k8s.io/v1
+kind: ClusterRole
+metadata:
+  name: edge-mpc-operator
+rules:
+  - apiGroups: [edgempc.io]
+    resources: [mpccontrollers]
+    verbs: [get, list, watch]
+  - apiGroups: [edgempc.io]
+    resources: [mpccontrollers/status]
+    verbs: [get, patch]
+  - apiGroups: [""]
+    resources: [pods, configmaps]
+    verbs: [get, list, watch, create, patch, delete]
+  - apiGroups: [apps]
+    resources: [controllerrevisions]
+    verbs: [get, list, watch, create, patch, delete]
+  - apiGroups: [events.k8s.io]
+    resources: [events]
+    verbs: [create, patch]
+---
+apiVersion: rbac.authorization.k8s.io/v1
+kind: ClusterRoleBinding
+metadata:
+  name: edge-mpc-operator
+roleRef:
+  apiGroup: rbac.authorization.k8s.io
+  kind: ClusterRole
+  name: edge-mpc-operator
+subjects:
+  - kind: ServiceAccount
+    name: edge-mpc-operator
+    namespace: edge-mpc-system
+---
+apiVersion: rbac.authorization.k8s.io/v1
+kind: Role
+metadata:
+  name: edge-mpc-operator-leader-election
+  namespace: edge-mpc-system
+rules:
+  - apiGroups: [coordination.k8s.io]
+    resources: [leases]
+    verbs: [get, list, watch, create, patch, update]
+---
+apiVersion: rbac.authorization.k8s.io/v1
+kind: RoleBinding
+metadata:
+  name: edge-mpc-operator-leader-election
+  namespace: edge-mpc-system
+roleRef:
+  apiGroup: rbac.authorization.k8s.io
+  kind: Role
+  name: edge-mpc-operator-leader-election
+subjects:
+  - kind: ServiceAccount
+    name: edge-mpc-operator
+    namespace: edge-mpc-system

@@ -1,0 +1,392 @@
+//! Helpers for the end-to-end tests: a real cluster, fresh namespaces, the operator as a
+//! process, and waits that explain themselves when they time out.
+//!
+//! The cluster is the one `KUBECONFIG` names (kind, microk8s, a real edge cluster) or,
+//! when it is unset, the single-node cluster of `e2e/cluster`, brought up on first use.
+
+use std::net::{IpAddr, SocketAddr};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU16, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, bail};
+use edge_mpc_operator::crd::MpcController;
+use k8s_openapi::api::core::v1::{Event, Namespace, Node, Pod};
+use k8s_openapi::apiextensions_apiserver::pkg::apis::apiextensions::v1::CustomResourceDefinition;
+use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams, PostParams};
+use kube::config::{KubeConfigOptions, Kubeconfig};
+use kube::{Client, Config, CustomResourceExt, ResourceExt};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// Label on every namespace the suite creates.
+pub const E2E_LABEL: &str = "edgempc.io/e2e";
+const FIELD_MANAGER: &str = "edge-mpc-e2e";
+
+/// The repository's root directory.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap_or_else(|_| PathBuf::from(".."))
+}
+
+/// The kubeconfig the suite uses: `KUBECONFIG`, or the local cluster's (started if needed).
+pub fn kubeconfig_path() -> anyhow::Result<PathBuf> {
+    static PATH: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
+    PATH.get_or_init(|| {
+        if let Some(path) = std::env::var_os("KUBECONFIG").filter(|p| !p.is_empty()) {
+            return Ok(PathBuf::from(path));
+        }
+        let script = repo_root().join("e2e/cluster/cluster.sh");
+        eprintln!("KUBECONFIG is not set: bringing up the local cluster with {}", script.display());
+        let status = Command::new(&script).arg("up").stdout(Stdio::inherit()).stderr(Stdio::inherit()).status();
+        match status {
+            Ok(s) if s.success() => {}
+            Ok(s) => return Err(format!("{} up exited with {s}", script.display())),
+            Err(e) => return Err(format!("{}: {e}", script.display())),
+        }
+        let out = Command::new(&script).arg("kubeconfig").output().map_err(|e| e.to_string())?;
+        Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+/// A client for the suite's cluster.
+pub async fn client() -> anyhow::Result<Client> {
+    let path = kubeconfig_path()?;
+    let kubeconfig = Kubeconfig::read_from(&path).with_context(|| format!("reading {}", path.display()))?;
+    let config = Config::from_custom_kubeconfig(kubeconfig, &KubeConfigOptions::default()).await?;
+    Ok(Client::try_from(config)?)
+}
+
+/// Installs (server-side applies) the checked-in CRD and waits until it is Established.
+pub async fn install_crd(client: &Client) -> anyhow::Result<()> {
+    let path = repo_root().join("crds/mpccontroller.yaml");
+    let crd: CustomResourceDefinition = serde_yaml_ng::from_str(&std::fs::read_to_string(&path)?)?;
+    let api: Api<CustomResourceDefinition> = Api::all(client.clone());
+    api.patch(&crd.name_any(), &PatchParams::apply(FIELD_MANAGER).force(), &Patch::Apply(&crd)).await?;
+    wait_for(Duration::from_secs(30), || async {
+        let crd = api.get(&MpcController::crd_name()).await?;
+        let established = crd
+            .status
+            .and_then(|s| s.conditions)
+            .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Established" && c.status == "True"));
+        Ok(established.then_some(()))
+    }, || async { "the MpcController CRD to be Established".to_owned() })
+    .await
+}
+
+/// A fresh namespace, labelled for the suite; deleted by [`TestNamespace::delete`].
+#[derive(Clone)]
+pub struct TestNamespace {
+    pub name: String,
+    pub client: Client,
+}
+
+impl std::fmt::Debug for TestNamespace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TestNamespace").field("name", &self.name).finish_non_exhaustive()
+    }
+}
+
+impl TestNamespace {
+    pub async fn new(client: &Client, prefix: &str) -> anyhow::Result<Self> {
+        let suffix: u32 = std::process::id() ^ (Instant::now().elapsed().subsec_nanos()) ^ rand_u32();
+        let name = format!("e2e-{prefix}-{:06x}", suffix & 0xff_ffff);
+        let ns: Namespace = serde_json::from_value(serde_json::json!({
+            "apiVersion": "v1",
+            "kind": "Namespace",
+            "metadata": {"name": name, "labels": {E2E_LABEL: "true"}},
+        }))?;
+        Api::<Namespace>::all(client.clone()).create(&PostParams::default(), &ns).await?;
+        let sa: Api<k8s_openapi::api::core::v1::ServiceAccount> = Api::namespaced(client.clone(), &name);
+        // Pods are refused until the controller-manager has made the default ServiceAccount.
+        wait_for(Duration::from_secs(60), || async { Ok(sa.get_opt("default").await?.map(|_| ())) }, || async {
+            format!("the default ServiceAccount of {name}")
+        })
+        .await?;
+        Ok(Self { name, client: client.clone() })
+    }
+
+    pub fn api<K>(&self) -> Api<K>
+    where
+        K: kube::Resource<Scope = kube::core::NamespaceResourceScope, DynamicType = ()>,
+    {
+        Api::namespaced(self.client.clone(), &self.name)
+    }
+
+    /// Deletes the namespace (and with it everything in it).
+    pub async fn delete(self) -> anyhow::Result<()> {
+        Api::<Namespace>::all(self.client.clone()).delete(&self.name, &DeleteParams::default()).await?;
+        Ok(())
+    }
+
+    /// The namespace's events, oldest first, one line each.
+    pub async fn events(&self) -> Vec<String> {
+        let api: Api<Event> = self.api();
+        let mut lines: Vec<(String, String)> = match api.list(&ListParams::default()).await {
+            Ok(list) => list
+                .items
+                .into_iter()
+                .map(|e| {
+                    let when = e.last_timestamp.as_ref().map(|t| t.0.to_string()).unwrap_or_default();
+                    let obj = format!("{}/{}", e.involved_object.kind.unwrap_or_default(), e.involved_object.name.unwrap_or_default());
+                    (when.clone(), format!("{when} {} {obj} {}: {}", e.type_.unwrap_or_default(), e.reason.unwrap_or_default(), e.message.unwrap_or_default()))
+                })
+                .collect(),
+            Err(e) => vec![(String::new(), format!("(events unavailable: {e})"))],
+        };
+        lines.sort();
+        lines.into_iter().map(|(_, l)| l).collect()
+    }
+
+    /// Events of `events.k8s.io/v1`, as the operator records them: (reason, note).
+    pub async fn operator_events(&self) -> Vec<(String, String)> {
+        let api: Api<k8s_openapi::api::events::v1::Event> = self.api();
+        api.list(&ListParams::default())
+            .await
+            .map(|l| l.items.into_iter().map(|e| (e.reason.unwrap_or_default(), e.note.unwrap_or_default())).collect())
+            .unwrap_or_default()
+    }
+
+    /// What a failing wait prints: the MpcControllers' status, the pods and the events.
+    pub async fn describe(&self) -> String {
+        let mut out = format!("--- namespace {}\n", self.name);
+        if let Ok(list) = self.api::<MpcController>().list(&ListParams::default()).await {
+            for m in list {
+                out += &format!("MpcController {} status: {}\n", m.name_any(), serde_json::to_string_pretty(&m.status).unwrap_or_default());
+            }
+        }
+        if let Ok(list) = self.api::<Pod>().list(&ListParams::default()).await {
+            for p in list {
+                let status = p.status.as_ref();
+                out += &format!(
+                    "Pod {} phase={:?} containers={}\n",
+                    p.name_any(),
+                    status.and_then(|s| s.phase.clone()),
+                    serde_json::to_string(&status.and_then(|s| s.container_statuses.clone())).unwrap_or_default()
+                );
+            }
+        }
+        for line in self.events().await {
+            out += &format!("event: {line}\n");
+        }
+        out
+    }
+}
+
+fn rand_u32() -> u32 {
+    let mut buf = [0u8; 4];
+    if let Ok(mut f) = std::fs::File::open("/dev/urandom") {
+        use std::io::Read;
+        let _ = f.read_exact(&mut buf);
+    }
+    u32::from_le_bytes(buf)
+}
+
+/// Polls `check` every 250 ms until it returns `Some`, or fails after `timeout` with the
+/// text of `explain` (the objects' status, the pods' events).
+pub async fn wait_for<T, F, Fut, E, EFut>(timeout: Duration, mut check: F, explain: E) -> anyhow::Result<T>
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = anyhow::Result<Option<T>>>,
+    E: FnOnce() -> EFut,
+    EFut: Future<Output = String>,
+{
+    let deadline = Instant::now() + timeout;
+    let mut last_error = None;
+    loop {
+        match check().await {
+            Ok(Some(v)) => return Ok(v),
+            Ok(None) => {}
+            Err(e) => last_error = Some(e),
+        }
+        if Instant::now() > deadline {
+            let why = explain().await;
+            let err = last_error.map(|e| format!("\nlast error: {e:#}")).unwrap_or_default();
+            bail!("timed out after {timeout:?} waiting for {why}{err}");
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+/// Waits until an MpcController has a condition of the given type and status.
+pub async fn wait_condition(ns: &TestNamespace, name: &str, type_: &str, status: &str, timeout: Duration) -> anyhow::Result<MpcController> {
+    let api = ns.api::<MpcController>();
+    wait_for(
+        timeout,
+        || async {
+            let mpc = api.get(name).await?;
+            let ok = mpc.status.as_ref().is_some_and(|s| s.conditions.iter().any(|c| c.type_ == type_ && c.status == status));
+            Ok(ok.then_some(mpc))
+        },
+        || async { format!("MpcController {name} {type_}={status}\n{}", ns.describe().await) },
+    )
+    .await
+}
+
+/// Reads an example MpcController and gives it other ports, so tests can share a node.
+pub fn example(name: &str, master_port: u16, metrics_port: u16) -> anyhow::Result<MpcController> {
+    let path = repo_root().join("examples").join(format!("{name}.yaml"));
+    let mut mpc: MpcController = serde_yaml_ng::from_str(&std::fs::read_to_string(&path)?)?;
+    mpc.spec.ros_master.port = master_port;
+    mpc.spec.controller.metrics_port = metrics_port;
+    Ok(mpc)
+}
+
+/// Server-side applies an MpcController into a namespace.
+pub async fn apply(ns: &TestNamespace, mpc: &MpcController) -> Result<MpcController, kube::Error> {
+    let mut mpc = mpc.clone();
+    mpc.metadata.namespace = Some(ns.name.clone());
+    ns.api::<MpcController>().patch(&mpc.name_any(), &PatchParams::apply(FIELD_MANAGER).force(), &Patch::Apply(&mpc)).await
+}
+
+/// Port pairs (master, metrics) no other test of this run uses.
+pub fn free_ports() -> (u16, u16) {
+    static NEXT: AtomicU16 = AtomicU16::new(0);
+    loop {
+        let i = NEXT.fetch_add(1, Ordering::Relaxed);
+        let pair = (21311 + i, 29100 + i);
+        let free = |p: u16| std::net::TcpListener::bind(("0.0.0.0", p)).is_ok();
+        if free(pair.0) && free(pair.1) {
+            return pair;
+        }
+    }
+}
+
+/// Whether an address is one of this machine's (so a hostNetwork pod on that node is reachable on it).
+pub fn is_local_address(ip: IpAddr) -> bool {
+    std::net::TcpListener::bind(SocketAddr::new(ip, 0)).is_ok()
+}
+
+/// The InternalIP of the first node.
+pub async fn node_ip(client: &Client) -> anyhow::Result<IpAddr> {
+    let nodes = Api::<Node>::all(client.clone()).list(&ListParams::default()).await?;
+    let addr = nodes
+        .items
+        .iter()
+        .flat_map(|n| n.status.as_ref().and_then(|s| s.addresses.clone()).unwrap_or_default())
+        .find(|a| a.type_ == "InternalIP")
+        .context("no node has an InternalIP")?;
+    Ok(addr.address.parse()?)
+}
+
+/// One HTTP/1.1 request; returns (status, body).
+pub async fn http(addr: SocketAddr, method: &str, path: &str, content_type: &str, body: &str) -> anyhow::Result<(u16, String)> {
+    let mut stream = tokio::time::timeout(Duration::from_secs(3), tokio::net::TcpStream::connect(addr)).await??;
+    let request = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    stream.write_all(request.as_bytes()).await?;
+    let mut response = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response)).await??;
+    let text = String::from_utf8_lossy(&response).into_owned();
+    let status = text.split_whitespace().nth(1).and_then(|s| s.parse().ok()).context("no HTTP status")?;
+    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_owned()).unwrap_or_default();
+    Ok((status, body))
+}
+
+/// Calls the ROS master's `getSystemState` over XML-RPC, as every ROS node does.
+pub async fn ros_master_system_state(addr: SocketAddr) -> anyhow::Result<String> {
+    let body = "<?xml version=\"1.0\"?><methodCall><methodName>getSystemState</methodName>\
+                <params><param><value><string>/edge_mpc_e2e</string></value></param></params></methodCall>";
+    let (status, body) = http(addr, "POST", "/RPC2", "text/xml", body).await?;
+    if status != 200 {
+        bail!("ROS master answered HTTP {status}: {body}");
+    }
+    Ok(body)
+}
+
+/// The operator binary of this workspace, built if needed.
+pub fn operator_binary() -> anyhow::Result<PathBuf> {
+    let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join("target"));
+    let bin = target.join("debug/edge-mpc-operator");
+    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["build", "-q", "-p", "edge-mpc-operator", "--bin", "edge-mpc-operator"])
+        .current_dir(repo_root())
+        .status()?;
+    if !status.success() || !bin.exists() {
+        bail!("could not build {}", bin.display());
+    }
+    Ok(bin)
+}
+
+/// The operator, run as a local process against the suite's cluster.
+#[derive(Debug)]
+pub struct OperatorProcess {
+    child: Child,
+    pub http: SocketAddr,
+    pub log: PathBuf,
+}
+
+impl OperatorProcess {
+    /// Starts an operator that reconciles one namespace and holds its lease there.
+    pub fn start(ns: &str, identity: &str) -> anyhow::Result<Self> {
+        let bin = operator_binary()?;
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        let http: SocketAddr = ([127, 0, 0, 1], port).into();
+        let log = std::env::temp_dir().join(format!("edge-mpc-operator-{ns}-{identity}.log"));
+        let file = std::fs::File::create(&log)?;
+        let child = Command::new(bin)
+            .args(["--http-addr", &http.to_string(), "--watch-namespace", ns, "--lease-namespace", ns, "--identity", identity])
+            .env("KUBECONFIG", kubeconfig_path()?)
+            .env("RUST_LOG", "info,edge_mpc_operator=debug")
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .spawn()?;
+        Ok(Self { child, http, log })
+    }
+
+    /// The process's metrics text, or an error while it is not serving.
+    pub async fn metrics(&self) -> anyhow::Result<String> {
+        Ok(http(self.http, "GET", "/metrics", "text/plain", "").await?.1)
+    }
+
+    /// SIGTERM, then wait for exit; returns whether it exited cleanly.
+    pub fn terminate(&mut self) -> anyhow::Result<bool> {
+        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
+        let deadline = Instant::now() + Duration::from_secs(15);
+        while Instant::now() < deadline {
+            if let Some(status) = self.child.try_wait()? {
+                return Ok(status.success());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        self.child.kill()?;
+        Ok(false)
+    }
+
+    /// Whether it is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for OperatorProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Runs kubectl against the suite's cluster (the local cluster's own kubectl when
+/// `KUBECONFIG` is unset); returns its standard output.
+pub fn kubectl(args: &[&str]) -> anyhow::Result<String> {
+    let kubeconfig = kubeconfig_path()?;
+    let mut cmd = if std::env::var_os("KUBECONFIG").is_some_and(|k| !k.is_empty()) {
+        Command::new("kubectl")
+    } else {
+        let mut c = Command::new(repo_root().join("e2e/cluster/cluster.sh"));
+        c.arg("kubectl");
+        c
+    };
+    let out = cmd.args(args).env("KUBECONFIG", kubeconfig).output()?;
+    if !out.status.success() {
+        bail!("kubectl {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
