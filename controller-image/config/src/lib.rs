@@ -145,7 +145,10 @@ impl MpcParams {
 
     /// The time budget of one solve: the configured one, or 80% of the control period.
     pub fn solve_budget(&self) -> std::time::Duration {
-        self.solver.time_budget.map(|d| d.std()).unwrap_or_else(|| self.period().mul_f64(0.8))
+        self.solver
+            .time_budget
+            .map(|d| d.std())
+            .unwrap_or_else(|| self.period().mul_f64(0.8))
     }
 }
 
@@ -262,7 +265,12 @@ pub struct ModelParams {
 
 impl Default for ModelParams {
     fn default() -> Self {
-        Self { gravity: 9.81, drag: [0.1, 0.1, 0.2], tau: [0.2, 0.2], gain: [1.0, 1.0] }
+        Self {
+            gravity: 9.81,
+            drag: [0.1, 0.1, 0.2],
+            tau: [0.2, 0.2],
+            gain: [1.0, 1.0],
+        }
     }
 }
 
@@ -297,7 +305,12 @@ pub struct SolverSettings {
 
 impl Default for SolverSettings {
     fn default() -> Self {
-        Self { kind: QpSolverKind::Riccati, tolerance: 1e-5, max_iterations: 30, time_budget: None }
+        Self {
+            kind: QpSolverKind::Riccati,
+            tolerance: 1e-5,
+            max_iterations: 30,
+            time_budget: None,
+        }
     }
 }
 
@@ -326,8 +339,8 @@ pub struct RuntimeSettings {
     /// Window of the quantiles in the JSON status.
     pub status_window: Duration,
     /// What starts a control step: `timer` (every period, on the newest state) or
-    /// `state` (as soon as a new state arrives, and at the latest one period after the
-    /// last step, so a silent UAV still gets its hover command).
+    /// `state` (as soon as a new state arrives, and at the latest one and a half periods
+    /// after the last step, so a silent UAV still gets its hover command).
     pub trigger: ControlTrigger,
 }
 
@@ -365,18 +378,27 @@ pub struct InvalidField {
 }
 
 fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidField {
-    InvalidField { field: field.into(), message: message.into() }
+    InvalidField {
+        field: field.into(),
+        message: message.into(),
+    }
 }
 
 fn check_range(field: &str, value: f64, min: f64, max: f64) -> Result<(), InvalidField> {
     if !value.is_finite() || value < min || value > max {
-        return Err(invalid(field, format!("must be a number from {min} to {max}, got {value}")));
+        return Err(invalid(
+            field,
+            format!("must be a number from {min} to {max}, got {value}"),
+        ));
     }
     Ok(())
 }
 
 fn check_all(field: &str, values: &[f64], min: f64, max: f64) -> Result<(), InvalidField> {
-    values.iter().enumerate().try_for_each(|(i, v)| check_range(&format!("{field}[{i}]"), *v, min, max))
+    values
+        .iter()
+        .enumerate()
+        .try_for_each(|(i, v)| check_range(&format!("{field}[{i}]"), *v, min, max))
 }
 
 impl UavSpec {
@@ -386,7 +408,10 @@ impl UavSpec {
             return Err(invalid(format!("{path}.name"), "must not be empty"));
         }
         if !self.ros_namespace.starts_with('/') {
-            return Err(invalid(format!("{path}.rosNamespace"), "must be an absolute ROS namespace such as /hummingbird"));
+            return Err(invalid(
+                format!("{path}.rosNamespace"),
+                "must be an absolute ROS namespace such as /hummingbird",
+            ));
         }
         for (name, topic) in [
             ("odometryTopic", &self.odometry_topic),
@@ -396,7 +421,10 @@ impl UavSpec {
             ("latencyFeedbackTopic", &self.latency_feedback_topic),
         ] {
             if topic.is_empty() || topic.contains(char::is_whitespace) {
-                return Err(invalid(format!("{path}.{name}"), "must be a ROS topic name without spaces"));
+                return Err(invalid(
+                    format!("{path}.{name}"),
+                    "must be a ROS topic name without spaces",
+                ));
             }
         }
         check_range(&format!("{path}.massKg"), self.mass_kg, 0.01, 100.0)
@@ -408,13 +436,19 @@ impl MpcParams {
     pub fn validate(&self, path: &str) -> Result<(), InvalidField> {
         let f = |name: &str| format!("{path}.{name}");
         if !(1..=2000).contains(&self.horizon) {
-            return Err(invalid(f("horizon"), format!("must be from 1 to 2000 steps, got {}", self.horizon)));
+            return Err(invalid(
+                f("horizon"),
+                format!("must be from 1 to 2000 steps, got {}", self.horizon),
+            ));
         }
         check_range(&f("rateHz"), self.rate_hz, 1.0, 1000.0)?;
         if let Some(step) = self.step_seconds {
             check_range(&f("stepSeconds"), step, 0.0001, 1.0)?;
             if step * f64::from(self.horizon) > 60.0 {
-                return Err(invalid(f("stepSeconds"), "the prediction window (horizon x stepSeconds) must not exceed 60 s"));
+                return Err(invalid(
+                    f("stepSeconds"),
+                    "the prediction window (horizon x stepSeconds) must not exceed 60 s",
+                ));
             }
         }
         let w = &self.weights;
@@ -426,18 +460,29 @@ impl MpcParams {
         check_range(&f("constraints.thrust.min"), c.thrust.min, 0.0, 100.0)?;
         check_range(&f("constraints.thrust.max"), c.thrust.max, 0.0, 100.0)?;
         if c.thrust.min >= c.thrust.max {
-            return Err(invalid(f("constraints.thrust"), "thrust.min must be less than thrust.max"));
+            return Err(invalid(
+                f("constraints.thrust"),
+                "thrust.min must be less than thrust.max",
+            ));
         }
         check_range(&f("constraints.roll.max"), c.roll.max, 0.0001, 1.5)?;
         check_range(&f("constraints.pitch.max"), c.pitch.max, 0.0001, 1.5)?;
-        check_range(&f("constraints.angleChangePerStep"), c.angle_change_per_step, 0.0001, 3.2)?;
+        check_range(
+            &f("constraints.angleChangePerStep"),
+            c.angle_change_per_step,
+            0.0001,
+            3.2,
+        )?;
         let m = &self.model;
         check_range(&f("model.gravity"), m.gravity, 0.1, 30.0)?;
         check_all(&f("model.drag"), &m.drag, 0.0, 10.0)?;
         check_all(&f("model.tau"), &m.tau, 0.001, 10.0)?;
         check_all(&f("model.gain"), &m.gain, 0.01, 10.0)?;
         if !(c.thrust.min < m.gravity && m.gravity < c.thrust.max) {
-            return Err(invalid(f("constraints.thrust"), "must contain model.gravity, the hover thrust: the UAV could not hover otherwise"));
+            return Err(invalid(
+                f("constraints.thrust"),
+                "must contain model.gravity, the hover thrust: the UAV could not hover otherwise",
+            ));
         }
         check_range(&f("solver.tolerance"), self.solver.tolerance, 1e-12, 1.0)?;
         if !(1..=1000).contains(&self.solver.max_iterations) {
@@ -467,7 +512,10 @@ impl ControllerConfig {
             return Err(invalid("runtime.metricsPort", "must be a port from 1 to 65535"));
         }
         if !(r.ros_master_uri.starts_with("http://") || r.ros_master_uri.starts_with("https://")) {
-            return Err(invalid("runtime.rosMasterUri", "must be an http:// URI such as http://10.0.0.5:11311"));
+            return Err(invalid(
+                "runtime.rosMasterUri",
+                "must be an http:// URI such as http://10.0.0.5:11311",
+            ));
         }
         if r.stale_state_after.is_zero() {
             return Err(invalid("runtime.staleStateAfter", "must be positive"));
@@ -501,8 +549,8 @@ mod tests {
 
     #[test]
     fn partial_sections_keep_their_other_defaults() {
-        let c: ControllerConfig =
-            serde_yaml_ng::from_str("mpc: {horizon: 50, constraints: {thrust: {max: 20}}}").unwrap_or_else(|e| panic!("{e}"));
+        let c: ControllerConfig = serde_yaml_ng::from_str("mpc: {horizon: 50, constraints: {thrust: {max: 20}}}")
+            .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(c.mpc.horizon, 50);
         assert_eq!(c.mpc.constraints.thrust.max, 20.0);
         assert_eq!(c.mpc.constraints.thrust.min, 3.0);
@@ -511,7 +559,8 @@ mod tests {
 
     #[test]
     fn wrong_weight_length_is_refused() {
-        let err = serde_yaml_ng::from_str::<ControllerConfig>("mpc: {weights: {state: [1, 2, 3]}}").expect_err("short weights");
+        let err = serde_yaml_ng::from_str::<ControllerConfig>("mpc: {weights: {state: [1, 2, 3]}}")
+            .expect_err("short weights");
         assert!(err.to_string().contains("length 8"), "{err}");
     }
 
@@ -529,16 +578,31 @@ mod tests {
             (|c| c.mpc.rate_hz = 0.5, "mpc.rateHz"),
             (|c| c.mpc.rate_hz = f64::NAN, "mpc.rateHz"),
             (|c| c.mpc.weights.state[2] = -1.0, "mpc.weights.state[2]"),
-            (|c| c.mpc.weights.input_rate[0] = f64::INFINITY, "mpc.weights.inputRate[0]"),
-            (|c| c.mpc.constraints.thrust = ThrustBounds { min: 10.0, max: 5.0 }, "mpc.constraints.thrust"),
-            (|c| c.mpc.constraints.thrust = ThrustBounds { min: 10.0, max: 15.0 }, "mpc.constraints.thrust"),
+            (
+                |c| c.mpc.weights.input_rate[0] = f64::INFINITY,
+                "mpc.weights.inputRate[0]",
+            ),
+            (
+                |c| c.mpc.constraints.thrust = ThrustBounds { min: 10.0, max: 5.0 },
+                "mpc.constraints.thrust",
+            ),
+            (
+                |c| c.mpc.constraints.thrust = ThrustBounds { min: 10.0, max: 15.0 },
+                "mpc.constraints.thrust",
+            ),
             (|c| c.mpc.model.tau[1] = 0.0, "mpc.model.tau[1]"),
             (|c| c.mpc.step_seconds = Some(0.9), "mpc.stepSeconds"),
-            (|c| c.mpc.solver.time_budget = Some(Duration::default()), "mpc.solver.timeBudget"),
+            (
+                |c| c.mpc.solver.time_budget = Some(Duration::default()),
+                "mpc.solver.timeBudget",
+            ),
             (|c| c.uav.mass_kg = 0.0, "uav.massKg"),
             (|c| c.uav.ros_namespace = "hummingbird".into(), "uav.rosNamespace"),
             (|c| c.runtime.metrics_port = 0, "runtime.metricsPort"),
-            (|c| c.runtime.ros_master_uri = "localhost:11311".into(), "runtime.rosMasterUri"),
+            (
+                |c| c.runtime.ros_master_uri = "localhost:11311".into(),
+                "runtime.rosMasterUri",
+            ),
         ];
         for (break_it, field) in cases {
             let mut c = ControllerConfig::default();
@@ -551,7 +615,8 @@ mod tests {
     #[test]
     fn control_trigger_defaults_to_the_timer() {
         assert_eq!(ControllerConfig::default().runtime.trigger, ControlTrigger::Timer);
-        let c: ControllerConfig = serde_yaml_ng::from_str("runtime: {trigger: state}").unwrap_or_else(|e| panic!("{e}"));
+        let c: ControllerConfig =
+            serde_yaml_ng::from_str("runtime: {trigger: state}").unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(c.runtime.trigger, ControlTrigger::State);
         assert!(serde_yaml_ng::from_str::<ControllerConfig>("runtime: {trigger: sometimes}").is_err());
     }
@@ -559,9 +624,15 @@ mod tests {
     #[test]
     fn topics_resolve_in_the_uav_namespace() {
         let uav = UavSpec::default();
-        assert_eq!(uav.resolve(&uav.odometry_topic), "/hummingbird/odometry_sensor1/odometry");
+        assert_eq!(
+            uav.resolve(&uav.odometry_topic),
+            "/hummingbird/odometry_sensor1/odometry"
+        );
         assert_eq!(uav.resolve("/abs/topic"), "/abs/topic");
-        let root = UavSpec { ros_namespace: "/".into(), ..UavSpec::default() };
+        let root = UavSpec {
+            ros_namespace: "/".into(),
+            ..UavSpec::default()
+        };
         assert_eq!(root.resolve("cmd"), "/cmd");
     }
 

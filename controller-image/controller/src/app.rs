@@ -228,7 +228,9 @@ pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &Pub
                 s
             }
             ControlTrigger::State => {
-                let deadline = last_step + period;
+                // The watchdog waits half a period longer than the rate, so a UAV publishing at
+                // the control rate triggers every step itself despite its jitter.
+                let deadline = last_step + period.mul_f64(1.5);
                 let mut latest = lock(&shared.latest);
                 while latest.0 == seen && !shared.stopped() {
                     let now = Instant::now();

@@ -18,6 +18,8 @@ pub mod law;
 #[cfg(feature = "node")]
 pub mod msgs;
 #[cfg(feature = "node")]
+pub mod peer;
+#[cfg(feature = "node")]
 pub mod ros;
 #[cfg(feature = "node")]
 pub mod telemetry;

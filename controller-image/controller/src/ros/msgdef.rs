@@ -172,6 +172,8 @@ mod tests {
             ("nav_msgs/Odometry", "cd5e73d190d741a2f92e81eda573aca7"),
             ("trajectory_msgs/MultiDOFJointTrajectory", "ef145a45a5f47b77b7f5cdde4b16c942"),
             ("mav_msgs/RollPitchYawrateThrust", "10a56a30857affade0889a3662fc2bc9"),
+            // As genpy computes it from msg/edge_mpc_msgs/CommandLatency.msg.
+            ("edge_mpc_msgs/CommandLatency", "3c257b1d53ff5e96a8b043988b06164c"),
         ] {
             assert_eq!(compute_md5(ty).as_deref(), Ok(md5), "{ty}");
         }
