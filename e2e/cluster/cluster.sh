@@ -69,7 +69,11 @@ comp_bin() { # COMPONENT -> binary path
 }
 
 KUBECTL() { "$(comp_bin kubectl)" --kubeconfig "$KUBECONFIG_PATH" "$@"; }
-CRICTL() { "$(comp_bin crictl)" --runtime-endpoint "unix://$CTRD_SOCK" --image-endpoint "unix://$CTRD_SOCK" --timeout 10s "$@"; }
+CRICTL() {
+  local cfg="$S/crictl.yaml"
+  [[ -f "$cfg" ]] || cfg=/dev/null
+  "$(comp_bin crictl)" --config "$cfg" --runtime-endpoint "unix://$CTRD_SOCK" --image-endpoint "unix://$CTRD_SOCK" --timeout 10s "$@"
+}
 CTR() { ctr -a "$CTRD_SOCK" -n k8s.io "$@"; }
 
 # ------------------------------------------------------------------ processes
@@ -79,7 +83,7 @@ pid_of() { # COMPONENT -> pid if its recorded process is alive and is that binar
   pid="$(<"$f")"
   [[ "$pid" =~ ^[0-9]+$ ]] || return 1
   exe="$(readlink "/proc/$pid/exe" 2>/dev/null)" || return 1
-  [[ "$exe" == "$(readlink -f "$(comp_bin "$1")")" ]] || return 1
+  [[ "$exe" == "$(readlink -m "$(comp_bin "$1")")" ]] || return 1
   printf '%s\n' "$pid"
 }
 
@@ -434,6 +438,7 @@ cmd_up() {
   ensure_packages
   ensure_binaries
   mkdir -p "$S" "$LOGS" "$RUN"
+  printf 'runtime-endpoint: unix://%s\nimage-endpoint: unix://%s\ntimeout: 10\n' "$CTRD_SOCK" "$CTRD_SOCK" >"$S/crictl.yaml"
   save_sysctls
   ensure_cgroups
   ensure_pki
@@ -538,6 +543,8 @@ evictionHard:
   imagefs.available: "1%"
 serializeImagePulls: false
 maxPods: 50
+# No KUBE-FIREWALL / canary chains in the host's iptables (nothing here needs them).
+makeIPTablesUtilChains: false
 EOF
   start_comp kubelet \
     --config "$S/kubelet-config.yaml" \
@@ -561,7 +568,7 @@ EOF
 stray_pids() {
   local p pid cmd exe bins=() c
   for c in etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy containerd; do
-    bins+=("$(readlink -f "$(comp_bin "$c")")")
+    bins+=("$(readlink -m "$(comp_bin "$c")")")
   done
   for p in /proc/[0-9]*; do
     pid="${p#/proc/}"
@@ -632,6 +639,9 @@ cmd_down() {
   fi
   remove_cgroups
   restore_sysctls
+  # libcni's result cache and the shim socket dir have fixed paths in containerd 1.6.
+  rm -f /var/lib/cni/results/edge-mpc-*
+  rmdir /var/lib/cni/results /var/lib/cni /run/containerd/s /run/containerd 2>/dev/null || true
 
   # Keep the logs of the last run next to the state dir for debugging.
   if [[ -d "$LOGS" ]]; then
@@ -659,6 +669,10 @@ cmd_verify_clean() {
   done < <(cgroup_v1_dirs)
   if [[ -f "$HUGETLB_MARK" ]]; then log "LEFT: hugetlb cgroup mounted by the cluster"; problems=1; fi
   if [[ -f "$SYSCTL_SAVE" ]]; then log "LEFT: sysctls not restored ($SYSCTL_SAVE)"; problems=1; fi
+  if compgen -G '/var/lib/cni/results/edge-mpc-*' >/dev/null; then log "LEFT: CNI results in /var/lib/cni/results"; problems=1; fi
+  if iptables-save 2>/dev/null | grep -q '^:KUBE-'; then
+    log "NOTE: KUBE-* iptables chains exist (not created by this cluster's kubelet, which runs with makeIPTablesUtilChains: false)"
+  fi
   if (( problems )); then log "verify-clean: FAILED"; return 1; fi
   log "verify-clean: ok (no process, mount, bridge, cgroup or state of the cluster left)"
 }
