@@ -92,7 +92,7 @@ impl PdLaw {
 /// Predicts on a model given by its derivative: explicit Euler steps of at most 1 ms.
 pub fn predict_with(f: impl Fn(&State, &Input) -> State, x: &State, delay: f64, inputs: &[(f64, Input)], hover: Input) -> State {
     let mut x = *x;
-    if !(delay > 0.0) {
+    if delay.is_nan() || delay <= 0.0 {
         return x;
     }
     let input_at = |t: f64| inputs.iter().rev().find(|(ti, _)| *ti <= t).or(inputs.first()).map(|(_, u)| *u).unwrap_or(hover);
