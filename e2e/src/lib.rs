@@ -25,7 +25,10 @@ const FIELD_MANAGER: &str = "edge-mpc-e2e";
 
 /// The repository's root directory.
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap_or_else(|_| PathBuf::from(".."))
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .canonicalize()
+        .unwrap_or_else(|_| PathBuf::from(".."))
 }
 
 /// The kubeconfig the suite uses: `KUBECONFIG`, or the local cluster's (started if needed).
@@ -36,14 +39,24 @@ pub fn kubeconfig_path() -> anyhow::Result<PathBuf> {
             return Ok(PathBuf::from(path));
         }
         let script = repo_root().join("e2e/cluster/cluster.sh");
-        eprintln!("KUBECONFIG is not set: bringing up the local cluster with {}", script.display());
-        let status = Command::new(&script).arg("up").stdout(Stdio::inherit()).stderr(Stdio::inherit()).status();
+        eprintln!(
+            "KUBECONFIG is not set: bringing up the local cluster with {}",
+            script.display()
+        );
+        let status = Command::new(&script)
+            .arg("up")
+            .stdout(Stdio::inherit())
+            .stderr(Stdio::inherit())
+            .status();
         match status {
             Ok(s) if s.success() => {}
             Ok(s) => return Err(format!("{} up exited with {s}", script.display())),
             Err(e) => return Err(format!("{}: {e}", script.display())),
         }
-        let out = Command::new(&script).arg("kubeconfig").output().map_err(|e| e.to_string())?;
+        let out = Command::new(&script)
+            .arg("kubeconfig")
+            .output()
+            .map_err(|e| e.to_string())?;
         Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
     })
     .clone()
@@ -63,15 +76,24 @@ pub async fn install_crd(client: &Client) -> anyhow::Result<()> {
     let path = repo_root().join("crds/mpccontroller.yaml");
     let crd: CustomResourceDefinition = serde_yaml_ng::from_str(&std::fs::read_to_string(&path)?)?;
     let api: Api<CustomResourceDefinition> = Api::all(client.clone());
-    api.patch(&crd.name_any(), &PatchParams::apply(FIELD_MANAGER).force(), &Patch::Apply(&crd)).await?;
-    wait_for(Duration::from_secs(30), || async {
-        let crd = api.get(&MpcController::crd_name()).await?;
-        let established = crd
-            .status
-            .and_then(|s| s.conditions)
-            .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Established" && c.status == "True"));
-        Ok(established.then_some(()))
-    }, || async { "the MpcController CRD to be Established".to_owned() })
+    api.patch(
+        &crd.name_any(),
+        &PatchParams::apply(FIELD_MANAGER).force(),
+        &Patch::Apply(&crd),
+    )
+    .await?;
+    wait_for(
+        Duration::from_secs(30),
+        || async {
+            let crd = api.get(MpcController::crd_name()).await?;
+            let established = crd
+                .status
+                .and_then(|s| s.conditions)
+                .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Established" && c.status == "True"));
+            Ok(established.then_some(()))
+        },
+        || async { "the MpcController CRD to be Established".to_owned() },
+    )
     .await
 }
 
@@ -84,7 +106,9 @@ pub struct TestNamespace {
 
 impl std::fmt::Debug for TestNamespace {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TestNamespace").field("name", &self.name).finish_non_exhaustive()
+        f.debug_struct("TestNamespace")
+            .field("name", &self.name)
+            .finish_non_exhaustive()
     }
 }
 
@@ -97,14 +121,21 @@ impl TestNamespace {
             "kind": "Namespace",
             "metadata": {"name": name, "labels": {E2E_LABEL: "true"}},
         }))?;
-        Api::<Namespace>::all(client.clone()).create(&PostParams::default(), &ns).await?;
+        Api::<Namespace>::all(client.clone())
+            .create(&PostParams::default(), &ns)
+            .await?;
         let sa: Api<k8s_openapi::api::core::v1::ServiceAccount> = Api::namespaced(client.clone(), &name);
         // Pods are refused until the controller-manager has made the default ServiceAccount.
-        wait_for(Duration::from_secs(60), || async { Ok(sa.get_opt("default").await?.map(|_| ())) }, || async {
-            format!("the default ServiceAccount of {name}")
-        })
+        wait_for(
+            Duration::from_secs(60),
+            || async { Ok(sa.get_opt("default").await?.map(|_| ())) },
+            || async { format!("the default ServiceAccount of {name}") },
+        )
         .await?;
-        Ok(Self { name, client: client.clone() })
+        Ok(Self {
+            name,
+            client: client.clone(),
+        })
     }
 
     pub fn api<K>(&self) -> Api<K>
@@ -116,7 +147,9 @@ impl TestNamespace {
 
     /// Deletes the namespace (and with it everything in it).
     pub async fn delete(self) -> anyhow::Result<()> {
-        Api::<Namespace>::all(self.client.clone()).delete(&self.name, &DeleteParams::default()).await?;
+        Api::<Namespace>::all(self.client.clone())
+            .delete(&self.name, &DeleteParams::default())
+            .await?;
         Ok(())
     }
 
@@ -129,8 +162,20 @@ impl TestNamespace {
                 .into_iter()
                 .map(|e| {
                     let when = e.last_timestamp.as_ref().map(|t| t.0.to_string()).unwrap_or_default();
-                    let obj = format!("{}/{}", e.involved_object.kind.unwrap_or_default(), e.involved_object.name.unwrap_or_default());
-                    (when.clone(), format!("{when} {} {obj} {}: {}", e.type_.unwrap_or_default(), e.reason.unwrap_or_default(), e.message.unwrap_or_default()))
+                    let obj = format!(
+                        "{}/{}",
+                        e.involved_object.kind.unwrap_or_default(),
+                        e.involved_object.name.unwrap_or_default()
+                    );
+                    (
+                        when.clone(),
+                        format!(
+                            "{when} {} {obj} {}: {}",
+                            e.type_.unwrap_or_default(),
+                            e.reason.unwrap_or_default(),
+                            e.message.unwrap_or_default()
+                        ),
+                    )
                 })
                 .collect(),
             Err(e) => vec![(String::new(), format!("(events unavailable: {e})"))],
@@ -144,7 +189,12 @@ impl TestNamespace {
         let api: Api<k8s_openapi::api::events::v1::Event> = self.api();
         api.list(&ListParams::default())
             .await
-            .map(|l| l.items.into_iter().map(|e| (e.reason.unwrap_or_default(), e.note.unwrap_or_default())).collect())
+            .map(|l| {
+                l.items
+                    .into_iter()
+                    .map(|e| (e.reason.unwrap_or_default(), e.note.unwrap_or_default()))
+                    .collect()
+            })
             .unwrap_or_default()
     }
 
@@ -153,7 +203,11 @@ impl TestNamespace {
         let mut out = format!("--- namespace {}\n", self.name);
         if let Ok(list) = self.api::<MpcController>().list(&ListParams::default()).await {
             for m in list {
-                out += &format!("MpcController {} status: {}\n", m.name_any(), serde_json::to_string_pretty(&m.status).unwrap_or_default());
+                out += &format!(
+                    "MpcController {} status: {}\n",
+                    m.name_any(),
+                    serde_json::to_string_pretty(&m.status).unwrap_or_default()
+                );
             }
         }
         if let Ok(list) = self.api::<Pod>().list(&ListParams::default()).await {
@@ -210,13 +264,22 @@ where
 }
 
 /// Waits until an MpcController has a condition of the given type and status.
-pub async fn wait_condition(ns: &TestNamespace, name: &str, type_: &str, status: &str, timeout: Duration) -> anyhow::Result<MpcController> {
+pub async fn wait_condition(
+    ns: &TestNamespace,
+    name: &str,
+    type_: &str,
+    status: &str,
+    timeout: Duration,
+) -> anyhow::Result<MpcController> {
     let api = ns.api::<MpcController>();
     wait_for(
         timeout,
         || async {
             let mpc = api.get(name).await?;
-            let ok = mpc.status.as_ref().is_some_and(|s| s.conditions.iter().any(|c| c.type_ == type_ && c.status == status));
+            let ok = mpc
+                .status
+                .as_ref()
+                .is_some_and(|s| s.conditions.iter().any(|c| c.type_ == type_ && c.status == status));
             Ok(ok.then_some(mpc))
         },
         || async { format!("MpcController {name} {type_}={status}\n{}", ns.describe().await) },
@@ -237,7 +300,13 @@ pub fn example(name: &str, master_port: u16, metrics_port: u16) -> anyhow::Resul
 pub async fn apply(ns: &TestNamespace, mpc: &MpcController) -> Result<MpcController, kube::Error> {
     let mut mpc = mpc.clone();
     mpc.metadata.namespace = Some(ns.name.clone());
-    ns.api::<MpcController>().patch(&mpc.name_any(), &PatchParams::apply(FIELD_MANAGER).force(), &Patch::Apply(&mpc)).await
+    ns.api::<MpcController>()
+        .patch(
+            &mpc.name_any(),
+            &PatchParams::apply(FIELD_MANAGER).force(),
+            &Patch::Apply(&mpc),
+        )
+        .await
 }
 
 /// Port pairs (master, metrics) no other test of this run uses.
@@ -271,7 +340,13 @@ pub async fn node_ip(client: &Client) -> anyhow::Result<IpAddr> {
 }
 
 /// One HTTP/1.1 request; returns (status, body).
-pub async fn http(addr: SocketAddr, method: &str, path: &str, content_type: &str, body: &str) -> anyhow::Result<(u16, String)> {
+pub async fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    content_type: &str,
+    body: &str,
+) -> anyhow::Result<(u16, String)> {
     let mut stream = tokio::time::timeout(Duration::from_secs(3), tokio::net::TcpStream::connect(addr)).await??;
     let request = format!(
         "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
@@ -281,8 +356,15 @@ pub async fn http(addr: SocketAddr, method: &str, path: &str, content_type: &str
     let mut response = Vec::new();
     tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response)).await??;
     let text = String::from_utf8_lossy(&response).into_owned();
-    let status = text.split_whitespace().nth(1).and_then(|s| s.parse().ok()).context("no HTTP status")?;
-    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_owned()).unwrap_or_default();
+    let status = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .context("no HTTP status")?;
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_owned())
+        .unwrap_or_default();
     Ok((status, body))
 }
 
@@ -299,7 +381,9 @@ pub async fn ros_master_system_state(addr: SocketAddr) -> anyhow::Result<String>
 
 /// The operator binary of this workspace, built if needed.
 pub fn operator_binary() -> anyhow::Result<PathBuf> {
-    let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join("target"));
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("target"));
     let bin = target.join("debug/edge-mpc-operator");
     let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
         .args(["build", "-q", "-p", "edge-mpc-operator", "--bin", "edge-mpc-operator"])
@@ -328,7 +412,16 @@ impl OperatorProcess {
         let log = std::env::temp_dir().join(format!("edge-mpc-operator-{ns}-{identity}.log"));
         let file = std::fs::File::create(&log)?;
         let child = Command::new(bin)
-            .args(["--http-addr", &http.to_string(), "--watch-namespace", ns, "--lease-namespace", ns, "--identity", identity])
+            .args([
+                "--http-addr",
+                &http.to_string(),
+                "--watch-namespace",
+                ns,
+                "--lease-namespace",
+                ns,
+                "--identity",
+                identity,
+            ])
             .env("KUBECONFIG", kubeconfig_path()?)
             .env("RUST_LOG", "info,edge_mpc_operator=debug")
             .stdout(file.try_clone()?)
@@ -344,7 +437,9 @@ impl OperatorProcess {
 
     /// SIGTERM, then wait for exit; returns whether it exited cleanly.
     pub fn terminate(&mut self) -> anyhow::Result<bool> {
-        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
         let deadline = Instant::now() + Duration::from_secs(15);
         while Instant::now() < deadline {
             if let Some(status) = self.child.try_wait()? {

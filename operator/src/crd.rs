@@ -1,5 +1,9 @@
 //! The `MpcController` custom resource: what a user asks for and what the operator reports.
 
+// Several printer columns repeat `type_ = "string"`, which this lint mistakes for a
+// repeated attribute.
+#![allow(clippy::duplicated_attributes)]
+
 use std::collections::BTreeMap;
 
 use edge_mpc_config::{Duration, MpcParams, UavSpec};
@@ -30,10 +34,24 @@ pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0"
     category = "edgempc",
     namespaced,
     status = "MpcControllerStatus",
-    printcolumn(name = "Ready", type_ = "string", json_path = ".status.conditions[?(@.type==\"Ready\")].status"),
+    printcolumn(
+        name = "Ready",
+        type_ = "string",
+        json_path = ".status.conditions[?(@.type==\"Ready\")].status"
+    ),
     printcolumn(name = "Horizon", type_ = "integer", json_path = ".spec.mpc.horizon"),
-    printcolumn(name = "Rate", type_ = "number", json_path = ".spec.mpc.rateHz", description = "control rate in Hz"),
-    printcolumn(name = "Exec-P99", type_ = "string", json_path = ".status.latency.execution.p99", description = "p99 execution time of one control step"),
+    printcolumn(
+        name = "Rate",
+        type_ = "number",
+        json_path = ".spec.mpc.rateHz",
+        description = "control rate in Hz"
+    ),
+    printcolumn(
+        name = "Exec-P99",
+        type_ = "string",
+        json_path = ".status.latency.execution.p99",
+        description = "p99 execution time of one control step"
+    ),
     printcolumn(name = "Revision", type_ = "string", json_path = ".status.currentRevision"),
     printcolumn(name = "Phase", type_ = "string", json_path = ".status.phase", priority = 1),
     printcolumn(name = "Age", type_ = "date", json_path = ".metadata.creationTimestamp")
@@ -88,7 +106,13 @@ pub struct RosMasterSpec {
 
 impl Default for RosMasterSpec {
     fn default() -> Self {
-        Self { managed: true, port: 11311, image: DEFAULT_ROSMASTER_IMAGE.into(), uri: None, resources: None }
+        Self {
+            managed: true,
+            port: 11311,
+            image: DEFAULT_ROSMASTER_IMAGE.into(),
+            uri: None,
+            resources: None,
+        }
     }
 }
 
@@ -266,7 +290,11 @@ pub struct RolloutSpec {
 
 impl Default for RolloutSpec {
     fn default() -> Self {
-        Self { auto_rollback: true, analysis: Duration::from_secs(30), revision_history_limit: 10 }
+        Self {
+            auto_rollback: true,
+            analysis: Duration::from_secs(30),
+            revision_history_limit: 10,
+        }
     }
 }
 

@@ -90,7 +90,10 @@ fn restricted_security_context() -> SecurityContext {
         run_as_non_root: Some(true),
         run_as_user: Some(RUN_AS_USER),
         run_as_group: Some(RUN_AS_USER),
-        capabilities: Some(Capabilities { drop: Some(vec!["ALL".into()]), add: None }),
+        capabilities: Some(Capabilities {
+            drop: Some(vec!["ALL".into()]),
+            add: None,
+        }),
         privileged: Some(false),
         ..SecurityContext::default()
     }
@@ -102,13 +105,20 @@ fn pod_security_context() -> PodSecurityContext {
         run_as_user: Some(RUN_AS_USER),
         run_as_group: Some(RUN_AS_USER),
         fs_group: Some(RUN_AS_USER),
-        seccomp_profile: Some(SeccompProfile { type_: "RuntimeDefault".into(), localhost_profile: None }),
+        seccomp_profile: Some(SeccompProfile {
+            type_: "RuntimeDefault".into(),
+            localhost_profile: None,
+        }),
         ..PodSecurityContext::default()
     }
 }
 
 fn env(name: &str, value: impl Into<String>) -> EnvVar {
-    EnvVar { name: name.into(), value: Some(value.into()), value_from: None }
+    EnvVar {
+        name: name.into(),
+        value: Some(value.into()),
+        value_from: None,
+    }
 }
 
 fn env_from_field(name: &str, field_path: &str) -> EnvVar {
@@ -116,7 +126,10 @@ fn env_from_field(name: &str, field_path: &str) -> EnvVar {
         name: name.into(),
         value: None,
         value_from: Some(EnvVarSource {
-            field_ref: Some(ObjectFieldSelector { field_path: field_path.into(), api_version: None }),
+            field_ref: Some(ObjectFieldSelector {
+                field_path: field_path.into(),
+                api_version: None,
+            }),
             ..EnvVarSource::default()
         }),
     }
@@ -146,10 +159,17 @@ pub fn rosmaster_pod(mpc: &MpcController) -> Option<Pod> {
         image: Some(spec.image.clone()),
         image_pull_policy: Some(mpc.spec.controller.image_pull_policy.as_str().into()),
         command: Some(vec!["rosmaster".into(), "--core".into(), "-p".into(), port.to_string()]),
-        env: Some(vec![env("HOME", "/ros-home"), env("ROS_HOME", "/ros-home"), env("ROS_LOG_DIR", "/ros-home/log")]),
+        env: Some(vec![
+            env("HOME", "/ros-home"),
+            env("ROS_HOME", "/ros-home"),
+            env("ROS_LOG_DIR", "/ros-home/log"),
+        ]),
         ports: Some(vec![tcp_port("ros-master", port)]),
         readiness_probe: Some(tcp_probe(port, 1, 2)),
-        liveness_probe: Some(Probe { initial_delay_seconds: Some(10), ..tcp_probe(port, 10, 3) }),
+        liveness_probe: Some(Probe {
+            initial_delay_seconds: Some(10),
+            ..tcp_probe(port, 10, 3)
+        }),
         resources: spec.resources.clone(),
         security_context: Some(restricted_security_context()),
         volume_mounts: Some(vec![VolumeMount {
@@ -178,8 +198,15 @@ pub fn rosmaster_pod(mpc: &MpcController) -> Option<Pod> {
         ..PodSpec::default()
     };
     let mut meta = metadata(mpc, rosmaster_pod_name(mpc), "rosmaster");
-    meta.annotations = Some(BTreeMap::from([(ANNOTATION_SPEC_HASH.to_owned(), short_hash(&pod_spec))]));
-    Some(Pod { metadata: meta, spec: Some(pod_spec), status: None })
+    meta.annotations = Some(BTreeMap::from([(
+        ANNOTATION_SPEC_HASH.to_owned(),
+        short_hash(&pod_spec),
+    )]));
+    Some(Pod {
+        metadata: meta,
+        spec: Some(pod_spec),
+        status: None,
+    })
 }
 
 fn tcp_probe(port: u16, period: i32, failures: i32) -> Probe {
@@ -219,7 +246,11 @@ pub fn ros_master_uri(mpc: &MpcController, master_host_ip: Option<&str>) -> Opti
         return spec.uri.clone();
     }
     master_host_ip.map(|ip| {
-        if ip.contains(':') { format!("http://[{ip}]:{}", spec.port) } else { format!("http://{ip}:{}", spec.port) }
+        if ip.contains(':') {
+            format!("http://[{ip}]:{}", spec.port)
+        } else {
+            format!("http://{ip}:{}", spec.port)
+        }
     })
 }
 
@@ -258,7 +289,12 @@ pub fn revision(mpc: &MpcController, master_uri: &str) -> Revision {
     let config_yaml = serde_yaml_ng::to_string(&config).unwrap_or_default();
     let pod_spec = controller_pod_spec(mpc, master_uri);
     let hash = short_hash(&(&config, &pod_spec));
-    Revision { hash, config, config_yaml, pod_spec }
+    Revision {
+        hash,
+        config,
+        config_yaml,
+        pod_spec,
+    }
 }
 
 fn controller_pod_spec(mpc: &MpcController, master_uri: &str) -> PodSpec {
@@ -277,7 +313,10 @@ fn controller_pod_spec(mpc: &MpcController, master_uri: &str) -> PodSpec {
         ]),
         ports: Some(vec![tcp_port("http", port)]),
         readiness_probe: Some(http_probe("/readyz", port, 1, 3)),
-        liveness_probe: Some(Probe { initial_delay_seconds: Some(5), ..http_probe("/healthz", port, 5, 3) }),
+        liveness_probe: Some(Probe {
+            initial_delay_seconds: Some(5),
+            ..http_probe("/healthz", port, 5, 3)
+        }),
         resources: c.resources.clone(),
         security_context: Some(restricted_security_context()),
         volume_mounts: Some(vec![VolumeMount {
@@ -309,7 +348,9 @@ fn controller_pod_spec(mpc: &MpcController, master_uri: &str) -> PodSpec {
 /// so a pod never sees its config change under it.
 pub fn config_map(mpc: &MpcController, rev: &Revision) -> ConfigMap {
     let mut meta = metadata(mpc, config_map_name(mpc, &rev.hash), "mpc");
-    meta.labels.get_or_insert_with(BTreeMap::new).insert(LABEL_REVISION.into(), rev.hash.clone());
+    meta.labels
+        .get_or_insert_with(BTreeMap::new)
+        .insert(LABEL_REVISION.into(), rev.hash.clone());
     ConfigMap {
         metadata: meta,
         data: Some(BTreeMap::from([(CONFIG_KEY.to_owned(), rev.config_yaml.clone())])),
@@ -330,11 +371,20 @@ pub fn controller_pod(mpc: &MpcController, rev: &Revision) -> Pod {
         ..Volume::default()
     }]);
     if let Some(container) = spec.containers.first_mut() {
-        container.env.get_or_insert_with(Vec::new).push(env("EDGE_MPC_REVISION", rev.hash.clone()));
+        container
+            .env
+            .get_or_insert_with(Vec::new)
+            .push(env("EDGE_MPC_REVISION", rev.hash.clone()));
     }
     let mut meta = metadata(mpc, controller_pod_name(mpc), "mpc");
-    meta.labels.get_or_insert_with(BTreeMap::new).insert(LABEL_REVISION.into(), rev.hash.clone());
-    Pod { metadata: meta, spec: Some(spec), status: None }
+    meta.labels
+        .get_or_insert_with(BTreeMap::new)
+        .insert(LABEL_REVISION.into(), rev.hash.clone());
+    Pod {
+        metadata: meta,
+        spec: Some(spec),
+        status: None,
+    }
 }
 
 /// The revision a live MPC pod runs, from its label.
@@ -344,5 +394,9 @@ pub fn pod_revision(pod: &Pod) -> Option<&str> {
 
 /// The spec hash a live ROS master pod was made from.
 pub fn pod_spec_hash(pod: &Pod) -> Option<&str> {
-    pod.metadata.annotations.as_ref()?.get(ANNOTATION_SPEC_HASH).map(String::as_str)
+    pod.metadata
+        .annotations
+        .as_ref()?
+        .get(ANNOTATION_SPEC_HASH)
+        .map(String::as_str)
 }

@@ -33,10 +33,24 @@ impl Default for Metrics {
         let reconcile_duration = Histogram::new(exponential_buckets(0.001, 2.0, 14));
         let leader = Gauge::default();
         registry.register("reconciles", "Reconcile passes by result", reconciles.clone());
-        registry.register("reconcile_failures", "Reconcile passes that failed and were requeued", reconcile_failures.clone());
-        registry.register("reconcile_duration_seconds", "Duration of one reconcile pass", reconcile_duration.clone());
+        registry.register(
+            "reconcile_failures",
+            "Reconcile passes that failed and were requeued",
+            reconcile_failures.clone(),
+        );
+        registry.register(
+            "reconcile_duration_seconds",
+            "Duration of one reconcile pass",
+            reconcile_duration.clone(),
+        );
         registry.register("leader", "1 while this replica holds the leader lease", leader.clone());
-        Self { registry, reconciles, reconcile_failures, reconcile_duration, leader }
+        Self {
+            registry,
+            reconciles,
+            reconcile_failures,
+            reconcile_duration,
+            leader,
+        }
     }
 }
 
@@ -68,8 +82,17 @@ mod tests {
         m.observe_reconcile(Duration::from_millis(3), Some("api"));
         m.observe_reconcile(Duration::from_millis(3), Some("api"));
         let text = m.encode();
-        assert!(text.contains("edge_mpc_operator_reconciles_total{result=\"ok\"} 1"), "{text}");
-        assert!(text.contains("edge_mpc_operator_reconciles_total{result=\"api\"} 2"), "{text}");
-        assert!(text.contains("edge_mpc_operator_reconcile_duration_seconds_count 3"), "{text}");
+        assert!(
+            text.contains("edge_mpc_operator_reconciles_total{result=\"ok\"} 1"),
+            "{text}"
+        );
+        assert!(
+            text.contains("edge_mpc_operator_reconciles_total{result=\"api\"} 2"),
+            "{text}"
+        );
+        assert!(
+            text.contains("edge_mpc_operator_reconcile_duration_seconds_count 3"),
+            "{text}"
+        );
     }
 }

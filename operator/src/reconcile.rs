@@ -60,8 +60,16 @@ impl std::fmt::Debug for Context {
 
 impl Context {
     pub fn new(client: Client, metrics: Arc<Metrics>, instance: String, namespace: Option<String>) -> Self {
-        let reporter = Reporter { controller: FIELD_MANAGER.into(), instance: Some(instance) };
-        Self { recorder: Recorder::new(client.clone(), reporter), client, metrics, namespace }
+        let reporter = Reporter {
+            controller: FIELD_MANAGER.into(),
+            instance: Some(instance),
+        };
+        Self {
+            recorder: Recorder::new(client.clone(), reporter),
+            client,
+            metrics,
+            namespace,
+        }
     }
 
     fn api<K>(&self) -> Api<K>
@@ -75,7 +83,13 @@ impl Context {
     }
 
     async fn event(&self, mpc: &MpcController, type_: EventType, reason: &str, action: &str, note: String) {
-        let event = Event { type_, reason: reason.into(), note: Some(note), action: action.into(), secondary: None };
+        let event = Event {
+            type_,
+            reason: reason.into(),
+            note: Some(note),
+            action: action.into(),
+            secondary: None,
+        };
         if let Err(e) = self.recorder.publish(&event, &mpc.object_ref(&())).await {
             warn!(error = %e, "could not publish event");
         }
@@ -90,7 +104,8 @@ fn apply_params() -> PatchParams {
 pub async fn reconcile(mpc: Arc<MpcController>, ctx: Arc<Context>) -> Result<Action, Error> {
     let started = Instant::now();
     let result = reconcile_inner(&mpc, &ctx).await;
-    ctx.metrics.observe_reconcile(started.elapsed(), result.as_ref().err().map(Error::metric_label));
+    ctx.metrics
+        .observe_reconcile(started.elapsed(), result.as_ref().err().map(Error::metric_label));
     result
 }
 
@@ -105,10 +120,10 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
         Some(want) => Some(ensure_rosmaster(mpc, ctx, &pods, want).await?),
         None => {
             let name = desired::rosmaster_pod_name(mpc);
-            if let Some(stale) = pods.get_opt(&name).await? {
-                if owned_by(&stale, mpc) {
-                    pods.delete(&name, &DeleteParams::default()).await?;
-                }
+            if let Some(stale) = pods.get_opt(&name).await?
+                && owned_by(&stale, mpc)
+            {
+                pods.delete(&name, &DeleteParams::default()).await?;
             }
             None
         }
@@ -124,20 +139,41 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
         let rev = desired::revision(mpc, uri);
         update_revision = Some(rev.hash.clone());
         let cm = desired::config_map(mpc, &rev);
-        config_maps.patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm)).await?;
+        config_maps
+            .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
+            .await?;
         let want = desired::controller_pod(mpc, &rev);
         controller = match controller {
             Some(live) if live.metadata.deletion_timestamp.is_some() => Some(live),
             Some(live) if desired::pod_revision(&live) != Some(rev.hash.as_str()) => {
                 let from = desired::pod_revision(&live).unwrap_or("none").to_owned();
                 pods.delete(&live.name_any(), &DeleteParams::default()).await?;
-                ctx.event(mpc, EventType::Normal, "Replacing", "Replace", format!("replacing MPC pod: revision {from} -> {}", rev.hash)).await;
+                ctx.event(
+                    mpc,
+                    EventType::Normal,
+                    "Replacing",
+                    "Replace",
+                    format!("replacing MPC pod: revision {from} -> {}", rev.hash),
+                )
+                .await;
                 pods.get_opt(&live.name_any()).await?
             }
-            Some(_) => Some(pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want)).await?),
+            Some(_) => Some(
+                pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+                    .await?,
+            ),
             None => {
-                let created = pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want)).await?;
-                ctx.event(mpc, EventType::Normal, "Created", "Create", format!("created MPC pod {} at revision {}", want.name_any(), rev.hash)).await;
+                let created = pods
+                    .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+                    .await?;
+                ctx.event(
+                    mpc,
+                    EventType::Normal,
+                    "Created",
+                    "Create",
+                    format!("created MPC pod {} at revision {}", want.name_any(), rev.hash),
+                )
+                .await;
                 Some(created)
             }
         };
@@ -157,10 +193,13 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
     let previous = mpc.status.as_ref();
     let now = Time(jiff::Timestamp::now());
     let new_status = status::compute(mpc, &observed, previous, now);
-    let degraded_before = previous.and_then(|s| status::find(&s.conditions, status::DEGRADED)).map(|c| c.status == "True");
+    let degraded_before = previous
+        .and_then(|s| status::find(&s.conditions, status::DEGRADED))
+        .map(|c| c.status == "True");
     let degraded_now = status::find(&new_status.conditions, status::DEGRADED).filter(|c| c.status == "True");
     if let (Some(c), Some(false) | None) = (degraded_now, degraded_before) {
-        ctx.event(mpc, EventType::Warning, &c.reason, "Observe", c.message.clone()).await;
+        ctx.event(mpc, EventType::Warning, &c.reason, "Observe", c.message.clone())
+            .await;
     }
     if previous != Some(&new_status) {
         let api: Api<MpcController> = Api::namespaced(ctx.client.clone(), &ns);
@@ -169,17 +208,26 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
             "kind": "MpcController",
             "status": new_status,
         });
-        api.patch_status(&mpc.name_any(), &apply_params(), &Patch::Apply(&patch)).await?;
+        api.patch_status(&mpc.name_any(), &apply_params(), &Patch::Apply(&patch))
+            .await?;
     }
 
     // Pods and ConfigMaps are watched; the requeue is a safety net.
     let ready = status::find(&new_status.conditions, status::READY).is_some_and(|c| c.status == "True");
-    Ok(Action::requeue(if ready { Duration::from_secs(300) } else { Duration::from_secs(5) }))
+    Ok(Action::requeue(if ready {
+        Duration::from_secs(300)
+    } else {
+        Duration::from_secs(5)
+    }))
 }
 
 fn owned_by<K: Resource>(child: &K, mpc: &MpcController) -> bool {
     let uid = mpc.uid();
-    child.meta().owner_references.as_ref().is_some_and(|refs| refs.iter().any(|r| Some(&r.uid) == uid.as_ref()))
+    child
+        .meta()
+        .owner_references
+        .as_ref()
+        .is_some_and(|refs| refs.iter().any(|r| Some(&r.uid) == uid.as_ref()))
 }
 
 async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, want: Pod) -> Result<Pod, Error> {
@@ -189,13 +237,27 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
         Some(live) if live.metadata.deletion_timestamp.is_some() => Ok(live),
         Some(live) if desired::pod_spec_hash(&live).map(str::to_owned) != want_hash => {
             pods.delete(&name, &DeleteParams::default()).await?;
-            ctx.event(mpc, EventType::Normal, "Replacing", "Replace", format!("replacing ROS master pod {name}: its spec changed")).await;
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "Replacing",
+                "Replace",
+                format!("replacing ROS master pod {name}: its spec changed"),
+            )
+            .await;
             Ok(live)
         }
         Some(_) => Ok(pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?),
         None => {
             let created = pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?;
-            ctx.event(mpc, EventType::Normal, "Created", "Create", format!("created ROS master pod {name}")).await;
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "Created",
+                "Create",
+                format!("created ROS master pod {name}"),
+            )
+            .await;
             Ok(created)
         }
     }

@@ -92,7 +92,12 @@ fn condition(type_: &str, ok: bool, reason: &str, message: String, generation: O
 /// `previous` is the status already stored; a condition whose status did not change
 /// keeps its `lastTransitionTime`. The latency summary is carried over untouched (the
 /// SLO analysis owns it).
-pub fn compute(mpc: &MpcController, observed: &Observed<'_>, previous: Option<&MpcControllerStatus>, now: Time) -> MpcControllerStatus {
+pub fn compute(
+    mpc: &MpcController,
+    observed: &Observed<'_>,
+    previous: Option<&MpcControllerStatus>,
+    now: Time,
+) -> MpcControllerStatus {
     let generation = mpc.metadata.generation;
     let managed = mpc.spec.ros_master.managed;
     let master = observed.master.map(summarize);
@@ -109,22 +114,37 @@ pub fn compute(mpc: &MpcController, observed: &Observed<'_>, previous: Option<&M
         .or_else(|| controller.as_ref().and_then(failing));
 
     let (ready_reason, ready_message) = if controller_ready && master_ready && up_to_date {
-        ("ControllerReady", format!("MPC pod ready at revision {}", current_revision.as_deref().unwrap_or("?")))
+        (
+            "ControllerReady",
+            format!(
+                "MPC pod ready at revision {}",
+                current_revision.as_deref().unwrap_or("?")
+            ),
+        )
     } else if !master_ready {
         ("WaitingForRosMaster", "the ROS master pod is not ready yet".to_owned())
     } else if controller.is_none() {
         ("ControllerPodMissing", "the MPC pod is being created".to_owned())
     } else if !up_to_date {
-        ("Replacing", "the MPC pod is being replaced with the new configuration".to_owned())
+        (
+            "Replacing",
+            "the MPC pod is being replaced with the new configuration".to_owned(),
+        )
     } else {
         ("ControllerNotReady", "the MPC pod is not ready yet".to_owned())
     };
     let ready = ready_reason == "ControllerReady";
     let progressing = !ready && failure.is_none();
     let (progressing_reason, progressing_message) = if ready {
-        ("RolloutComplete", format!("revision {} is running", current_revision.as_deref().unwrap_or("?")))
+        (
+            "RolloutComplete",
+            format!("revision {} is running", current_revision.as_deref().unwrap_or("?")),
+        )
     } else if failure.is_some() {
-        ("RolloutStalled", "the rollout cannot progress until the failure is fixed".to_owned())
+        (
+            "RolloutStalled",
+            "the rollout cannot progress until the failure is fixed".to_owned(),
+        )
     } else {
         (ready_reason, ready_message.clone())
     };
@@ -135,8 +155,22 @@ pub fn compute(mpc: &MpcController, observed: &Observed<'_>, previous: Option<&M
 
     let new_conditions = vec![
         condition(READY, ready, ready_reason, ready_message, generation, &now),
-        condition(PROGRESSING, progressing, progressing_reason, progressing_message, generation, &now),
-        condition(DEGRADED, failure.is_some(), degraded_reason, degraded_message, generation, &now),
+        condition(
+            PROGRESSING,
+            progressing,
+            progressing_reason,
+            progressing_message,
+            generation,
+            &now,
+        ),
+        condition(
+            DEGRADED,
+            failure.is_some(),
+            degraded_reason,
+            degraded_message,
+            generation,
+            &now,
+        ),
     ];
     let old_conditions = previous.map(|p| p.conditions.as_slice()).unwrap_or_default();
     let phase = if failure.is_some() {

@@ -7,7 +7,9 @@ use edge_mpc_config::{ControllerConfig, Duration};
 use edge_mpc_operator::crd::{MpcController, MpcControllerSpec};
 use edge_mpc_operator::desired::{self, CONFIG_KEY, LABEL_REVISION};
 use edge_mpc_operator::status::{self, Observed};
-use k8s_openapi::api::core::v1::{Container, ContainerStatus, Pod, PodCondition, PodStatus, ResourceRequirements, Toleration};
+use k8s_openapi::api::core::v1::{
+    Container, ContainerStatus, Pod, PodCondition, PodStatus, ResourceRequirements, Toleration,
+};
 use k8s_openapi::apimachinery::pkg::api::resource::Quantity;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 use kube::CustomResourceExt;
@@ -25,7 +27,9 @@ fn default_mpc() -> MpcController {
 }
 
 fn example_spec(name: &str) -> MpcControllerSpec {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples").join(format!("{name}.yaml"));
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples")
+        .join(format!("{name}.yaml"));
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let obj: MpcController = serde_yaml_ng::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
     obj.spec
@@ -54,7 +58,10 @@ fn rosmaster_pod_runs_rosmaster_core_on_the_host_network() {
     assert_eq!(spec.host_network, Some(true));
     assert_eq!(spec.dns_policy.as_deref(), Some("ClusterFirstWithHostNet"));
     let c = container(&pod);
-    assert_eq!(c.command.as_deref(), Some(&["rosmaster".to_owned(), "--core".into(), "-p".into(), "11311".into()][..]));
+    assert_eq!(
+        c.command.as_deref(),
+        Some(&["rosmaster".to_owned(), "--core".into(), "-p".into(), "11311".into()][..])
+    );
     let port = &c.ports.as_ref().expect("ports")[0];
     assert_eq!((port.container_port, port.host_port), (11311, Some(11311)));
     assert_eq!(pod.metadata.name.as_deref(), Some("hb-rosmaster"));
@@ -92,13 +99,19 @@ fn every_child_is_owned_by_its_mpccontroller() {
 fn pods_run_unprivileged() {
     let mpc = default_mpc();
     let rev = desired::revision(&mpc, MASTER);
-    for pod in [desired::rosmaster_pod(&mpc).expect("master"), desired::controller_pod(&mpc, &rev)] {
+    for pod in [
+        desired::rosmaster_pod(&mpc).expect("master"),
+        desired::controller_pod(&mpc, &rev),
+    ] {
         let sc = container(&pod).security_context.clone().expect("security context");
         assert_eq!(sc.run_as_non_root, Some(true));
         assert_eq!(sc.read_only_root_filesystem, Some(true));
         assert_eq!(sc.allow_privilege_escalation, Some(false));
         assert_eq!(sc.capabilities.and_then(|c| c.drop), Some(vec!["ALL".to_owned()]));
-        assert_eq!(pod.spec.as_ref().and_then(|s| s.automount_service_account_token), Some(false));
+        assert_eq!(
+            pod.spec.as_ref().and_then(|s| s.automount_service_account_token),
+            Some(false)
+        );
     }
 }
 
@@ -109,8 +122,14 @@ fn external_master_means_no_master_pod() {
     spec.ros_master.uri = Some("http://192.0.2.7:11311".into());
     let mpc = mk_mpc(spec);
     assert!(desired::rosmaster_pod(&mpc).is_none());
-    assert_eq!(desired::ros_master_uri(&mpc, None).as_deref(), Some("http://192.0.2.7:11311"));
-    assert_eq!(desired::ros_master_uri(&mpc, Some("10.1.1.1")).as_deref(), Some("http://192.0.2.7:11311"));
+    assert_eq!(
+        desired::ros_master_uri(&mpc, None).as_deref(),
+        Some("http://192.0.2.7:11311")
+    );
+    assert_eq!(
+        desired::ros_master_uri(&mpc, Some("10.1.1.1")).as_deref(),
+        Some("http://192.0.2.7:11311")
+    );
 }
 
 #[test]
@@ -118,7 +137,10 @@ fn managed_master_uri_comes_from_its_host_ip() {
     let mpc = default_mpc();
     assert_eq!(desired::ros_master_uri(&mpc, None), None);
     assert_eq!(desired::ros_master_uri(&mpc, Some("10.0.0.5")).as_deref(), Some(MASTER));
-    assert_eq!(desired::ros_master_uri(&mpc, Some("fd00::5")).as_deref(), Some("http://[fd00::5]:11311"));
+    assert_eq!(
+        desired::ros_master_uri(&mpc, Some("fd00::5")).as_deref(),
+        Some("http://[fd00::5]:11311")
+    );
 }
 
 #[test]
@@ -133,16 +155,33 @@ fn controller_pod_talks_to_the_master_from_the_host_network() {
     assert_eq!(env_value(c, "ROS_MASTER_URI").as_deref(), Some(MASTER));
     assert_eq!(env_field(c, "ROS_IP").as_deref(), Some("status.hostIP"));
     assert_eq!(env_value(c, "EDGE_MPC_REVISION"), Some(rev.hash.clone()));
-    assert_eq!(c.args.as_deref(), Some(&["--config".to_owned(), "/etc/edge-mpc/controller.yaml".into()][..]));
+    assert_eq!(
+        c.args.as_deref(),
+        Some(&["--config".to_owned(), "/etc/edge-mpc/controller.yaml".into()][..])
+    );
     let port = &c.ports.as_ref().expect("ports")[0];
     assert_eq!((port.container_port, port.host_port), (9100, Some(9100)));
-    let ready = c.readiness_probe.as_ref().and_then(|p| p.http_get.as_ref()).expect("readiness");
+    let ready = c
+        .readiness_probe
+        .as_ref()
+        .and_then(|p| p.http_get.as_ref())
+        .expect("readiness");
     assert_eq!(ready.path.as_deref(), Some("/readyz"));
-    let live = c.liveness_probe.as_ref().and_then(|p| p.http_get.as_ref()).expect("liveness");
+    let live = c
+        .liveness_probe
+        .as_ref()
+        .and_then(|p| p.http_get.as_ref())
+        .expect("liveness");
     assert_eq!(live.path.as_deref(), Some("/healthz"));
     let volume = &spec.volumes.as_ref().expect("volumes")[0];
-    assert_eq!(volume.config_map.as_ref().map(|c| c.name.clone()), Some(format!("hb-mpc-{}", rev.hash)));
-    assert_eq!(pod.metadata.labels.as_ref().and_then(|l| l.get(LABEL_REVISION)), Some(&rev.hash));
+    assert_eq!(
+        volume.config_map.as_ref().map(|c| c.name.clone()),
+        Some(format!("hb-mpc-{}", rev.hash))
+    );
+    assert_eq!(
+        pod.metadata.labels.as_ref().and_then(|l| l.get(LABEL_REVISION)),
+        Some(&rev.hash)
+    );
 }
 
 #[test]
@@ -158,15 +197,25 @@ fn resources_and_placement_come_from_the_spec() {
     let mpc = mk_mpc(spec);
     let pod = desired::controller_pod(&mpc, &desired::revision(&mpc, MASTER));
     let s = pod.spec.as_ref().expect("spec");
-    assert_eq!(s.node_selector.as_ref().and_then(|n| n.get("edge")).map(String::as_str), Some("true"));
+    assert_eq!(
+        s.node_selector.as_ref().and_then(|n| n.get("edge")).map(String::as_str),
+        Some("true")
+    );
     assert_eq!(s.tolerations.as_ref().map(Vec::len), Some(1));
     let resources: &ResourceRequirements = container(&pod).resources.as_ref().expect("resources");
     let cpu = |m: &Option<BTreeMap<String, Quantity>>| m.as_ref().and_then(|m| m.get("cpu")).cloned();
     assert_eq!(cpu(&resources.limits), Some(Quantity("1".into())));
-    assert_eq!(cpu(&resources.requests), cpu(&resources.limits), "Guaranteed QoS needs requests = limits");
+    assert_eq!(
+        cpu(&resources.requests),
+        cpu(&resources.limits),
+        "Guaranteed QoS needs requests = limits"
+    );
     // The master follows the same node selector and tolerations, so both land on the edge node.
     let master = desired::rosmaster_pod(&mpc).expect("master");
-    assert_eq!(master.spec.as_ref().and_then(|s| s.tolerations.as_ref()).map(Vec::len), Some(1));
+    assert_eq!(
+        master.spec.as_ref().and_then(|s| s.tolerations.as_ref()).map(Vec::len),
+        Some(1)
+    );
 }
 
 #[test]
@@ -201,11 +250,19 @@ fn the_revision_hash_follows_what_ends_up_in_the_pod() {
     image.spec.controller.image = "registry.example/edge-mpc/controller:0.2.0".into();
     assert_ne!(hash(&image, MASTER), h0, "the image is in the pod");
 
-    assert_ne!(hash(&base, "http://10.0.0.6:11311"), h0, "a moved master needs a new pod");
+    assert_ne!(
+        hash(&base, "http://10.0.0.6:11311"),
+        h0,
+        "a moved master needs a new pod"
+    );
 
     let mut slo = base.clone();
     slo.spec.slo.execution_p99 = Some(Duration::from_millis(2));
-    assert_eq!(hash(&slo, MASTER), h0, "a threshold is the operator's business, not the pod's");
+    assert_eq!(
+        hash(&slo, MASTER),
+        h0,
+        "a threshold is the operator's business, not the pod's"
+    );
 
     let mut renamed = base.clone();
     renamed.metadata.generation = Some(9);
@@ -216,7 +273,10 @@ fn the_revision_hash_follows_what_ends_up_in_the_pod() {
 fn every_example_renders_a_valid_config() {
     for name in ["circle", "spiral", "helix"] {
         let mpc = mk_mpc(example_spec(name));
-        desired::revision(&mpc, MASTER).config.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+        desired::revision(&mpc, MASTER)
+            .config
+            .validate()
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
     }
 }
 
@@ -248,13 +308,21 @@ fn crd_names_and_columns() {
     assert_eq!(crd.spec.scope, "Namespaced");
     let version = &crd.spec.versions[0];
     assert!(version.subresources.as_ref().and_then(|s| s.status.as_ref()).is_some());
-    let columns: Vec<_> =
-        version.additional_printer_columns.as_ref().expect("columns").iter().map(|c| c.name.as_str()).collect();
+    let columns: Vec<_> = version
+        .additional_printer_columns
+        .as_ref()
+        .expect("columns")
+        .iter()
+        .map(|c| c.name.as_str())
+        .collect();
     for want in ["Ready", "Horizon", "Rate", "Exec-P99", "Revision", "Age"] {
         assert!(columns.contains(&want), "{columns:?}");
     }
     let schema = serde_json::to_string(&version.schema).expect("schema");
-    assert!(schema.contains("Number of prediction steps N"), "doc comments become kubectl explain text");
+    assert!(
+        schema.contains("Number of prediction steps N"),
+        "doc comments become kubectl explain text"
+    );
 }
 
 // ---- status
@@ -294,7 +362,10 @@ fn now(secs: i64) -> Time {
     Time(jiff::Timestamp::from_second(secs).expect("time"))
 }
 
-fn cond<'a>(s: &'a edge_mpc_operator::crd::MpcControllerStatus, t: &str) -> &'a k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition {
+fn cond<'a>(
+    s: &'a edge_mpc_operator::crd::MpcControllerStatus,
+    t: &str,
+) -> &'a k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition {
     status::find(&s.conditions, t).unwrap_or_else(|| panic!("no {t} condition"))
 }
 
@@ -319,14 +390,25 @@ fn status_is_ready_when_both_pods_are_ready_at_the_update_revision() {
     assert_eq!(s.phase.as_deref(), Some("Running"));
     assert_eq!(s.current_revision.as_deref(), Some("abc"));
     assert_eq!(s.ros_master_uri.as_deref(), Some(MASTER));
-    assert_eq!(s.ros_master.as_ref().and_then(|m| m.host_ip.as_deref()), Some("10.0.0.5"));
+    assert_eq!(
+        s.ros_master.as_ref().and_then(|m| m.host_ip.as_deref()),
+        Some("10.0.0.5")
+    );
 }
 
 #[test]
 fn status_is_progressing_while_the_master_or_the_new_revision_is_not_ready() {
     let mpc = default_mpc();
     let master_pending = mk_pod("hb-rosmaster", "Pending", false, None, None);
-    let s = status::compute(&mpc, &Observed { master: Some(&master_pending), ..Observed::default() }, None, now(1));
+    let s = status::compute(
+        &mpc,
+        &Observed {
+            master: Some(&master_pending),
+            ..Observed::default()
+        },
+        None,
+        now(1),
+    );
     assert_eq!(cond(&s, "Ready").reason, "WaitingForRosMaster");
     assert_eq!(cond(&s, "Progressing").status, "True");
     assert_eq!(s.phase.as_deref(), Some("Pending"));
@@ -362,7 +444,11 @@ fn a_crash_looping_pod_degrades_with_its_reason() {
     let s = status::compute(&mpc, &observed, None, now(1));
     let d = cond(&s, "Degraded");
     assert_eq!(d.status, "True");
-    assert!(d.message.contains("CrashLoopBackOff") && d.message.contains("hb-mpc"), "{}", d.message);
+    assert!(
+        d.message.contains("CrashLoopBackOff") && d.message.contains("hb-mpc"),
+        "{}",
+        d.message
+    );
     assert_eq!(cond(&s, "Progressing").reason, "RolloutStalled");
     assert_eq!(s.phase.as_deref(), Some("Degraded"));
     assert_eq!(s.controller.as_ref().map(|c| c.restarts), Some(4));
@@ -385,7 +471,15 @@ fn unchanged_conditions_keep_their_transition_time() {
     assert_eq!(first, second, "a second pass with nothing new changes nothing");
 
     let broken = mk_pod("hb-mpc", "Running", false, Some("abc"), Some("CrashLoopBackOff"));
-    let third = status::compute(&mpc, &Observed { controller: Some(&broken), ..observed.clone() }, Some(&second), now(300));
+    let third = status::compute(
+        &mpc,
+        &Observed {
+            controller: Some(&broken),
+            ..observed.clone()
+        },
+        Some(&second),
+        now(300),
+    );
     assert_eq!(cond(&third, "Ready").last_transition_time, now(300));
     assert_eq!(cond(&third, "Degraded").last_transition_time, now(300));
 }
@@ -394,14 +488,16 @@ fn unchanged_conditions_keep_their_transition_time() {
 fn conditions_of_other_owners_are_kept() {
     let mpc = default_mpc();
     let mut previous = status::compute(&mpc, &Observed::default(), None, now(1));
-    previous.conditions.push(k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition {
-        type_: "SLOMet".into(),
-        status: "True".into(),
-        reason: "WithinObjectives".into(),
-        message: "p99 1.2ms <= 5ms".into(),
-        observed_generation: Some(3),
-        last_transition_time: now(1),
-    });
+    previous
+        .conditions
+        .push(k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition {
+            type_: "SLOMet".into(),
+            status: "True".into(),
+            reason: "WithinObjectives".into(),
+            message: "p99 1.2ms <= 5ms".into(),
+            observed_generation: Some(3),
+            last_transition_time: now(1),
+        });
     let next = status::compute(&mpc, &Observed::default(), Some(&previous), now(2));
     assert_eq!(cond(&next, "SLOMet").status, "True");
 }

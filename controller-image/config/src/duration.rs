@@ -55,14 +55,19 @@ impl FromStr for Duration {
     type Err = ParseDurationError;
 
     fn from_str(input: &str) -> Result<Self, Self::Err> {
-        let err = |reason| ParseDurationError { input: input.to_owned(), reason };
+        let err = |reason| ParseDurationError {
+            input: input.to_owned(),
+            reason,
+        };
         if input.is_empty() {
             return Err(err("empty"));
         }
         let mut total_ns: f64 = 0.0;
         let mut rest = input;
         while !rest.is_empty() {
-            let number_len = rest.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(rest.len());
+            let number_len = rest
+                .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+                .unwrap_or(rest.len());
             if number_len == 0 {
                 return Err(err("expected a number"));
             }
@@ -100,8 +105,12 @@ impl fmt::Display for Duration {
         if ns == 0 {
             return f.write_str("0s");
         }
-        for (unit, per) in [("h", 3_600_000_000_000u128), ("m", 60_000_000_000), ("s", 1_000_000_000)] {
-            if ns % per == 0 {
+        for (unit, per) in [
+            ("h", 3_600_000_000_000u128),
+            ("m", 60_000_000_000),
+            ("s", 1_000_000_000),
+        ] {
+            if ns.is_multiple_of(per) {
                 return write!(f, "{}{unit}", ns / per);
             }
         }
@@ -110,7 +119,7 @@ impl fmt::Display for Duration {
             return write!(f, "{}s", text.trim_end_matches('0').trim_end_matches('.'));
         }
         for (unit, per) in [("ms", 1_000_000u128), ("us", 1_000)] {
-            if ns % per == 0 {
+            if ns.is_multiple_of(per) {
                 return write!(f, "{}{unit}", ns / per);
             }
         }

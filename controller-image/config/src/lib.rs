@@ -572,7 +572,8 @@ mod tests {
 
     #[test]
     fn validation_names_the_field() {
-        let cases: Vec<(fn(&mut ControllerConfig), &str)> = vec![
+        type Breaker = fn(&mut ControllerConfig);
+        let cases: Vec<(Breaker, &str)> = vec![
             (|c| c.mpc.horizon = 0, "mpc.horizon"),
             (|c| c.mpc.horizon = 2001, "mpc.horizon"),
             (|c| c.mpc.rate_hz = 0.5, "mpc.rateHz"),
