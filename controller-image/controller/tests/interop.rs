@@ -355,7 +355,7 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
     let mut master = Master::start(&bin, port);
     let ctl = Controller::start(&master, "runtime: {staleStateAfter: 500ms}\n");
     let rt = runtime();
-    rt.block_on(async {
+    let s = rt.block_on(async {
         let node = RosNode::start(NodeOptions::loopback("/bad_uav", &master.uri())).await.unwrap_or_else(|e| panic!("{e}"));
         let odom = node.advertise::<Odometry>(ODOM, true).await;
         while odom.links().is_empty() {
@@ -369,13 +369,23 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
         nan.linear[0] = f64::NAN;
         odom.publish(&nan);
         odom.publish(&Odometry { header: Header { stamp: Time::now(), ..Header::default() }, ..good.clone() });
+        let s = wait_for_status("the bad messages to be counted", &ctl, |s| {
+            s.counters.malformed_messages_total >= 2 && s.counters.non_finite_messages_total >= 1 && s.counters.states_total >= 1
+        });
         node.shutdown().await;
-    });
-    let s = wait_for("the bad messages to be counted", Duration::from_secs(30), || {
-        let s = ctl.status();
-        (s.counters.malformed_messages_total >= 2 && s.counters.non_finite_messages_total >= 1 && s.counters.states_total >= 1).then_some(s)
+        s
     });
     assert_eq!(s.counters.states_total, 1, "only the good state was taken: {s:?}");
+
+    // A UAV publishing through the restart: its connection must survive.
+    let uav = Proc(
+        ros_python(&master, &["/usr/bin/rostopic", "pub", "-s", "-r", "50", ODOM, "nav_msgs/Odometry",
+            "{header: {stamp: now}, pose: {pose: {orientation: {w: 1.0}}}}"])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}")),
+    );
+    wait_for_status("states from the UAV", &ctl, |s| s.counters.states_total > 1);
 
     // The master goes away and comes back empty on the same port.
     drop(master);
@@ -388,8 +398,12 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
     });
     assert!(s.ros.registered);
     assert!(master.registered_nodes().iter().any(|n| n == "/hummingbird/edge_mpc_controller"));
-    // New peers find it through the new master: states arrive and commands go out.
+    // The UAV's old connection still delivers (it is the only odometry publisher now).
     let before = s.counters.states_total;
+    wait_for_status("states over the old connection", &ctl, |s| s.counters.states_total > before + 10 && s.uav_link.state_arriving);
+    drop(uav);
+    // New peers find it through the new master: states arrive and commands go out.
+    let before = ctl.status().counters.states_total;
     let _odom = Proc(
         ros_python(&master, &["/usr/bin/rostopic", "pub", "-s", "-r", "50", ODOM, "nav_msgs/Odometry",
             "{header: {stamp: now}, pose: {pose: {orientation: {w: 1.0}}}}"])

@@ -345,14 +345,9 @@ impl RosNode {
             publishers.as_array().unwrap_or_default().iter().filter_map(|v| v.as_str().map(str::to_owned)).collect();
         *lock(&t.wanted) = uris.clone();
         let mut conns = lock(&t.connections);
-        conns.retain(|uri, task| {
-            let keep = uris.contains(uri) && !task.is_finished();
-            if !keep {
-                task.abort();
-                lock(&t.links).remove(uri);
-            }
-            keep
-        });
+        // A connection to a publisher the master no longer lists is kept until it closes:
+        // after a master restart the UAV's publishers are still there but unlisted.
+        conns.retain(|_, task| !task.is_finished());
         for uri in uris {
             if !conns.contains_key(&uri) && !self.shutting_down() {
                 let task = tokio::spawn(self.clone().follow_publisher(t.clone(), uri.clone()));
@@ -366,6 +361,7 @@ impl RosNode {
         let mut shutdown = self.inner.shutdown_tx.subscribe();
         loop {
             if self.shutting_down() || !lock(&t.wanted).contains(&uri) {
+                lock(&t.connections).remove(&uri);
                 return;
             }
             match self.connect_publisher(&t, &uri).await {
@@ -490,7 +486,15 @@ impl RosNode {
                     Ok(0) | Err(_) => break Ok(()),
                     Ok(_) => {}
                 },
-                _ = shutdown.changed() => break Ok(()),
+                _ = shutdown.changed() => {
+                    // Messages published before the shutdown still go out.
+                    while let Ok(frame) = rx.try_recv() {
+                        if wr.write_all(&frame).await.is_err() {
+                            break;
+                        }
+                    }
+                    break Ok(());
+                }
             }
         };
         lock(&t.links).retain(|l| l.id != id);
