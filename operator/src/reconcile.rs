@@ -106,6 +106,9 @@ pub async fn reconcile(mpc: Arc<MpcController>, ctx: Arc<Context>) -> Result<Act
     let result = reconcile_inner(&mpc, &ctx).await;
     ctx.metrics
         .observe_reconcile(started.elapsed(), result.as_ref().err().map(Error::metric_label));
+    if let Err(e) = &result {
+        ctx.event(&mpc, EventType::Warning, "ReconcileFailed", "Reconcile", e.to_string()).await;
+    }
     result
 }
 
