@@ -430,6 +430,57 @@ mod tests {
         fn reset(&mut self) {}
     }
 
+    /// A law that records the state it was asked to control.
+    struct Recorder(std::sync::Arc<std::sync::Mutex<Option<State>>>, PdLaw);
+
+    impl ControlLaw for Recorder {
+        fn name(&self) -> &'static str {
+            "recorder"
+        }
+        fn horizon(&self) -> usize {
+            self.1.horizon()
+        }
+        fn step_seconds(&self) -> f64 {
+            self.1.step_seconds()
+        }
+        fn step(&mut self, x0: &State, r: &[State]) -> Result<LawOutput, String> {
+            *self.0.lock().unwrap_or_else(|p| p.into_inner()) = Some(*x0);
+            self.1.step(x0, r)
+        }
+        fn planned_input(&self, k: usize) -> Option<Input> {
+            self.1.planned_input(k)
+        }
+        fn hover_input(&self) -> Input {
+            self.1.hover_input()
+        }
+        fn set_last_input(&mut self, u: Input) {
+            self.1.set_last_input(u)
+        }
+        fn predict(&self, x: &State, d: f64, u: &[(f64, Input)]) -> State {
+            self.1.predict(x, d, u)
+        }
+        fn reset(&mut self) {}
+    }
+
+    #[test]
+    fn delay_compensation_predicts_over_the_state_age_and_the_downlink() {
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let law = Recorder(seen.clone(), PdLaw::new(&MpcParams::default()));
+        let mut c = Controller::new(Box::new(law), settings());
+        let now = Instant::now();
+        let stamp = Time { sec: 1000, nsec: 0 };
+        let wall = Time { sec: 1000, nsec: 30_000_000 };
+        let s = StateSample { state: UavState { x: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0], yaw: 0.0 }, stamp, received: wall, arrived: now };
+        let hold = Reference::Hold { position: [0.0, 0.0, 1.0], yaw: 0.0 };
+        c.step(Some(&s), &hold, now, wall, 0.020);
+        let x0 = seen.lock().unwrap_or_else(|p| p.into_inner()).unwrap_or_default();
+        // 30 ms of age plus 20 ms of downlink at 1 m/s (a little drag): about 5 cm ahead.
+        assert!((x0[0] - 0.05).abs() < 0.002, "{x0:?}");
+        let mut c = Controller::new(Box::new(Recorder(seen.clone(), PdLaw::new(&MpcParams::default()))), StepSettings { delay_compensation: false, ..settings() });
+        c.step(Some(&s), &hold, now, wall, 0.020);
+        assert_eq!(seen.lock().unwrap_or_else(|p| p.into_inner()).map(|x| x[0]), Some(0.0));
+    }
+
     #[test]
     fn failed_or_overrun_solves_fall_back_to_the_plan_then_hover() {
         let now = Instant::now();
