@@ -1,7 +1,9 @@
 //! Per-QP and per-control-step times of the three solver set-ups along a closed-loop
 //! circular flight (take-off, then the default circle), at several horizons, printed as
 //! one table. Run: `cargo bench -p edge-mpc --bench solvers` (add `-- --quick` for fewer
-//! steps). The binary re-runs itself under `taskset` on one core when it can.
+//! steps, `-- --realtime` to run under SCHED_FIFO, which needs root, so that other
+//! processes on the machine do not preempt the measured one). The binary re-runs itself
+//! under `taskset` on one core when it can.
 
 use std::time::Duration;
 
@@ -13,21 +15,27 @@ use mpc::{Mpc, SolverChoice};
 
 const PIN_MARK: &str = "EDGE_MPC_BENCH_PINNED";
 
-fn pin_to_one_core() -> Option<String> {
-    if let Ok(cpu) = std::env::var(PIN_MARK) {
-        return Some(cpu);
+/// Re-runs the benchmark pinned to the last CPU (and under SCHED_FIFO with
+/// `realtime`); returns how it is running, or None if it could not re-run itself.
+fn pin_to_one_core(realtime: bool) -> Option<String> {
+    if let Ok(how) = std::env::var(PIN_MARK) {
+        return Some(how);
     }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let cpu = (cpus - 1).to_string();
     let exe = std::env::current_exe().ok()?;
-    let status = std::process::Command::new("taskset")
-        .arg("-c")
-        .arg(&cpu)
-        .arg(exe)
-        .args(std::env::args().skip(1))
-        .env(PIN_MARK, &cpu)
-        .status()
-        .ok()?;
+    let mut cmd = std::process::Command::new("taskset");
+    cmd.arg("-c").arg(&cpu);
+    let how = if realtime {
+        cmd.args(["chrt", "-f", "10"]);
+        format!("pinned to CPU {cpu}, SCHED_FIFO")
+    } else {
+        format!("pinned to CPU {cpu}")
+    };
+    let status = cmd.arg(exe).args(std::env::args().skip(1)).env(PIN_MARK, &how).status().ok()?;
+    if !status.success() && realtime {
+        eprintln!("could not run under SCHED_FIFO; run without --realtime");
+    }
     std::process::exit(status.code().unwrap_or(1));
 }
 
@@ -67,15 +75,15 @@ fn summarise(log: &FlightLog) -> Row {
 }
 
 fn main() {
-    let pinned = pin_to_one_core();
     let quick = std::env::args().any(|a| a == "--quick");
+    let pinned = pin_to_one_core(std::env::args().any(|a| a == "--realtime"));
     let full_steps = if quick { 300 } else { 1500 };
     let horizons = [20u32, 50, 100, 200, 500];
     let circle = Circle::default();
     println!("edge-mpc solver benchmark: closed-loop take-off and circle (2 m, 20 s per lap) at 100 Hz, step 10 ms");
     println!(
         "one thread{}; times in microseconds; QP = the solve alone, step = predict + linearise + solve + extract",
-        pinned.map_or(" (not pinned: taskset unavailable)".to_string(), |c| format!(", pinned to CPU {c}"))
+        pinned.map_or(" (not pinned: taskset unavailable)".to_string(), |how| format!(", {how}"))
     );
     println!("budget per solve 1 s (no solve is cut short); errors: RMS distance to the reference after 5 s");
     println!();

@@ -58,7 +58,7 @@ pub struct RiccatiSettings {
 
 impl Default for RiccatiSettings {
     fn default() -> Self {
-        Self { tolerance: 1e-5, max_iterations: 30, step_fraction: 0.99, warm_floor: 1e-3, cold_mu: 1e-1 }
+        Self { tolerance: 1e-5, max_iterations: 30, step_fraction: 0.995, warm_floor: 1e-6, cold_mu: 1e-1 }
     }
 }
 

@@ -26,7 +26,11 @@ fn fly(kind: QpSolverKind, traj: &dyn Trajectory, cfg: &SimConfig) -> FlightLog 
 fn assert_tracks(log: &FlightLog, what: &str) {
     let (rms, max) = (log.rms_error(), log.max_error());
     let failed: Vec<_> = log.statuses.iter().enumerate().filter(|(_, s)| **s != SolveStatus::Solved).map(|(k, s)| (k, *s, log.iterations[k])).take(5).collect();
-    eprintln!("{what}: rms {rms:.3?} max {max:.3?} failed solves {} plan used {} {failed:?}", log.failed_solves(), log.plan_used);
+    let mut hist = [0usize; 8];
+    for i in &log.iterations {
+        hist[(*i as usize).min(7)] += 1;
+    }
+    eprintln!("{what}: rms {rms:.3?} max {max:.3?} failed solves {} plan used {} {failed:?} iterations {hist:?}", log.failed_solves(), log.plan_used);
     assert!(max.iter().all(|e| *e < TOLERANCE), "{what}: max error {max:?} (rms {rms:?})");
     assert!(log.times.last().is_some_and(|t| *t > log.settle_time + 10.0), "{what}: flight too short");
     assert!(log.failed_solves() * 100 <= log.statuses.len(), "{what}: {} failed solves", log.failed_solves());
