@@ -30,6 +30,9 @@
 //! harness (nonlinear plant, network delays) that the tests, the benchmark and the UAV
 //! simulator use.
 
+// Numerical kernels index several fixed-size arrays in lockstep; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
 pub mod clarabel_qp;
 pub mod model;
 pub mod qp;

@@ -538,7 +538,7 @@ fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, r_bar: &[f64; 3], cur:
 /// arrays), or None if it is not positive definite.
 fn inverse_cholesky3(a: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
     let d0 = a[0][0];
-    if !(d0 > 0.0) {
+    if d0 <= 0.0 || d0.is_nan() {
         return None;
     }
     let l00 = d0.sqrt();
@@ -546,13 +546,13 @@ fn inverse_cholesky3(a: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
     let l10 = a[0][1] * i00;
     let l20 = a[0][2] * i00;
     let d1 = a[1][1] - l10 * l10;
-    if !(d1 > 0.0) {
+    if d1 <= 0.0 || d1.is_nan() {
         return None;
     }
     let i11 = 1.0 / d1.sqrt();
     let l21 = (a[1][2] - l20 * l10) * i11;
     let d2 = a[2][2] - l20 * l20 - l21 * l21;
-    if !(d2 > 0.0 && d2.is_finite()) {
+    if d2 <= 0.0 || !d2.is_finite() {
         return None;
     }
     let i22 = 1.0 / d2.sqrt();

@@ -300,7 +300,7 @@ impl Mpc {
 pub(crate) fn predict_on(model: &UavModel, x: &State, delay: f64, inputs: &[(f64, Input)], hover: Input) -> State {
     let max_step = 1e-3;
     let mut state = *x;
-    if !(delay > 0.0) {
+    if delay <= 0.0 || delay.is_nan() {
         return state;
     }
     let mut t = 0.0;
