@@ -29,6 +29,30 @@
 //! [`trajectory`] has the paper's reference trajectories and [`sim`] the closed-loop
 //! harness (nonlinear plant, network delays) that the tests, the benchmark and the UAV
 //! simulator use.
+//!
+//! # Use
+//!
+//! ```
+//! use mpc::trajectory::{Circle, Trajectory, horizon_reference};
+//! use mpc::{Mpc, MpcParams, SolveStatus};
+//!
+//! let params = MpcParams { horizon: 50, ..MpcParams::default() };
+//! let mut mpc = Mpc::new(&params)?;
+//! let circle = Circle::default();
+//! let mut reference = Vec::with_capacity(mpc.horizon() + 1);
+//! // every control period: the newest state, predicted over the delays ...
+//! let measured = [2.0, 0.0, 1.4, 0.0, 0.0, 0.0, 0.0, 0.0];
+//! let (stamp, acts_at) = (0.0, 0.027); // state time stamp, when the next input will act
+//! let sent = [(stamp - 0.01, mpc.hover_input())];
+//! let x0 = mpc.predict(&measured, acts_at - stamp, &sent);
+//! // ... the reference from the time the input will act, and one real-time iteration
+//! horizon_reference(&circle, acts_at, mpc.step_seconds(), mpc.horizon(), &mut reference);
+//! let out = mpc.step(&x0, &reference)?;
+//! assert_eq!(out.status, SolveStatus::Solved);
+//! let fallback = mpc.planned_input(1); // what to send next period if that solve fails
+//! assert!(fallback.is_some());
+//! # Ok::<(), mpc::MpcError>(())
+//! ```
 
 // Numerical kernels index several fixed-size arrays in lockstep; iterators would hide that.
 #![allow(clippy::needless_range_loop)]

@@ -119,3 +119,32 @@ fn tracks_a_plant_that_differs_from_the_model() {
         assert_tracks(&log, &format!("riccati {name}, model mismatch"));
     }
 }
+
+/// Hover points that jump every few seconds: saturated inputs, rate limits and an active
+/// set that changes under the warm start.
+struct Jumps;
+
+impl Trajectory for Jumps {
+    fn state_at(&self, t: f64) -> mpc::State {
+        let points = [[0.0, 0.0, 1.5], [3.0, -2.0, 3.0], [-2.0, 2.0, 1.0], [0.0, 0.0, 2.0]];
+        let p = points[((t / 5.0) as usize).min(points.len() - 1)];
+        [p[0], p[1], p[2], 0.0, 0.0, 0.0, 0.0, 0.0]
+    }
+}
+
+#[test]
+fn reference_jumps_saturate_without_failed_solves() {
+    for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
+        let cfg = SimConfig { duration: 26.0, settle_time: 25.0, ..SimConfig::default() };
+        let log = fly(kind, &Jumps, &cfg);
+        assert_eq!(log.failed_solves(), 0, "{kind:?}");
+        let most = log.iterations.iter().max().copied().unwrap_or(0);
+        assert!(most < 15, "{kind:?}: {most} iterations");
+        let p = params(kind).constraints;
+        let saturated = log.inputs.iter().filter(|u| u[0] >= p.thrust.max - 1e-3 || u[1].abs() >= p.roll.max - 1e-3).count();
+        assert!(saturated > 10, "{kind:?}: the jumps saturate the inputs ({saturated} steps)");
+        // settled on the last point
+        let last = log.states.last().copied().unwrap_or_default();
+        assert!((last[0].abs() + last[1].abs() + (last[2] - 2.0).abs()) < 0.05, "{kind:?}: {last:?}");
+    }
+}
