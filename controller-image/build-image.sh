@@ -20,7 +20,8 @@ export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target-ctl}
 (cd "$root" && RUSTFLAGS='-C target-feature=+crt-static' \
     cargo build --release --locked --target "$target" -p edge-mpc-controller --bin edge-mpc-controller)
 bin=$CARGO_TARGET_DIR/$target/release/edge-mpc-controller
-if ldd "$bin" 2>&1 | grep -qv 'not a dynamic executable'; then
+# ldd says "not a dynamic executable" (static) or "statically linked" (static-pie).
+if ! ldd "$bin" 2>&1 | grep -Eq 'not a dynamic executable|statically linked'; then
     echo "build-image.sh: $bin is dynamically linked:" >&2
     ldd "$bin" >&2 || true
     exit 1
