@@ -32,7 +32,12 @@ fn pin_to_one_core(realtime: bool) -> Option<String> {
     } else {
         format!("pinned to CPU {cpu}")
     };
-    let status = cmd.arg(exe).args(std::env::args().skip(1)).env(PIN_MARK, &how).status().ok()?;
+    let status = cmd
+        .arg(exe)
+        .args(std::env::args().skip(1))
+        .env(PIN_MARK, &how)
+        .status()
+        .ok()?;
     if !status.success() && realtime {
         eprintln!("could not run under SCHED_FIFO; run without --realtime");
     }
@@ -60,14 +65,22 @@ fn summarise(log: &FlightLog) -> Row {
     let us = |d: &[Duration]| {
         let mut v: Vec<f64> = d.iter().map(|d| d.as_secs_f64() * 1e6).collect();
         v.sort_by(f64::total_cmp);
-        [quantile(&v, 0.5), quantile(&v, 0.99), v.last().copied().unwrap_or(f64::NAN)]
+        [
+            quantile(&v, 0.5),
+            quantile(&v, 0.99),
+            v.last().copied().unwrap_or(f64::NAN),
+        ]
     };
     let mut it: Vec<f64> = log.iterations.iter().map(|i| f64::from(*i)).collect();
     it.sort_by(f64::total_cmp);
     Row {
         qp: us(&log.solve_times),
         step: us(&log.step_times),
-        iters: [quantile(&it, 0.5), quantile(&it, 0.99), it.last().copied().unwrap_or(f64::NAN)],
+        iters: [
+            quantile(&it, 0.5),
+            quantile(&it, 0.99),
+            it.last().copied().unwrap_or(f64::NAN),
+        ],
         steps: log.solve_times.len(),
         failed: log.failed_solves(),
         rms: log.rms_distance(),
@@ -83,37 +96,68 @@ fn main() {
     println!("edge-mpc solver benchmark: closed-loop take-off and circle (2 m, 20 s per lap) at 100 Hz, step 10 ms");
     println!(
         "one thread{}; times in microseconds; QP = the solve alone, step = predict + linearise + solve + extract",
-        pinned.map_or(" (not pinned: taskset unavailable)".to_string(), |how| format!(", {how}"))
+        pinned.map_or(" (not pinned: taskset unavailable)".to_string(), |how| format!(
+            ", {how}"
+        ))
     );
     println!("budget per solve 1 s (no solve is cut short); errors: RMS distance to the reference after 5 s");
     println!();
     println!(
         "{:>4} {:<18} {:>5} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4} | {:>6} {:>8}",
-        "N", "solver", "steps", "QP med", "QP p99", "QP max", "step med", "step p99", "step max", "it50", "it99", "itmx", "failed",
+        "N",
+        "solver",
+        "steps",
+        "QP med",
+        "QP p99",
+        "QP max",
+        "step med",
+        "step p99",
+        "step max",
+        "it50",
+        "it99",
+        "itmx",
+        "failed",
         "rms [m]"
     );
     let mut riccati_medians = Vec::new();
     let mut limited = Vec::new();
     for &n in &horizons {
-        let mut params = MpcParams { horizon: n, ..MpcParams::default() };
+        let mut params = MpcParams {
+            horizon: n,
+            ..MpcParams::default()
+        };
         params.solver.time_budget = Some(edge_mpc_config::Duration::from_secs(1));
         let choices: [(&str, SolverChoice, usize); 3] = [
-            ("clarabel defaults", SolverChoice::Clarabel(ClarabelTuning::Defaults), if n >= 500 { full_steps / 10 } else { full_steps }),
+            (
+                "clarabel defaults",
+                SolverChoice::Clarabel(ClarabelTuning::Defaults),
+                if n >= 500 { full_steps / 10 } else { full_steps },
+            ),
             (
                 "clarabel tuned",
-                SolverChoice::Clarabel(ClarabelTuning::Tuned { tolerance: params.solver.tolerance }),
+                SolverChoice::Clarabel(ClarabelTuning::Tuned {
+                    tolerance: params.solver.tolerance,
+                }),
                 if n >= 500 { full_steps / 5 } else { full_steps },
             ),
             ("riccati ipm", SolverChoice::Riccati, full_steps),
         ];
         for (name, choice, steps) in choices {
             let mut p = params.clone();
-            p.solver.kind = if choice == SolverChoice::Riccati { QpSolverKind::Riccati } else { QpSolverKind::Clarabel };
+            p.solver.kind = if choice == SolverChoice::Riccati {
+                QpSolverKind::Riccati
+            } else {
+                QpSolverKind::Clarabel
+            };
             let mut mpc = Mpc::with_solver(&p, choice).unwrap_or_else(|e| panic!("{e}"));
             if steps < full_steps {
                 limited.push(format!("{name} at N = {n}: {steps} steps"));
             }
-            let cfg = SimConfig { duration: steps as f64 / p.rate_hz + 0.5, max_steps: Some(steps), ..SimConfig::default() };
+            let cfg = SimConfig {
+                duration: steps as f64 / p.rate_hz + 0.5,
+                max_steps: Some(steps),
+                ..SimConfig::default()
+            };
             let log = run_closed_loop(&mut mpc, &circle, &cfg);
             let r = summarise(&log);
             if choice == SolverChoice::Riccati {
@@ -121,14 +165,29 @@ fn main() {
             }
             println!(
                 "{:>4} {:<18} {:>5} | {:>8.1} {:>8.1} {:>8.1} | {:>8.1} {:>8.1} {:>8.1} | {:>4} {:>4} {:>4} | {:>6} {:>8.4}",
-                n, name, r.steps, r.qp[0], r.qp[1], r.qp[2], r.step[0], r.step[1], r.step[2], r.iters[0], r.iters[1], r.iters[2],
-                r.failed, r.rms
+                n,
+                name,
+                r.steps,
+                r.qp[0],
+                r.qp[1],
+                r.qp[2],
+                r.step[0],
+                r.step[1],
+                r.step[2],
+                r.iters[0],
+                r.iters[1],
+                r.iters[2],
+                r.failed,
+                r.rms
             );
         }
     }
     println!();
     if !limited.is_empty() {
-        println!("fewer steps (the flight is cut short, so it covers take-off and the first part of the circle): {}", limited.join("; "));
+        println!(
+            "fewer steps (the flight is cut short, so it covers take-off and the first part of the circle): {}",
+            limited.join("; ")
+        );
     }
     println!("growth of the riccati solver with N (QP median per stage):");
     for (n, med, p99, step_p99) in &riccati_medians {

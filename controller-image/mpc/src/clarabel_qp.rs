@@ -70,7 +70,10 @@ pub struct ClarabelQp {
 
 impl std::fmt::Debug for ClarabelQp {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ClarabelQp").field("tuning", &self.tuning).field("horizon", &self.n).finish_non_exhaustive()
+        f.debug_struct("ClarabelQp")
+            .field("tuning", &self.tuning)
+            .field("horizon", &self.n)
+            .finish_non_exhaustive()
     }
 }
 
@@ -160,12 +163,30 @@ impl ClarabelQp {
         fill_q(qp, &mut this_q);
         fill_b(qp, &mut this_b);
         let cones: [SupportedConeT<f64>; 2] = [ZeroConeT(NX * n), NonnegativeConeT(M * n)];
-        let solver = DefaultSolver::new(&p, &this_q, &a, &this_b, &cones, tuning.settings(max_iterations, budget))
-            .map_err(|e| MpcError::Setup(format!("clarabel: {e}")))?;
+        let solver = DefaultSolver::new(
+            &p,
+            &this_q,
+            &a,
+            &this_b,
+            &cones,
+            tuning.settings(max_iterations, budget),
+        )
+        .map_err(|e| MpcError::Setup(format!("clarabel: {e}")))?;
         if !solver.is_data_update_allowed() {
-            return Err(MpcError::Setup("clarabel refuses data updates with these settings".into()));
+            return Err(MpcError::Setup(
+                "clarabel refuses data updates with these settings".into(),
+            ));
         }
-        Ok(Self { solver, tuning, max_iterations, budget, n, a_values: a.nzval, q: this_q, b: this_b })
+        Ok(Self {
+            solver,
+            tuning,
+            max_iterations,
+            budget,
+            n,
+            a_values: a.nzval,
+            q: this_q,
+            b: this_b,
+        })
     }
 
     /// The settings in use.
@@ -207,7 +228,11 @@ fn fill_b(qp: &MpcQp, b: &mut [f64]) {
     let n = qp.horizon();
     for k in 0..n {
         let c = &qp.stages[k].c;
-        let extra = if k == 0 { qp.stages[0].jac.a_mul(&qp.x0) } else { [0.0; NX] };
+        let extra = if k == 0 {
+            qp.stages[0].jac.a_mul(&qp.x0)
+        } else {
+            [0.0; NX]
+        };
         for r in 0..NX {
             b[NX * k + r] = c[r] + extra[r];
         }
@@ -231,11 +256,17 @@ impl QpSolver for ClarabelQp {
             self.budget = budget;
             let settings = self.tuning.settings(self.max_iterations, budget);
             if self.solver.update_settings(settings).is_err() {
-                return SolveReport { status: SolveStatus::NumericalError, iterations: 0 };
+                return SolveReport {
+                    status: SolveStatus::NumericalError,
+                    iterations: 0,
+                };
             }
         }
         if self.update(qp).is_err() {
-            return SolveReport { status: SolveStatus::NumericalError, iterations: 0 };
+            return SolveReport {
+                status: SolveStatus::NumericalError,
+                iterations: 0,
+            };
         }
         self.solver.solve();
         let s = &self.solver.solution;
@@ -249,7 +280,10 @@ impl QpSolver for ClarabelQp {
             ClStatus::MaxTime => SolveStatus::TimeLimit,
             _ => SolveStatus::NumericalError,
         };
-        if matches!(status, SolveStatus::Solved | SolveStatus::MaxIterations | SolveStatus::TimeLimit) {
+        if matches!(
+            status,
+            SolveStatus::Solved | SolveStatus::MaxIterations | SolveStatus::TimeLimit
+        ) {
             let n = self.n;
             sol.x[0] = qp.x0;
             for k in 0..n {
@@ -264,6 +298,9 @@ impl QpSolver for ClarabelQp {
         } else {
             sol.duals_valid = false;
         }
-        SolveReport { status, iterations: s.iterations }
+        SolveReport {
+            status,
+            iterations: s.iterations,
+        }
     }
 }

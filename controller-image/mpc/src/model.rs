@@ -45,7 +45,12 @@ pub struct UavModel {
 
 impl From<&ModelParams> for UavModel {
     fn from(p: &ModelParams) -> Self {
-        Self { gravity: p.gravity, drag: p.drag, tau: p.tau, gain: p.gain }
+        Self {
+            gravity: p.gravity,
+            drag: p.drag,
+            tau: p.tau,
+            gain: p.gain,
+        }
     }
 }
 
@@ -126,13 +131,26 @@ impl Jacobian {
     /// `B u`.
     #[inline]
     pub fn b_mul(&self, u: &[f64; 3]) -> [f64; 8] {
-        [0.0, 0.0, 0.0, self.bt[0] * u[0], self.bt[1] * u[0], self.bt[2] * u[0], self.ba[0] * u[1], self.ba[1] * u[2]]
+        [
+            0.0,
+            0.0,
+            0.0,
+            self.bt[0] * u[0],
+            self.bt[1] * u[0],
+            self.bt[2] * u[0],
+            self.ba[0] * u[1],
+            self.ba[1] * u[2],
+        ]
     }
 
     /// `B' y`.
     #[inline]
     pub fn bt_mul(&self, y: &[f64; 8]) -> [f64; 3] {
-        [self.bt[0] * y[3] + self.bt[1] * y[4] + self.bt[2] * y[5], self.ba[0] * y[6], self.ba[1] * y[7]]
+        [
+            self.bt[0] * y[3] + self.bt[1] * y[4] + self.bt[2] * y[5],
+            self.ba[0] * y[6],
+            self.ba[1] * y[7],
+        ]
     }
 
     /// A as a dense matrix.
@@ -180,7 +198,13 @@ impl Jacobian {
 
     /// The structurally non-zero entries of B, column by column with rows ascending.
     pub fn b_entries(&self) -> [(usize, usize, f64); 5] {
-        [(3, 0, self.bt[0]), (4, 0, self.bt[1]), (5, 0, self.bt[2]), (6, 1, self.ba[0]), (7, 2, self.ba[1])]
+        [
+            (3, 0, self.bt[0]),
+            (4, 0, self.bt[1]),
+            (5, 0, self.bt[2]),
+            (6, 1, self.ba[0]),
+            (7, 2, self.ba[1]),
+        ]
     }
 }
 
@@ -248,7 +272,11 @@ impl UavModel {
         let t = u[0];
         Jacobian {
             dt,
-            dv: [1.0 - dt * self.drag[0], 1.0 - dt * self.drag[1], 1.0 - dt * self.drag[2]],
+            dv: [
+                1.0 - dt * self.drag[0],
+                1.0 - dt * self.drag[1],
+                1.0 - dt * self.drag[2],
+            ],
             av: [
                 [-dt * t * sr * sp, dt * t * cr * cp],
                 [-dt * t * cr, 0.0],
@@ -321,7 +349,11 @@ mod tests {
                 let (fp, fm) = (m.euler_step(&xp, &u, dt), m.euler_step(&xm, &u, dt));
                 for i in 0..8 {
                     let fd = (fp[i] - fm[i]) / (2.0 * h);
-                    assert!((fd - a[(i, j)]).abs() < 1e-7, "A[{i},{j}] = {} but finite difference {fd}", a[(i, j)]);
+                    assert!(
+                        (fd - a[(i, j)]).abs() < 1e-7,
+                        "A[{i},{j}] = {} but finite difference {fd}",
+                        a[(i, j)]
+                    );
                 }
             }
             for j in 0..3 {
@@ -331,7 +363,11 @@ mod tests {
                 let (fp, fm) = (m.euler_step(&x, &up, dt), m.euler_step(&x, &um, dt));
                 for i in 0..8 {
                     let fd = (fp[i] - fm[i]) / (2.0 * h);
-                    assert!((fd - b[(i, j)]).abs() < 1e-7, "B[{i},{j}] = {} but finite difference {fd}", b[(i, j)]);
+                    assert!(
+                        (fd - b[(i, j)]).abs() < 1e-7,
+                        "B[{i},{j}] = {} but finite difference {fd}",
+                        b[(i, j)]
+                    );
                 }
             }
             // the transposed products agree with the dense matrices

@@ -54,7 +54,18 @@ impl InputBounds {
     /// The right-hand side `h` of a stage's inequalities.
     pub fn rhs(&self) -> StageConstraints {
         let d = self.angle_rate;
-        [self.max[0], self.max[1], self.max[2], -self.min[0], -self.min[1], -self.min[2], d, d, d, d]
+        [
+            self.max[0],
+            self.max[1],
+            self.max[2],
+            -self.min[0],
+            -self.min[1],
+            -self.min[2],
+            d,
+            d,
+            d,
+            d,
+        ]
     }
 
     /// The input nearest to `u` inside the box.
@@ -133,7 +144,11 @@ impl MpcQp {
     /// The state weight of step `k` (1..=N).
     #[inline]
     pub fn state_weight(&self, k: usize) -> &State {
-        if k == self.horizon() { &self.weights.terminal } else { &self.weights.state }
+        if k == self.horizon() {
+            &self.weights.terminal
+        } else {
+            &self.weights.state
+        }
     }
 
     /// Whether any input sequence satisfies the constraints. The only way to fail is a
@@ -155,13 +170,16 @@ impl MpcQp {
         let mut j = 0.0;
         for k in 1..=self.horizon() {
             let q = self.state_weight(k);
-            j += (0..8).map(|i| 0.5 * q[i] * (x[k][i] - self.reference[k][i]).powi(2)).sum::<f64>();
+            j += (0..8)
+                .map(|i| 0.5 * q[i] * (x[k][i] - self.reference[k][i]).powi(2))
+                .sum::<f64>();
         }
         let mut prev = self.u_prev;
         for uk in u {
             j += (0..3)
                 .map(|i| {
-                    0.5 * w.input[i] * (uk[i] - self.u_hover[i]).powi(2) + 0.5 * w.input_rate[i] * (uk[i] - prev[i]).powi(2)
+                    0.5 * w.input[i] * (uk[i] - self.u_hover[i]).powi(2)
+                        + 0.5 * w.input_rate[i] * (uk[i] - prev[i]).powi(2)
                 })
                 .sum::<f64>();
             prev = *uk;

@@ -58,7 +58,13 @@ pub struct RiccatiSettings {
 
 impl Default for RiccatiSettings {
     fn default() -> Self {
-        Self { tolerance: 1e-5, max_iterations: 30, step_fraction: 0.995, warm_floor: 1e-6, cold_mu: 1e-1 }
+        Self {
+            tolerance: 1e-5,
+            max_iterations: 30,
+            step_fraction: 0.995,
+            warm_floor: 1e-6,
+            cold_mu: 1e-1,
+        }
     }
 }
 
@@ -196,7 +202,11 @@ impl RiccatiSolver {
                 primal = primal.max((x[k + 1][i] - ax[i] - bu[i] - st.c[i]).abs());
             }
         }
-        Residuals { primal, dual, mu: comp / (n * M) as f64 }
+        Residuals {
+            primal,
+            dual,
+            mu: comp / (n * M) as f64,
+        }
     }
 
     /// Backward sweep. With `factor`, recomputes the factorisation from the barrier
@@ -207,7 +217,10 @@ impl RiccatiSolver {
         let wts = &qp.weights;
         let q_n = &wts.terminal;
         if factor {
-            self.value[n] = Value { pxx: M8::from_diagonal(&(*q_n).into()), ..Value::default() };
+            self.value[n] = Value {
+                pxx: M8::from_diagonal(&(*q_n).into()),
+                ..Value::default()
+            };
         }
         let r_n = &qp.reference[n];
         self.value[n].sx = std::array::from_fn(|i| -q_n[i] * r_n[i]);
@@ -225,8 +238,16 @@ impl RiccatiSolver {
                 let lam = &sol.multipliers[k];
                 let wj: StageConstraints = std::array::from_fn(|j| lam[j] * pr.inv_t[j]);
                 let r_bar: [f64; 3] = std::array::from_fn(|i| wts.input[i] + wj[i] + wj[3 + i]);
-                g.s_bar = [wts.input_rate[0], wts.input_rate[1] + wj[6] + wj[8], wts.input_rate[2] + wj[7] + wj[9]];
-                let cur = if k == 0 { None } else { Some((qp.state_weight(k), &mut head[k])) };
+                g.s_bar = [
+                    wts.input_rate[0],
+                    wts.input_rate[1] + wj[6] + wj[8],
+                    wts.input_rate[2] + wj[7] + wj[9],
+                ];
+                let cur = if k == 0 {
+                    None
+                } else {
+                    Some((qp.state_weight(k), &mut head[k]))
+                };
                 if !factor_stage(&st.jac, next, g, &r_bar, cur) {
                     return false;
                 }
@@ -262,7 +283,8 @@ impl RiccatiSolver {
             let x = &self.x_new[k];
             let kxx = mul_m38_v(&g.kx, x);
             let kp = &g.kp.data.0;
-            let u: Input = std::array::from_fn(|i| kxx[i] + kp[0][i] * p[0] + kp[1][i] * p[1] + kp[2][i] * p[2] + g.kff[i]);
+            let u: Input =
+                std::array::from_fn(|i| kxx[i] + kp[0][i] * p[0] + kp[1][i] * p[1] + kp[2][i] * p[2] + g.kff[i]);
             let st = &qp.stages[k];
             let ax = st.jac.a_mul(x);
             let bu = st.jac.b_mul(&u);
@@ -362,7 +384,10 @@ impl QpSolver for RiccatiSolver {
         assert_eq!(qp.horizon(), n, "the QP's horizon differs from the solver's");
         if !qp.is_feasible() {
             sol.duals_valid = false;
-            return SolveReport { status: SolveStatus::Infeasible, iterations: 0 };
+            return SolveReport {
+                status: SolveStatus::Infeasible,
+                iterations: 0,
+            };
         }
         let h = qp.bounds.rhs();
         self.initialise(qp, sol, &h);
@@ -462,7 +487,9 @@ fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, r_bar: &[f64; 3], cur:
     for i in 0..3 {
         huu[i][i] += r_bar[i] + g.s_bar[i];
     }
-    let Some(li) = inverse_cholesky3(&huu) else { return false };
+    let Some(li) = inverse_cholesky3(&huu) else {
+        return false;
+    };
     // Huu^-1 = Li' Li
     let hi = &mut g.huu_inv.data.0;
     for c in 0..3 {
@@ -479,7 +506,11 @@ fn factor_stage(a: &Jacobian, next: &Value, g: &mut Gain, r_bar: &[f64; 3], cur:
     for (i, vi) in v.iter_mut().enumerate() {
         let row = [hxu[0][i], hxu[1][i], hxu[2][i]];
         // li is column-major: Li[a][b] = li[b][a]
-        *vi = [li[0][0] * row[0], li[0][1] * row[0] + li[1][1] * row[1], li[0][2] * row[0] + li[1][2] * row[1] + li[2][2] * row[2]];
+        *vi = [
+            li[0][0] * row[0],
+            li[0][1] * row[0] + li[1][1] * row[1],
+            li[0][2] * row[0] + li[1][2] * row[1] + li[2][2] * row[2],
+        ];
         let kcol = &mut g.kx.data.0[i];
         kcol[0] = -(li[0][0] * vi[0] + li[0][1] * vi[1] + li[0][2] * vi[2]);
         kcol[1] = -(li[1][1] * vi[1] + li[1][2] * vi[2]);
@@ -614,7 +645,10 @@ mod tests {
     const BUDGET: Duration = Duration::from_secs(10);
 
     fn params(n: u32) -> MpcParams {
-        MpcParams { horizon: n, ..MpcParams::default() }
+        MpcParams {
+            horizon: n,
+            ..MpcParams::default()
+        }
     }
 
     /// A QP linearised along a random trajectory, with a random reference offset.
@@ -623,7 +657,16 @@ mod tests {
         let model = UavModel::from(&p.model);
         let mut qp = MpcQp::new(&p);
         let mut sym = |a: f64| a * (2.0 * rng.uniform() - 1.0);
-        let x0: State = [sym(1.0), sym(1.0), 1.0 + sym(0.5), sym(1.0), sym(1.0), sym(0.5), sym(0.3), sym(0.3)];
+        let x0: State = [
+            sym(1.0),
+            sym(1.0),
+            1.0 + sym(0.5),
+            sym(1.0),
+            sym(1.0),
+            sym(0.5),
+            sym(0.3),
+            sym(0.3),
+        ];
         let u_prev = [9.81 + sym(3.0), sym(0.3), sym(0.3)];
         let mut warm = QpSolution::new(n as usize, model.hover_input());
         let mut x = x0;
@@ -637,7 +680,11 @@ mod tests {
             warm.u[k] = u;
             warm.x[k + 1] = x;
         }
-        let target = [sym(reference_offset), sym(reference_offset), 1.0 + sym(reference_offset)];
+        let target = [
+            sym(reference_offset),
+            sym(reference_offset),
+            1.0 + sym(reference_offset),
+        ];
         for r in qp.reference.iter_mut() {
             *r = [target[0], target[1], target[2], 0.0, 0.0, 0.0, 0.0, 0.0];
         }
@@ -648,7 +695,14 @@ mod tests {
 
     fn solve_both(qp: &MpcQp, warm: &QpSolution, tol: f64) -> ((SolveReport, QpSolution), (SolveReport, QpSolution)) {
         let n = qp.horizon();
-        let mut ric = RiccatiSolver::new(n, RiccatiSettings { tolerance: tol, max_iterations: 100, ..RiccatiSettings::default() });
+        let mut ric = RiccatiSolver::new(
+            n,
+            RiccatiSettings {
+                tolerance: tol,
+                max_iterations: 100,
+                ..RiccatiSettings::default()
+            },
+        );
         let mut rs = warm.clone();
         let rr = ric.solve(qp, &mut rs, BUDGET);
         let mut cl = ClarabelQp::new(qp, ClarabelTuning::Defaults, 200, BUDGET).unwrap_or_else(|e| panic!("{e}"));
@@ -658,7 +712,10 @@ mod tests {
     }
 
     fn max_diff<const D: usize>(a: &[[f64; D]], b: &[[f64; D]]) -> f64 {
-        a.iter().flatten().zip(b.iter().flatten()).fold(0.0, |m, (x, y)| m.max((x - y).abs()))
+        a.iter()
+            .flatten()
+            .zip(b.iter().flatten())
+            .fold(0.0, |m, (x, y)| m.max((x - y).abs()))
     }
 
     fn assert_agree(qp: &MpcQp, warm: &QpSolution, what: &str) {
@@ -668,10 +725,20 @@ mod tests {
         let du0 = max_diff(&rs.u[..1], &cs.u[..1]);
         let du = max_diff(&rs.u, &cs.u);
         let dx = max_diff(&rs.x, &cs.x);
-        assert!(du0 < 1e-4 && du < 1e-3 && dx < 1e-4, "{what}: first input {du0:e}, inputs {du:e}, states {dx:e}");
-        assert!(qp.max_violation(&rs.x, &rs.u) < 1e-6, "{what}: riccati violates {}", qp.max_violation(&rs.x, &rs.u));
+        assert!(
+            du0 < 1e-4 && du < 1e-3 && dx < 1e-4,
+            "{what}: first input {du0:e}, inputs {du:e}, states {dx:e}"
+        );
+        assert!(
+            qp.max_violation(&rs.x, &rs.u) < 1e-6,
+            "{what}: riccati violates {}",
+            qp.max_violation(&rs.x, &rs.u)
+        );
         let (jr, jc) = (qp.objective(&rs.x, &rs.u), qp.objective(&cs.x, &cs.u));
-        assert!((jr - jc).abs() < 1e-7 * (1.0 + jc.abs()), "{what}: objectives {jr} vs {jc}");
+        assert!(
+            (jr - jc).abs() < 1e-7 * (1.0 + jc.abs()),
+            "{what}: objectives {jr} vs {jc}"
+        );
     }
 
     #[test]
@@ -709,7 +776,11 @@ mod tests {
             let (qp, mut warm) = random_qp(&mut rng, 30, 2.0);
             // a warm start that breaks the bounds, the rate limits and the dynamics, with odd duals
             for (k, u) in warm.u.iter_mut().enumerate() {
-                *u = if k % 2 == 0 { [40.0, 1.0, -1.0] } else { [-5.0, -1.0, 1.0] };
+                *u = if k % 2 == 0 {
+                    [40.0, 1.0, -1.0]
+                } else {
+                    [-5.0, -1.0, 1.0]
+                };
             }
             for x in warm.x.iter_mut() {
                 x[2] += 3.0;
@@ -742,7 +813,13 @@ mod tests {
     fn budgets_end_as_a_status() {
         let mut rng = Rng::new(15);
         let (qp, warm) = random_qp(&mut rng, 50, 5.0);
-        let mut ric = RiccatiSolver::new(50, RiccatiSettings { max_iterations: 1, ..RiccatiSettings::default() });
+        let mut ric = RiccatiSolver::new(
+            50,
+            RiccatiSettings {
+                max_iterations: 1,
+                ..RiccatiSettings::default()
+            },
+        );
         let mut s = warm.clone();
         assert_eq!(ric.solve(&qp, &mut s, BUDGET).status, SolveStatus::MaxIterations);
         let mut ric = RiccatiSolver::new(50, RiccatiSettings::default());

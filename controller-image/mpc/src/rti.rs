@@ -24,7 +24,9 @@ impl SolverChoice {
     pub fn from_params(params: &MpcParams) -> Self {
         match params.solver.kind {
             QpSolverKind::Riccati => SolverChoice::Riccati,
-            QpSolverKind::Clarabel => SolverChoice::Clarabel(ClarabelTuning::Tuned { tolerance: params.solver.tolerance }),
+            QpSolverKind::Clarabel => SolverChoice::Clarabel(ClarabelTuning::Tuned {
+                tolerance: params.solver.tolerance,
+            }),
         }
     }
 }
@@ -101,9 +103,12 @@ impl Mpc {
                     ..RiccatiSettings::default()
                 },
             )),
-            SolverChoice::Clarabel(tuning) => {
-                Backend::Clarabel(Box::new(ClarabelQp::new(&qp, tuning, params.solver.max_iterations, budget)?))
-            }
+            SolverChoice::Clarabel(tuning) => Backend::Clarabel(Box::new(ClarabelQp::new(
+                &qp,
+                tuning,
+                params.solver.max_iterations,
+                budget,
+            )?)),
         };
         Ok(Mpc {
             params: params.clone(),
@@ -216,10 +221,16 @@ impl Mpc {
             return Err(MpcError::NonFinite { what: "state", index });
         }
         if reference.len() != n + 1 {
-            return Err(MpcError::WrongReferenceLength { expected: n + 1, got: reference.len() });
+            return Err(MpcError::WrongReferenceLength {
+                expected: n + 1,
+                got: reference.len(),
+            });
         }
         if let Some(index) = reference.iter().flatten().position(|v| !v.is_finite()) {
-            return Err(MpcError::NonFinite { what: "reference", index });
+            return Err(MpcError::NonFinite {
+                what: "reference",
+                index,
+            });
         }
         if let Some(index) = self.last_input.iter().position(|v| !v.is_finite()) {
             return Err(MpcError::NonFinite { what: "input", index });
@@ -248,7 +259,13 @@ impl Mpc {
             (self.hover_input(), false)
         };
         self.last_input = input;
-        Ok(StepOutput { input, status, iterations: report.iterations, solve_time, plan_used })
+        Ok(StepOutput {
+            input,
+            status,
+            iterations: report.iterations,
+            solve_time,
+            plan_used,
+        })
     }
 
     /// Fills the QP: linearisation along the shifted plan (or a hover roll-out without one).
@@ -291,7 +308,10 @@ impl Mpc {
     fn solution_sane(&self) -> bool {
         let b = &self.qp.bounds;
         let slack = 1e-3;
-        self.work.u.iter().all(|u| (0..3).all(|i| u[i].is_finite() && u[i] >= b.min[i] - slack && u[i] <= b.max[i] + slack))
+        self.work
+            .u
+            .iter()
+            .all(|u| (0..3).all(|i| u[i].is_finite() && u[i] >= b.min[i] - slack && u[i] <= b.max[i] + slack))
             && self.work.x.iter().flatten().all(|v| v.is_finite())
     }
 }
@@ -311,7 +331,11 @@ pub(crate) fn predict_on(model: &UavModel, x: &State, delay: f64, inputs: &[(f64
         next += 1;
     }
     while t < delay {
-        let until = if next < inputs.len() { inputs[next].0.min(delay) } else { delay };
+        let until = if next < inputs.len() {
+            inputs[next].0.min(delay)
+        } else {
+            delay
+        };
         if until > t {
             state = model.integrate(&state, &current, until - t, max_step);
             t = until;
@@ -329,7 +353,10 @@ mod tests {
     use super::*;
 
     fn params(n: u32) -> MpcParams {
-        let mut p = MpcParams { horizon: n, ..MpcParams::default() };
+        let mut p = MpcParams {
+            horizon: n,
+            ..MpcParams::default()
+        };
         p.solver.time_budget = Some(edge_mpc_config::Duration::from_secs(2));
         p
     }
@@ -344,8 +371,15 @@ mod tests {
 
     #[test]
     fn invalid_parameters_are_refused() {
-        let err = Mpc::new(&MpcParams { horizon: 0, ..MpcParams::default() }).expect_err("horizon 0");
-        assert!(matches!(err, MpcError::InvalidParams(ref f) if f.field == "mpc.horizon"), "{err}");
+        let err = Mpc::new(&MpcParams {
+            horizon: 0,
+            ..MpcParams::default()
+        })
+        .expect_err("horizon 0");
+        assert!(
+            matches!(err, MpcError::InvalidParams(ref f) if f.field == "mpc.horizon"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -357,12 +391,27 @@ mod tests {
             let r = hold([0.0, 0.0, 1.0], 20);
             let mut x = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
             x[4] = f64::NAN;
-            assert_eq!(mpc.step(&x, &r), Err(MpcError::NonFinite { what: "state", index: 4 }));
+            assert_eq!(
+                mpc.step(&x, &r),
+                Err(MpcError::NonFinite {
+                    what: "state",
+                    index: 4
+                })
+            );
             x[4] = 0.0;
             let mut bad = r.clone();
             bad[3][7] = f64::INFINITY;
-            assert_eq!(mpc.step(&x, &bad), Err(MpcError::NonFinite { what: "reference", index: 3 * 8 + 7 }));
-            assert_eq!(mpc.step(&x, &r[..20]), Err(MpcError::WrongReferenceLength { expected: 21, got: 20 }));
+            assert_eq!(
+                mpc.step(&x, &bad),
+                Err(MpcError::NonFinite {
+                    what: "reference",
+                    index: 3 * 8 + 7
+                })
+            );
+            assert_eq!(
+                mpc.step(&x, &r[..20]),
+                Err(MpcError::WrongReferenceLength { expected: 21, got: 20 })
+            );
             let out = ok(mpc.step(&x, &r));
             assert_eq!(out.status, SolveStatus::Solved);
         }
@@ -425,16 +474,26 @@ mod tests {
         let first = ok(mpc.step(&x, &r));
         assert_eq!(first.status, SolveStatus::Solved);
         assert_eq!(mpc.planned_input(0), Some(first.input));
-        let planned: Vec<Input> = (0..n as usize).map(|k| mpc.planned_input(k).unwrap_or_default()).collect();
+        let planned: Vec<Input> = (0..n as usize)
+            .map(|k| mpc.planned_input(k).unwrap_or_default())
+            .collect();
         assert_eq!(mpc.planned_input(n as usize), None);
         mpc.set_solve_budget(Duration::ZERO);
         for (k, want) in planned.iter().enumerate().skip(1) {
             let out = ok(mpc.step(&x, &r));
-            assert_eq!((out.status, out.plan_used, out.input), (SolveStatus::TimeLimit, true, *want), "step {k}");
+            assert_eq!(
+                (out.status, out.plan_used, out.input),
+                (SolveStatus::TimeLimit, true, *want),
+                "step {k}"
+            );
             assert_eq!(mpc.planned_input(0), Some(*want));
         }
         let out = ok(mpc.step(&x, &r));
-        assert_eq!((out.plan_used, out.input), (false, mpc.hover_input()), "the plan has run out");
+        assert_eq!(
+            (out.plan_used, out.input),
+            (false, mpc.hover_input()),
+            "the plan has run out"
+        );
         mpc.set_solve_budget(Duration::from_secs(2));
         assert_eq!(ok(mpc.step(&x, &r)).status, SolveStatus::Solved);
         mpc.reset();
@@ -460,7 +519,12 @@ mod tests {
         }
         // no inputs: hover is held; all inputs later than 0: the first is held from 0
         let still = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-        assert!(mpc.predict(&still, 0.3, &[]).iter().zip(still).all(|(p, q)| (p - q).abs() < 1e-12));
+        assert!(
+            mpc.predict(&still, 0.3, &[])
+                .iter()
+                .zip(still)
+                .all(|(p, q)| (p - q).abs() < 1e-12)
+        );
         let early = mpc.predict(&x, 0.05, &[(0.02, a)]);
         let want = m.integrate(&x, &a, 0.05, 1e-3);
         assert!((0..8).all(|i| (early[i] - want[i]).abs() < 1e-12));

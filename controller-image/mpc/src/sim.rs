@@ -39,7 +39,9 @@ impl Rng {
             x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             x ^ (x >> 31)
         };
-        Self { s: [next(), next(), next(), next()] }
+        Self {
+            s: [next(), next(), next(), next()],
+        }
     }
 
     /// A uniform u64.
@@ -125,7 +127,14 @@ impl DelayModel {
         match *self {
             DelayModel::None => 0.0,
             DelayModel::Constant(d) => d,
-            DelayModel::HeavyTail { body_median, body_sigma, tail_probability, tail_scale, tail_shape, max } => {
+            DelayModel::HeavyTail {
+                body_median,
+                body_sigma,
+                tail_probability,
+                tail_scale,
+                tail_shape,
+                max,
+            } => {
                 let d = if rng.uniform() < tail_probability {
                     tail_scale * (1.0 - rng.uniform()).powf(-1.0 / tail_shape)
                 } else {
@@ -194,7 +203,11 @@ impl Default for SimConfig {
 impl SimConfig {
     /// The paper's network delays on both links.
     pub fn with_paper_delays(self) -> Self {
-        Self { uplink: DelayModel::paper_uplink(), downlink: DelayModel::paper_downlink(), ..self }
+        Self {
+            uplink: DelayModel::paper_uplink(),
+            downlink: DelayModel::paper_downlink(),
+            ..self
+        }
     }
 }
 
@@ -251,7 +264,8 @@ impl FlightLog {
 
     /// Largest absolute position error per axis after the settle time, m.
     pub fn max_error(&self) -> [f64; 3] {
-        self.errors().fold([0.0f64; 3], |m, e| std::array::from_fn(|i| m[i].max(e[i].abs())))
+        self.errors()
+            .fold([0.0f64; 3], |m, e| std::array::from_fn(|i| m[i].max(e[i].abs())))
     }
 
     /// Root-mean-square Euclidean position error after the settle time, m.
@@ -300,7 +314,10 @@ pub fn run_closed_loop(mpc: &mut Mpc, traj: &dyn Trajectory, cfg: &SimConfig) ->
     let mut d2_est = cfg.execution.typical();
     let mut reference = Vec::with_capacity(n + 1);
     let mut predict_inputs: Vec<(f64, Input)> = Vec::with_capacity(256);
-    let mut log = FlightLog { settle_time: cfg.settle_time, ..FlightLog::default() };
+    let mut log = FlightLog {
+        settle_time: cfg.settle_time,
+        ..FlightLog::default()
+    };
     let mut steps = 0usize;
     for tick in 0..total_ticks {
         let t = tick as f64 * dt;
@@ -365,7 +382,12 @@ pub fn run_closed_loop(mpc: &mut Mpc, traj: &dyn Trajectory, cfg: &SimConfig) ->
                         if history.len() == history.capacity() {
                             history.pop_front();
                         }
-                        history.push_back(Sent { send: t + d2, arrival: arrival_cmd, input: out.input, learned: false });
+                        history.push_back(Sent {
+                            send: t + d2,
+                            arrival: arrival_cmd,
+                            input: out.input,
+                            learned: false,
+                        });
                         sent = Some(out.input);
                     }
                     Err(e) => panic!("the simulated state and reference are finite: {e}"),
@@ -404,7 +426,10 @@ mod tests {
 
     #[test]
     fn paper_delays_match_the_measured_means_and_reach_the_maxima() {
-        for (model, mean, max) in [(DelayModel::paper_uplink(), 0.0089, 0.170), (DelayModel::paper_downlink(), 0.0161, 0.260)] {
+        for (model, mean, max) in [
+            (DelayModel::paper_uplink(), 0.0089, 0.170),
+            (DelayModel::paper_downlink(), 0.0161, 0.260),
+        ] {
             let mut rng = Rng::new(7);
             let samples: Vec<f64> = (0..200_000).map(|_| model.sample(&mut rng)).collect();
             let m = samples.iter().sum::<f64>() / samples.len() as f64;

@@ -79,7 +79,14 @@ impl Circle {
     /// A circle of `radius` at `altitude` around the origin, one lap per `period`,
     /// starting after 3 s of hover and ramping up over 2 s.
     pub fn new(radius: f64, altitude: f64, period: f64) -> Self {
-        Self { center: [0.0, 0.0, altitude], radius, period, start_time: 3.0, ramp: 2.0, model: UavModel::default() }
+        Self {
+            center: [0.0, 0.0, altitude],
+            radius,
+            period,
+            start_time: 3.0,
+            ramp: 2.0,
+            model: UavModel::default(),
+        }
     }
 }
 
@@ -95,7 +102,10 @@ fn circle_kinematics(radius: f64, (ph, w, dw): (f64, f64, f64)) -> ([f64; 2], [f
     (
         [radius * c, radius * s],
         [-radius * w * s, radius * w * c],
-        [-radius * dw * s - radius * w * w * c, radius * dw * c - radius * w * w * s],
+        [
+            -radius * dw * s - radius * w * w * c,
+            radius * dw * c - radius * w * w * s,
+        ],
     )
 }
 
@@ -104,7 +114,12 @@ impl Trajectory for Circle {
         let phase = ramped_phase(t, self.start_time, self.ramp, TAU / self.period);
         let (p, v, a) = circle_kinematics(self.radius, phase);
         let c = self.center;
-        reference_state(&self.model, [c[0] + p[0], c[1] + p[1], c[2]], [v[0], v[1], 0.0], [a[0], a[1], 0.0])
+        reference_state(
+            &self.model,
+            [c[0] + p[0], c[1] + p[1], c[2]],
+            [v[0], v[1], 0.0],
+            [a[0], a[1], 0.0],
+        )
     }
 }
 
@@ -163,7 +178,12 @@ impl Trajectory for Spiral {
             ddr * s + 2.0 * dr * w * c + r * dw * c - r * w * w * s,
         ];
         let o = self.center;
-        reference_state(&self.model, [o[0] + p[0], o[1] + p[1], o[2]], [v[0], v[1], 0.0], [a[0], a[1], 0.0])
+        reference_state(
+            &self.model,
+            [o[0] + p[0], o[1] + p[1], o[2]],
+            [v[0], v[1], 0.0],
+            [a[0], a[1], 0.0],
+        )
     }
 }
 
@@ -179,7 +199,10 @@ pub struct Helix {
 impl Default for Helix {
     /// The default circle climbing 0.1 m/s.
     fn default() -> Self {
-        Self { circle: Circle::default(), climb_rate: 0.1 }
+        Self {
+            circle: Circle::default(),
+            climb_rate: 0.1,
+        }
     }
 }
 
@@ -211,11 +234,18 @@ mod tests {
             let (a, b, x) = (traj.state_at(t - h), traj.state_at(t + h), traj.state_at(t));
             for i in 0..3 {
                 let fd = (b[i] - a[i]) / (2.0 * h);
-                assert!((fd - x[3 + i]).abs() < 1e-5, "t = {t}: d/dt p[{i}] = {fd} but v = {}", x[3 + i]);
+                assert!(
+                    (fd - x[3 + i]).abs() < 1e-5,
+                    "t = {t}: d/dt p[{i}] = {fd} but v = {}",
+                    x[3 + i]
+                );
             }
             let acc: [f64; 3] = std::array::from_fn(|i| (b[3 + i] - a[3 + i]) / (2.0 * h));
             let (_, roll, pitch) = model.attitude_for(&acc, &[x[3], x[4], x[5]]);
-            assert!((roll - x[6]).abs() < 1e-4 && (pitch - x[7]).abs() < 1e-4, "t = {t}: attitude");
+            assert!(
+                (roll - x[6]).abs() < 1e-4 && (pitch - x[7]).abs() < 1e-4,
+                "t = {t}: attitude"
+            );
             t += 0.37;
         }
     }
@@ -237,7 +267,11 @@ mod tests {
             let speed = (x[3].powi(2) + x[4].powi(2)).sqrt();
             assert!((speed - c.radius * TAU / c.period).abs() < 1e-12);
         }
-        assert_eq!(c.state_at(0.0), c.state_at(2.9), "holds its first point before the start");
+        assert_eq!(
+            c.state_at(0.0),
+            c.state_at(2.9),
+            "holds its first point before the start"
+        );
     }
 
     #[test]

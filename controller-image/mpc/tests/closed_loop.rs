@@ -25,24 +25,52 @@ fn fly(kind: QpSolverKind, traj: &dyn Trajectory, cfg: &SimConfig) -> FlightLog 
 
 fn assert_tracks(log: &FlightLog, what: &str) {
     let (rms, max) = (log.rms_error(), log.max_error());
-    let failed: Vec<_> = log.statuses.iter().enumerate().filter(|(_, s)| **s != SolveStatus::Solved).map(|(k, s)| (k, *s, log.iterations[k])).take(5).collect();
+    let failed: Vec<_> = log
+        .statuses
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| **s != SolveStatus::Solved)
+        .map(|(k, s)| (k, *s, log.iterations[k]))
+        .take(5)
+        .collect();
     let mut hist = [0usize; 8];
     for i in &log.iterations {
         hist[(*i as usize).min(7)] += 1;
     }
-    eprintln!("{what}: rms {rms:.3?} max {max:.3?} failed solves {} plan used {} {failed:?} iterations {hist:?}", log.failed_solves(), log.plan_used);
-    assert!(max.iter().all(|e| *e < TOLERANCE), "{what}: max error {max:?} (rms {rms:?})");
-    assert!(log.times.last().is_some_and(|t| *t > log.settle_time + 10.0), "{what}: flight too short");
-    assert!(log.failed_solves() * 100 <= log.statuses.len(), "{what}: {} failed solves", log.failed_solves());
+    eprintln!(
+        "{what}: rms {rms:.3?} max {max:.3?} failed solves {} plan used {} {failed:?} iterations {hist:?}",
+        log.failed_solves(),
+        log.plan_used
+    );
+    assert!(
+        max.iter().all(|e| *e < TOLERANCE),
+        "{what}: max error {max:?} (rms {rms:?})"
+    );
+    assert!(
+        log.times.last().is_some_and(|t| *t > log.settle_time + 10.0),
+        "{what}: flight too short"
+    );
+    assert!(
+        log.failed_solves() * 100 <= log.statuses.len(),
+        "{what}: {} failed solves",
+        log.failed_solves()
+    );
 }
 
 fn trajectories() -> [(&'static str, Box<dyn Trajectory>); 3] {
-    [("circle", Box::new(Circle::default())), ("spiral", Box::new(Spiral::default())), ("helix", Box::new(Helix::default()))]
+    [
+        ("circle", Box::new(Circle::default())),
+        ("spiral", Box::new(Spiral::default())),
+        ("helix", Box::new(Helix::default())),
+    ]
 }
 
 #[test]
 fn riccati_tracks_the_papers_trajectories() {
-    let cfg = SimConfig { duration: 25.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        duration: 25.0,
+        ..SimConfig::default()
+    };
     for (name, traj) in trajectories() {
         let log = fly(QpSolverKind::Riccati, traj.as_ref(), &cfg);
         assert_tracks(&log, &format!("riccati {name}"));
@@ -53,11 +81,20 @@ fn riccati_tracks_the_papers_trajectories() {
 
 #[test]
 fn riccati_tracks_the_papers_trajectories_with_the_papers_delays() {
-    let cfg = SimConfig { duration: 25.0, compensate_delay: true, seed: 3, ..SimConfig::default() }.with_paper_delays();
+    let cfg = SimConfig {
+        duration: 25.0,
+        compensate_delay: true,
+        seed: 3,
+        ..SimConfig::default()
+    }
+    .with_paper_delays();
     for (name, traj) in trajectories() {
         let log = fly(QpSolverKind::Riccati, traj.as_ref(), &cfg);
         let longest = log.downlink_delays.iter().cloned().fold(0.0, f64::max);
-        assert!(longest > 0.1, "the heavy tail showed up: longest downlink delay {longest}");
+        assert!(
+            longest > 0.1,
+            "the heavy tail showed up: longest downlink delay {longest}"
+        );
         assert_tracks(&log, &format!("riccati {name}, delays"));
     }
 }
@@ -65,9 +102,17 @@ fn riccati_tracks_the_papers_trajectories_with_the_papers_delays() {
 #[test]
 fn clarabel_tracks_the_circle_with_and_without_delays() {
     let circle = Circle::default();
-    let cfg = SimConfig { duration: 18.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        duration: 18.0,
+        ..SimConfig::default()
+    };
     assert_tracks(&fly(QpSolverKind::Clarabel, &circle, &cfg), "clarabel circle");
-    let cfg = SimConfig { compensate_delay: true, seed: 4, ..cfg }.with_paper_delays();
+    let cfg = SimConfig {
+        compensate_delay: true,
+        seed: 4,
+        ..cfg
+    }
+    .with_paper_delays();
     assert_tracks(&fly(QpSolverKind::Clarabel, &circle, &cfg), "clarabel circle, delays");
 }
 
@@ -75,12 +120,35 @@ fn clarabel_tracks_the_circle_with_and_without_delays() {
 fn delay_compensation_reduces_the_tracking_error() {
     // a faster circle makes the delay matter: 2 m radius in 8 s, 1.6 m/s
     let circle = Circle::new(2.0, 1.5, 8.0);
-    let base = SimConfig { duration: 25.0, seed: 5, ..SimConfig::default() }.with_paper_delays();
-    let plain = fly(QpSolverKind::Riccati, &circle, &SimConfig { compensate_delay: false, ..base.clone() });
-    let compensated = fly(QpSolverKind::Riccati, &circle, &SimConfig { compensate_delay: true, ..base });
+    let base = SimConfig {
+        duration: 25.0,
+        seed: 5,
+        ..SimConfig::default()
+    }
+    .with_paper_delays();
+    let plain = fly(
+        QpSolverKind::Riccati,
+        &circle,
+        &SimConfig {
+            compensate_delay: false,
+            ..base.clone()
+        },
+    );
+    let compensated = fly(
+        QpSolverKind::Riccati,
+        &circle,
+        &SimConfig {
+            compensate_delay: true,
+            ..base
+        },
+    );
     let (e0, e1) = (plain.rms_distance(), compensated.rms_distance());
     eprintln!("rms distance without compensation {e0:.4}, with {e1:.4}");
-    eprintln!("max without {:?}, with {:?}", plain.max_error(), compensated.max_error());
+    eprintln!(
+        "max without {:?}, with {:?}",
+        plain.max_error(),
+        compensated.max_error()
+    );
     assert!(e1 < 0.8 * e0, "compensation should cut the error: {e1} vs {e0}");
 }
 
@@ -88,7 +156,10 @@ fn delay_compensation_reduces_the_tracking_error() {
 fn both_solvers_choose_nearly_the_same_inputs_along_a_flight() {
     // replay the states of a riccati flight through both solvers
     let circle = Circle::default();
-    let cfg = SimConfig { duration: 12.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        duration: 12.0,
+        ..SimConfig::default()
+    };
     let log = fly(QpSolverKind::Riccati, &circle, &cfg);
     let mut ric = Mpc::new(&params(QpSolverKind::Riccati)).unwrap_or_else(|e| panic!("{e}"));
     let mut cla = Mpc::new(&params(QpSolverKind::Clarabel)).unwrap_or_else(|e| panic!("{e}"));
@@ -98,7 +169,11 @@ fn both_solvers_choose_nearly_the_same_inputs_along_a_flight() {
         horizon_reference(&circle, *t, ric.step_seconds(), ric.horizon(), &mut reference);
         let (a, b) = (ric.step(x, &reference), cla.step(x, &reference));
         let (a, b) = (a.unwrap_or_else(|e| panic!("{e}")), b.unwrap_or_else(|e| panic!("{e}")));
-        assert_eq!((a.status, b.status), (SolveStatus::Solved, SolveStatus::Solved), "step {k}");
+        assert_eq!(
+            (a.status, b.status),
+            (SolveStatus::Solved, SolveStatus::Solved),
+            "step {k}"
+        );
         for i in 0..3 {
             worst = worst.max((a.input[i] - b.input[i]).abs());
         }
@@ -113,7 +188,13 @@ fn tracks_a_plant_that_differs_from_the_model() {
     plant.drag = plant.drag.map(|d| 2.0 * d);
     plant.tau = plant.tau.map(|t| 1.25 * t);
     plant.gain = plant.gain.map(|g| 0.9 * g);
-    let cfg = SimConfig { duration: 25.0, plant: Some(plant), seed: 6, ..SimConfig::default() }.with_paper_delays();
+    let cfg = SimConfig {
+        duration: 25.0,
+        plant: Some(plant),
+        seed: 6,
+        ..SimConfig::default()
+    }
+    .with_paper_delays();
     for (name, traj) in trajectories() {
         let log = fly(QpSolverKind::Riccati, traj.as_ref(), &cfg);
         assert_tracks(&log, &format!("riccati {name}, model mismatch"));
@@ -135,16 +216,30 @@ impl Trajectory for Jumps {
 #[test]
 fn reference_jumps_saturate_without_failed_solves() {
     for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
-        let cfg = SimConfig { duration: 26.0, settle_time: 25.0, ..SimConfig::default() };
+        let cfg = SimConfig {
+            duration: 26.0,
+            settle_time: 25.0,
+            ..SimConfig::default()
+        };
         let log = fly(kind, &Jumps, &cfg);
         assert_eq!(log.failed_solves(), 0, "{kind:?}");
         let most = log.iterations.iter().max().copied().unwrap_or(0);
         assert!(most < 15, "{kind:?}: {most} iterations");
         let p = params(kind).constraints;
-        let saturated = log.inputs.iter().filter(|u| u[0] >= p.thrust.max - 1e-3 || u[1].abs() >= p.roll.max - 1e-3).count();
-        assert!(saturated > 10, "{kind:?}: the jumps saturate the inputs ({saturated} steps)");
+        let saturated = log
+            .inputs
+            .iter()
+            .filter(|u| u[0] >= p.thrust.max - 1e-3 || u[1].abs() >= p.roll.max - 1e-3)
+            .count();
+        assert!(
+            saturated > 10,
+            "{kind:?}: the jumps saturate the inputs ({saturated} steps)"
+        );
         // settled on the last point
         let last = log.states.last().copied().unwrap_or_default();
-        assert!((last[0].abs() + last[1].abs() + (last[2] - 2.0).abs()) < 0.05, "{kind:?}: {last:?}");
+        assert!(
+            (last[0].abs() + last[1].abs() + (last[2] - 2.0).abs()) < 0.05,
+            "{kind:?}: {last:?}"
+        );
     }
 }
