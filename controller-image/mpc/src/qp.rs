@@ -266,6 +266,7 @@ pub struct SolveReport {
 /// A QP solver that can be set up once for a horizon and called every step.
 pub trait QpSolver {
     /// Solves `qp`, starting from the point in `sol` (which solvers without warm start
-    /// ignore) and leaving the result there, within `budget` of wall-clock time.
+    /// ignore) and leaving the result there, within `budget` of wall-clock time. The
+    /// budget is checked between iterations, so the last iteration may run past it.
     fn solve(&mut self, qp: &MpcQp, sol: &mut QpSolution, budget: std::time::Duration) -> SolveReport;
 }

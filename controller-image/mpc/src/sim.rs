@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use crate::model::UavModel;
 use crate::trajectory::{Trajectory, horizon_reference};
-use crate::{Input, Mpc, SolveStatus, State};
+use crate::{Input, Mpc, MpcError, SolveStatus, State};
 
 /// A small deterministic random number generator (xoshiro256**), seeded by splitmix64.
 #[derive(Debug, Clone)]
@@ -238,6 +238,8 @@ pub struct FlightLog {
     pub downlink_delays: Vec<f64>,
     /// The settle time the errors are measured from.
     pub settle_time: f64,
+    /// Why the flight ended early, if the MPC refused a state or reference.
+    pub error: Option<MpcError>,
 }
 
 impl FlightLog {
@@ -390,7 +392,11 @@ pub fn run_closed_loop(mpc: &mut Mpc, traj: &dyn Trajectory, cfg: &SimConfig) ->
                         });
                         sent = Some(out.input);
                     }
-                    Err(e) => panic!("the simulated state and reference are finite: {e}"),
+                    Err(e) => {
+                        // the plant or the reference left the numbers: the flight ends here
+                        log.error = Some(e);
+                        break;
+                    }
                 }
                 steps += 1;
             }
