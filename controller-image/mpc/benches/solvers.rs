@@ -95,7 +95,7 @@ fn main() {
     let circle = Circle::default();
     println!("edge-mpc solver benchmark: closed-loop take-off and circle (2 m, 20 s per lap) at 100 Hz, step 10 ms");
     println!(
-        "one thread{}; times in microseconds; QP = the solve alone, step = predict + linearise + solve + extract",
+        "one thread{}; times in microseconds; QP = the solve alone, step = the whole Mpc::step (linearise, fill the QP, solve, extract)",
         pinned.map_or(" (not pinned: taskset unavailable)".to_string(), |how| format!(
             ", {how}"
         ))

@@ -60,6 +60,8 @@ pub struct Mpc {
     params: MpcParams,
     model: UavModel,
     dt: f64,
+    /// Control period over prediction step: how far the plan moves per control period.
+    steps_per_period: f64,
     budget: Duration,
     qp: MpcQp,
     /// The last successful plan.
@@ -114,6 +116,7 @@ impl Mpc {
             params: params.clone(),
             model,
             dt,
+            steps_per_period: 1.0 / (params.rate_hz * dt),
             budget,
             qp,
             plan: QpSolution::new(n, hover),
@@ -184,10 +187,16 @@ impl Mpc {
     /// The input the current plan holds `k` control periods after the input the last
     /// [`Mpc::step`] returned: `planned_input(0)` is that input itself (when it came from
     /// the plan), `planned_input(1)` the fallback for the next period. `None` when there
-    /// is no plan or it does not reach that far.
+    /// is no plan or it does not reach that far. (With a prediction step other than the
+    /// control period, the plan's input nearest that time.)
     pub fn planned_input(&self, k: usize) -> Option<Input> {
-        let i = self.plan_age + k;
+        let i = self.plan_index(self.plan_age + k);
         (self.has_plan && i < self.horizon()).then(|| self.plan.u[i])
+    }
+
+    /// Index into the plan of the input `periods` control periods after its first.
+    fn plan_index(&self, periods: usize) -> usize {
+        (periods as f64 * self.steps_per_period).round() as usize
     }
 
     /// The current plan from the last returned input on: predicted states (starting at
@@ -197,7 +206,7 @@ impl Mpc {
         if !self.has_plan {
             return (&[], &[]);
         }
-        let a = self.plan_age.min(self.horizon());
+        let a = self.plan_index(self.plan_age).min(self.horizon());
         (&self.plan.x[a..], &self.plan.u[a..])
     }
 
@@ -272,9 +281,9 @@ impl Mpc {
     fn prepare(&mut self, x0: &State, reference: &[State]) {
         let n = self.horizon();
         let hover = self.hover_input();
+        let s = self.plan_index(self.plan_age + 1);
         let w = &mut self.work;
         if self.has_plan {
-            let s = self.plan_age + 1;
             for k in 0..n {
                 let j = (k + s).min(n - 1);
                 w.u[k] = self.plan.u[j];
@@ -499,6 +508,20 @@ mod tests {
         mpc.reset();
         assert_eq!((mpc.planned_input(0), mpc.last_input()), (None, mpc.hover_input()));
         assert!(mpc.plan().0.is_empty());
+    }
+
+    #[test]
+    fn a_longer_prediction_step_moves_the_plan_by_the_period() {
+        // 20 ms prediction steps at 100 Hz: two control periods per plan step
+        let mut p = params(10);
+        p.step_seconds = Some(0.02);
+        let mut mpc = Mpc::new(&p).unwrap_or_else(|e| panic!("{e}"));
+        let x = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        ok(mpc.step(&x, &hold([0.5, 0.0, 1.5], 10)));
+        let (_, u) = mpc.plan();
+        let (u2, u4, u19) = (u[2], u[4], u[9]);
+        assert_eq!((mpc.planned_input(4), mpc.planned_input(8)), (Some(u2), Some(u4)));
+        assert_eq!((mpc.planned_input(18), mpc.planned_input(19)), (Some(u19), None));
     }
 
     #[test]

@@ -228,7 +228,7 @@ pub struct FlightLog {
     pub iterations: Vec<u32>,
     /// Wall-clock time of each QP solve.
     pub solve_times: Vec<Duration>,
-    /// Wall-clock time of each whole control step (prediction, linearisation, solve, extraction).
+    /// Wall-clock time of each whole [`Mpc::step`] (linearisation, QP set-up, solve, extraction).
     pub step_times: Vec<Duration>,
     /// Steps whose input came from the previous plan.
     pub plan_used: usize,
@@ -344,7 +344,6 @@ pub fn run_closed_loop(mpc: &mut Mpc, traj: &dyn Trajectory, cfg: &SimConfig) ->
                     s.learned = true;
                     d3_est += 0.05 * ((s.arrival - s.send) - d3_est);
                 }
-                let started = Instant::now();
                 let (x0, t0) = if cfg.compensate_delay {
                     let act = t + d2_est + d3_est;
                     predict_inputs.clear();
@@ -365,6 +364,7 @@ pub fn run_closed_loop(mpc: &mut Mpc, traj: &dyn Trajectory, cfg: &SimConfig) ->
                     (xs, t)
                 };
                 horizon_reference(traj, t0, step, n, &mut reference);
+                let started = Instant::now();
                 let out = mpc.step(&x0, &reference);
                 let elapsed = started.elapsed();
                 d2_est += 0.05 * (d2 - d2_est);
