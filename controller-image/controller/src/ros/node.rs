@@ -5,7 +5,7 @@
 //! (it polls the master's `getPid`), and subscriber connections reconnect while the
 //! publisher is still listed.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::marker::PhantomData;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -13,8 +13,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::net::tcp::OwnedWriteHalf;
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 use tracing::{debug, info, warn};
 
@@ -85,8 +86,79 @@ struct PubTopic {
 struct PubLink {
     id: u64,
     info: LinkInfo,
-    tx: mpsc::Sender<Arc<Vec<u8>>>,
+    out: Arc<LinkOut>,
 }
+
+/// Largest number of messages queued for a slow subscriber; newer ones are dropped.
+const LINK_QUEUE: usize = 8;
+
+/// The sending side of one subscriber connection. A publisher writes straight into the
+/// socket when nothing is queued (no task hand-off on the control loop's path); what the
+/// socket does not take at once is queued for the connection's task.
+struct LinkOut {
+    wr: OwnedWriteHalf,
+    /// Queued frames and how much of the first one was written.
+    pending: Mutex<(VecDeque<Arc<Vec<u8>>>, usize)>,
+    wake: Notify,
+    closed: AtomicBool,
+}
+
+impl LinkOut {
+    fn send(&self, frame: &Arc<Vec<u8>>) -> bool {
+        if self.closed.load(Ordering::Acquire) {
+            return false;
+        }
+        let mut p = lock(&self.pending);
+        if p.0.is_empty() {
+            match self.wr.try_write(frame) {
+                Ok(n) if n == frame.len() => return true,
+                Ok(n) => *p = (VecDeque::from([frame.clone()]), n),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => *p = (VecDeque::from([frame.clone()]), 0),
+                Err(_) => {
+                    self.closed.store(true, Ordering::Release);
+                    drop(p);
+                    self.wake.notify_one();
+                    return false;
+                }
+            }
+        } else if p.0.len() >= LINK_QUEUE {
+            return false;
+        } else {
+            p.0.push_back(frame.clone());
+        }
+        drop(p);
+        self.wake.notify_one();
+        true
+    }
+
+    /// Writes out everything queued.
+    async fn flush(&self) -> std::io::Result<()> {
+        loop {
+            let (frame, offset) = {
+                let p = lock(&self.pending);
+                match p.0.front() {
+                    Some(f) => (f.clone(), p.1),
+                    None => return Ok(()),
+                }
+            };
+            self.wr.writable().await?;
+            match self.wr.try_write(&frame[offset..]) {
+                Ok(n) => {
+                    let mut p = lock(&self.pending);
+                    if offset + n == frame.len() {
+                        p.0.pop_front();
+                        p.1 = 0;
+                    } else {
+                        p.1 = offset + n;
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(e) => return Err(e),
+            }
+        }
+    }
+}
+
 
 struct SubTopic {
     topic: String,
@@ -470,17 +542,21 @@ impl RosNode {
         stream.write_all(&reply).await?;
         let info = LinkInfo { peer: get("callerid").into(), addr, nodelay_requested: requested, nodelay_on_socket: stream.nodelay()? };
         let id = self.inner.next_link.fetch_add(1, Ordering::Relaxed);
-        let (tx, mut rx) = mpsc::channel::<Arc<Vec<u8>>>(8);
-        lock(&t.links).push(PubLink { id, info, tx });
-        let (mut rd, mut wr) = stream.into_split();
+        let (mut rd, wr) = stream.into_split();
+        let out = Arc::new(LinkOut { wr, pending: Mutex::new((VecDeque::new(), 0)), wake: Notify::new(), closed: AtomicBool::new(false) });
+        lock(&t.links).push(PubLink { id, info, out: out.clone() });
         let mut shutdown = self.inner.shutdown_tx.subscribe();
         let mut scratch = [0u8; 256];
         let result = loop {
             tokio::select! {
-                msg = rx.recv() => match msg {
-                    Some(frame) => if let Err(e) = wr.write_all(&frame).await { break Err(e.into()) },
-                    None => break Ok(()),
-                },
+                _ = out.wake.notified() => {
+                    if out.closed.load(Ordering::Acquire) {
+                        break Ok(());
+                    }
+                    if let Err(e) = out.flush().await {
+                        break Err(e.into());
+                    }
+                }
                 // A subscriber sends nothing after its header: a read returns only at close.
                 r = rd.read(&mut scratch) => match r {
                     Ok(0) | Err(_) => break Ok(()),
@@ -488,15 +564,12 @@ impl RosNode {
                 },
                 _ = shutdown.changed() => {
                     // Messages published before the shutdown still go out.
-                    while let Ok(frame) = rx.try_recv() {
-                        if wr.write_all(&frame).await.is_err() {
-                            break;
-                        }
-                    }
+                    let _ = tokio::time::timeout(Duration::from_millis(200), out.flush()).await;
                     break Ok(());
                 }
             }
         };
+        out.closed.store(true, Ordering::Release);
         lock(&t.links).retain(|l| l.id != id);
         result
     }
@@ -664,7 +737,8 @@ impl<M: RosMessage> Publisher<M> {
             return 0;
         }
         let frame = Arc::new(tcpros::frame(body));
-        lock(&self.topic.links).iter().filter(|l| l.tx.try_send(frame.clone()).is_ok()).count()
+        let links: Vec<Arc<LinkOut>> = lock(&self.topic.links).iter().map(|l| l.out.clone()).collect();
+        links.iter().filter(|l| l.send(&frame)).count()
     }
 
     /// The next `header.seq` of this topic (counting from 0).
