@@ -13,7 +13,9 @@
 //! state at the time its next command will act (now + expected execution time + expected
 //! downlink delay) with the commands already sent ([`Mpc::predict`]), and optimises from
 //! there with the reference of that time. It learns the downlink delay from the
-//! arrival reports of its own commands (the latency feedback topic of the real system).
+//! arrival reports of its own commands (the latency feedback topic of the real system;
+//! here a report is known as soon as its command arrives), as a moving average, and uses
+//! the reported arrival times of the commands that have arrived.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};

@@ -178,6 +178,7 @@ fn both_solvers_choose_nearly_the_same_inputs_along_a_flight() {
             worst = worst.max((a.input[i] - b.input[i]).abs());
         }
     }
+    eprintln!("largest first-input difference riccati vs clarabel (tuned) along the flight: {worst:.2e}");
     assert!(worst < 1e-2, "largest first-input difference {worst}");
 }
 
