@@ -262,14 +262,15 @@ impl Controller {
                     (StepKind::HoverNoInput, self.law.hover_input())
                 } else if out.plan_used {
                     (StepKind::Fallback, out.input)
-                } else if out.failed || overrun {
+                } else if out.failed {
                     // The law did not fall back itself: take its plan's next input if it has one.
                     match self.law.planned_input(1) {
                         Some(u) if u.iter().all(|v| v.is_finite()) => (StepKind::Fallback, u),
-                        _ if !out.failed => (StepKind::Solved, out.input),
                         _ => (StepKind::HoverNoInput, self.law.hover_input()),
                     }
                 } else {
+                    // Solved, even if late: the fresh input beats the old plan's. (The MPC stops
+                    // at its budget itself, reports `time_limit` and falls back to its plan.)
                     (StepKind::Solved, out.input)
                 };
                 if kind != StepKind::Solved {
@@ -482,7 +483,7 @@ mod tests {
     }
 
     #[test]
-    fn failed_or_overrun_solves_fall_back_to_the_plan_then_hover() {
+    fn failed_solves_fall_back_to_the_plan_then_hover_and_overruns_are_counted() {
         let now = Instant::now();
         let wall = Time::now();
         let s = sample(now, wall, [0.0; 8]);
@@ -494,7 +495,7 @@ mod tests {
         assert_eq!(c.step(Some(&s), &hold, now, wall, 0.0).kind, StepKind::HoverNoInput);
         let mut c = Controller::new(Box::new(Flaky { fail: false, plan: Some([10.0, 0.0, 0.0]), slow: true }), settings());
         let r = c.step(Some(&s), &hold, now, wall, 0.0);
-        assert_eq!((r.kind, r.input, r.overrun), (StepKind::Fallback, [10.0, 0.0, 0.0], true));
+        assert_eq!((r.kind, r.input, r.overrun), (StepKind::Solved, [11.0, 0.0, 0.0], true), "late but solved: counted, sent");
         let mut c = Controller::new(Box::new(Flaky { fail: false, plan: None, slow: false }), settings());
         assert_eq!(c.step(Some(&s), &hold, now, wall, 0.0).kind, StepKind::Solved);
     }
