@@ -238,20 +238,6 @@ impl QpSolution {
             duals_valid: false,
         }
     }
-
-    /// Moves everything one step earlier (the warm start of the next real-time
-    /// iteration); the last stage repeats.
-    pub fn shift(&mut self) {
-        let n = self.u.len();
-        if n > 1 {
-            self.x.copy_within(1.., 0);
-            self.u.copy_within(1.., 0);
-            self.multipliers.copy_within(1.., 0);
-            self.slacks.copy_within(1.., 0);
-            self.u[n - 1] = self.u[n - 2];
-            self.x[n] = self.x[n - 1];
-        }
-    }
 }
 
 /// What a QP solve reports.
