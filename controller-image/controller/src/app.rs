@@ -78,6 +78,9 @@ pub fn advertise_host(master_uri: &str, env: impl Fn(&str) -> Option<String>) ->
     Ok(probe.local_addr()?.ip().to_string())
 }
 
+/// Largest difference between a state's stamp and its arrival taken as a delay, seconds.
+const MAX_CLOCK_OFFSET: f64 = 1.0;
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
@@ -125,8 +128,17 @@ impl Shared {
             }
         };
         let state = odometry_to_state(&odom);
-        let stamp = if odom.header.stamp.is_zero() { received } else { odom.header.stamp };
-        self.telemetry.uplink(arrived, received.seconds_since(stamp));
+        let d1 = received.seconds_since(odom.header.stamp);
+        // A stamp on another clock (Gazebo's simulation time, an unsynchronised UAV) gives
+        // no delay: the state is then aged from its arrival.
+        let stamp = if odom.header.stamp.is_zero() || d1.abs() > MAX_CLOCK_OFFSET {
+            self.telemetry.counters.unsynchronised_stamps.inc();
+            received
+        } else {
+            self.telemetry.uplink(arrived, d1);
+            odom.header.stamp
+        };
+        self.telemetry.counters.states.inc();
         {
             let mut reference = lock(&self.reference);
             if reference.is_none() {
@@ -489,5 +501,18 @@ mod tests {
         assert!(lock(&shared.latest).1.is_some());
         let r = shared.telemetry.report(Instant::now());
         assert_eq!((r.counters.non_finite_messages_total, r.counters.malformed_messages_total, r.counters.states_total), (1, 1, 1));
+        assert_eq!((r.uplink.samples, r.counters.unsynchronised_stamps_total), (1, 0));
+    }
+
+    #[test]
+    fn simulation_time_stamps_give_no_uplink_sample() {
+        let shared = Shared::new(Telemetry::new(Duration::from_secs(10)), Duration::from_millis(100));
+        let sim = Odometry { header: crate::msgs::Header { stamp: Time { sec: 42, nsec: 0 }, ..Default::default() }, ..Default::default() };
+        let now = Time::now();
+        shared.on_odometry("/odom", Ok(sim), now);
+        let sample = lock(&shared.latest).1.map(|s| s.stamp);
+        assert_eq!(sample, Some(now), "aged from its arrival");
+        let r = shared.telemetry.report(Instant::now());
+        assert_eq!((r.uplink.samples, r.counters.states_total, r.counters.unsynchronised_stamps_total), (0, 1, 1));
     }
 }

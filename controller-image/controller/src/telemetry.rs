@@ -77,6 +77,7 @@ pub struct CounterSet {
     pub latency_feedback: Counter,
     pub latency_feedback_unmatched: Counter,
     pub master_reregistrations: Counter,
+    pub unsynchronised_stamps: Counter,
 }
 
 /// The controller's measurements.
@@ -155,6 +156,7 @@ impl Telemetry {
             ("latency_feedback", "latency feedback messages accepted", &c.latency_feedback),
             ("latency_feedback_unmatched", "latency feedback for unknown commands, ignored", &c.latency_feedback_unmatched),
             ("master_reregistrations", "registrations again after a master restart", &c.master_reregistrations),
+            ("unsynchronised_stamps", "states whose stamp is unset or off the controller's clock by more than a second", &c.unsynchronised_stamps),
         ] {
             r.register(name, help, counter.clone());
         }
@@ -170,7 +172,6 @@ impl Telemetry {
     pub fn uplink(&self, now: Instant, seconds: f64) {
         self.uplink.observe(seconds.max(0.0));
         self.push(now, |w| &mut w.uplink, seconds);
-        self.counters.states.inc();
     }
 
     /// Records d3 from a latency feedback message.
@@ -266,6 +267,7 @@ impl Telemetry {
                 latency_feedback_total: c.latency_feedback.get(),
                 latency_feedback_unmatched_total: c.latency_feedback_unmatched.get(),
                 master_reregistrations_total: c.master_reregistrations.get(),
+                unsynchronised_stamps_total: c.unsynchronised_stamps.get(),
             },
             ..StatusReport::default()
         }
@@ -299,6 +301,7 @@ mod tests {
         for i in 1..=100 {
             t.uplink(t0 + Duration::from_secs(5), f64::from(i) * 1e-3);
         }
+        t.counters.states.inc_by(101);
         let r = t.report(t0 + Duration::from_secs(5));
         assert_eq!(r.uplink.samples, 101);
         assert_eq!(r.uplink.max_ms, Some(100.0));

@@ -271,7 +271,8 @@ sub = rospy.Subscriber(sys.argv[1], RollPitchYawrateThrust, cb, tcp_nodelay=True
 deadline = rospy.Time.now() + rospy.Duration(60)
 while len(got) < 20 and rospy.Time.now() < deadline and not rospy.is_shutdown():
     rospy.sleep(0.01)
-print("RECEIVED", len(got), "CONSECUTIVE", all(b == a + 1 for a, b in zip(got, got[1:])))
+seen = list(got)
+print("ENOUGH", len(seen) >= 20, "CONSECUTIVE", all(b == a + 1 for a, b in zip(seen, seen[1:])))
 "#;
 
 #[test]
@@ -285,7 +286,7 @@ fn a_rospy_subscriber_with_tcp_nodelay_gets_commands() {
     let out = ros_python(&master, &[&script, CMD]).output().unwrap_or_else(|e| panic!("{e}"));
     let text = String::from_utf8_lossy(&out.stdout);
     // Without a state the controller commands hover, every period: those arrive.
-    assert!(text.contains("RECEIVED 20 CONSECUTIVE True"), "rospy listener: {text} {}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("ENOUGH True CONSECUTIVE True"), "rospy listener: {text} {}", String::from_utf8_lossy(&out.stderr));
 }
 
 #[test]

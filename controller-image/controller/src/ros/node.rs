@@ -90,7 +90,7 @@ struct PubLink {
 }
 
 /// Largest number of messages queued for a slow subscriber; newer ones are dropped.
-const LINK_QUEUE: usize = 8;
+const LINK_QUEUE: usize = 32;
 
 /// The sending side of one subscriber connection. A publisher writes straight into the
 /// socket when nothing is queued (no task hand-off on the control loop's path); what the
