@@ -53,8 +53,8 @@ pub struct StepOutput {
 }
 
 /// The real-time-iteration MPC: set up once for its parameters, then [`Mpc::step`] every
-/// control period. Steps allocate nothing (the clarabel backend may allocate inside
-/// clarabel).
+/// control period. Steps allocate nothing, with either solver (`examples/alloc_probe.rs`
+/// shows it under valgrind's dhat).
 #[derive(Debug)]
 pub struct Mpc {
     params: MpcParams,
