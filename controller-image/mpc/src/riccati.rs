@@ -19,6 +19,11 @@
 //! `w + dw` itself, which satisfies the dynamics, so an infeasible start (a warm start that
 //! violates the dynamics or the bounds) needs no special treatment.
 //!
+//! Warm start: the real-time iteration passes the previous solution shifted by one step,
+//! primal and dual. Slacks and multipliers are only pushed off zero to
+//! [`RiccatiSettings::warm_floor`], so the start is already nearly complementary and,
+//! along a flight, one predictor-corrector iteration usually meets the tolerance.
+//!
 //! The iteration stops when the primal residuals (dynamics and inequalities), the dual
 //! residual and the mean complementarity `lambda' t / m` are all below the tolerance
 //! (residuals relative to `1 + ` the size of the data). Primal infeasibility of this QP
