@@ -1,7 +1,7 @@
 //! Per-QP and per-control-step times of the three solver set-ups along a closed-loop
 //! circular flight (take-off, then the default circle), at several horizons, printed as
 //! one table. Run: `cargo bench -p edge-mpc --bench solvers` (add `-- --quick` for fewer
-//! steps, `-- --realtime` to run under SCHED_FIFO, which needs root, so that other
+//! steps, `-- --riccati-only` to skip clarabel, `-- --realtime` to run under SCHED_FIFO, which needs root, so that other
 //! processes on the machine do not preempt the measured one). The binary re-runs itself
 //! under `taskset` on one core when it can.
 
@@ -89,6 +89,7 @@ fn summarise(log: &FlightLog) -> Row {
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
+    let riccati_only = std::env::args().any(|a| a == "--riccati-only");
     let pinned = pin_to_one_core(std::env::args().any(|a| a == "--realtime"));
     let full_steps = if quick { 300 } else { 1500 };
     let horizons = [20u32, 50, 100, 200, 500];
@@ -143,6 +144,9 @@ fn main() {
             ("riccati ipm", SolverChoice::Riccati, full_steps),
         ];
         for (name, choice, steps) in choices {
+            if riccati_only && choice != SolverChoice::Riccati {
+                continue;
+            }
             let mut p = params.clone();
             p.solver.kind = if choice == SolverChoice::Riccati {
                 QpSolverKind::Riccati

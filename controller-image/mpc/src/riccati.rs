@@ -96,6 +96,9 @@ struct Gain {
     s_bar: [f64; 3],
     /// Linear cost of u - p.
     s_lin: [f64; 3],
+    /// `Pxx' c` and `Pxp'' c` of the next stage, the same for predictor and corrector.
+    pc: [f64; 8],
+    ptc: [f64; 3],
 }
 
 /// Per-stage inequality scratch of one iteration.
@@ -258,11 +261,13 @@ impl RiccatiSolver {
                 }
             }
             // linear part
-            let pc = mul_m8_v(&next.pxx, &st.c);
-            let e: [f64; 8] = std::array::from_fn(|i| pc[i] + next.sx[i]);
+            if factor {
+                g.pc = mul_m8_v(&next.pxx, &st.c);
+                g.ptc = mul_m83t_v(&next.pxp, &st.c);
+            }
+            let e: [f64; 8] = std::array::from_fn(|i| g.pc[i] + next.sx[i]);
             let bte = st.jac.bt_mul(&e);
-            let ptc = mul_m83t_v(&next.pxp, &st.c);
-            let hu: [f64; 3] = std::array::from_fn(|i| r_lin[i] + g.s_lin[i] + bte[i] + ptc[i] + next.sp[i]);
+            let hu: [f64; 3] = std::array::from_fn(|i| r_lin[i] + g.s_lin[i] + bte[i] + g.ptc[i] + next.sp[i]);
             let z = g.huu_inv * nalgebra::Vector3::from(hu);
             g.kff = [-z[0], -z[1], -z[2]];
             if k > 0 {
