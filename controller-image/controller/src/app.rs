@@ -17,7 +17,7 @@ use crate::law::{self, LawKind};
 use crate::msgs::{CommandLatency, MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust, RosMessage};
 use crate::ros::wire::Time;
 use crate::ros::{NodeOptions, Publisher, RosNode, net, xmlrpc};
-use crate::status::{RosLink, StatusReport, UavLink};
+use crate::status::{RosConnection, RosLink, StatusReport, UavLink};
 use crate::telemetry::Telemetry;
 
 /// Command-line arguments.
@@ -212,7 +212,18 @@ impl Shared {
             state_arriving: age.is_some_and(|a| a <= self.stale_after),
             last_state_age_ms: age.map(|a| a.as_secs_f64() * 1e3),
         };
-        r.ros = RosLink { registered: node.is_registered(), node: node.name().to_owned() };
+        let connections = node
+            .connections()
+            .into_iter()
+            .map(|(topic, direction, l)| RosConnection {
+                topic,
+                direction: direction.into(),
+                peer: l.peer,
+                nodelay_requested: l.nodelay_requested,
+                nodelay: l.nodelay_on_socket,
+            })
+            .collect();
+        r.ros = RosLink { registered: node.is_registered(), node: node.name().to_owned(), connections };
         r
     }
 }

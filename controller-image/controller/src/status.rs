@@ -16,7 +16,8 @@
 //!   "solve":     {"samples": 1000, ...},   // the solver's own time, part of d2
 //!   "steps": 1000, "deadline_misses": 2, "deadline_miss_ratio": 0.002,   // in the window
 //!   "uav_link": {"state_arriving": true, "last_state_age_ms": 3.1},
-//!   "ros": {"registered": true, "node": "/hummingbird/edge_mpc_controller"},
+//!   "ros": {"registered": true, "node": "/hummingbird/edge_mpc_controller",
+//!           "connections": [{"topic": "...", "direction": "in", "peer": "...", "nodelay_requested": true, "nodelay": true}]},
 //!   "solver": {"last_status": "solved", "last_iterations": 5},
 //!   "cpu": {"user_seconds": 12.3, "system_seconds": 1.2},   // of the whole process, since start
 //!   "counters": {"steps_total": 123456, ...}                // since start
@@ -113,6 +114,24 @@ pub struct RosLink {
     pub registered: bool,
     /// The node's ROS name.
     pub node: String,
+    /// The TCPROS connections open now.
+    #[serde(default)]
+    pub connections: Vec<RosConnection>,
+}
+
+/// One TCPROS connection of the controller.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+pub struct RosConnection {
+    /// The topic.
+    pub topic: String,
+    /// `in` (the controller subscribes) or `out` (it publishes).
+    pub direction: String,
+    /// The peer: its caller id (out) or its XML-RPC URI (in).
+    pub peer: String,
+    /// TCP_NODELAY was asked for in the connection header (by the peer for `out`, by the controller for `in`).
+    pub nodelay_requested: bool,
+    /// TCP_NODELAY as read back from the controller's socket.
+    pub nodelay: bool,
 }
 
 /// The last solve.

@@ -223,6 +223,10 @@ fn rostopic_odometry_and_references_make_commands_that_rostopic_echo_decodes() {
         .unwrap_or_else(|e| panic!("{e}")),
     );
     wait_for("states from rostopic pub", Duration::from_secs(60), || (ctl.status().counters.states_total > 0).then_some(()));
+    // The state connection from rospy's publisher: TCP_NODELAY asked for and set on the controller's socket.
+    let s = ctl.status();
+    let odom_in: Vec<_> = s.ros.connections.iter().filter(|c| c.topic == ODOM && c.direction == "in").collect();
+    assert!(!odom_in.is_empty() && odom_in.iter().all(|c| c.nodelay_requested && c.nodelay), "{odom_in:?}");
     // Hovering at the first state: the commands hold the hover thrust, m g.
     let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "3", CMD]).output().unwrap_or_else(|e| panic!("{e}"));
     let text = String::from_utf8_lossy(&out.stdout);
@@ -279,11 +283,16 @@ print("ENOUGH", len(seen) >= 20, "CONSECUTIVE", all(b == a + 1 for a, b in zip(s
 fn a_rospy_subscriber_with_tcp_nodelay_gets_commands() {
     let Some(bin) = rosmaster() else { return };
     let master = Master::start(&bin, free_port());
-    let _ctl = Controller::start(&master, "{}\n");
+    let ctl = Controller::start(&master, "{}\n");
     let script = std::env::temp_dir().join(format!("edge-mpc-listener-{}.py", std::process::id()));
     std::fs::write(&script, ROSPY_LISTENER).unwrap_or_else(|e| panic!("{e}"));
     let script = script.to_string_lossy().into_owned();
-    let out = ros_python(&master, &[&script, CMD]).output().unwrap_or_else(|e| panic!("{e}"));
+    let listener = ros_python(&master, &[&script, CMD]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("{e}"));
+    // While it listens, the controller's own command socket has TCP_NODELAY, as rospy asked.
+    let s = wait_for_status("the rospy connection", &ctl, |s| s.ros.connections.iter().any(|c| c.direction == "out" && c.peer == "/nodelay_listener"));
+    let c = s.ros.connections.iter().find(|c| c.peer == "/nodelay_listener").cloned().unwrap_or_default();
+    assert!(c.nodelay_requested && c.nodelay && c.topic == CMD, "{c:?}");
+    let out = listener.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
     let text = String::from_utf8_lossy(&out.stdout);
     // Without a state the controller commands hover, every period: those arrive.
     assert!(text.contains("ENOUGH True CONSECUTIVE True"), "rospy listener: {text} {}", String::from_utf8_lossy(&out.stderr));
@@ -431,6 +440,18 @@ fn sigterm_stops_publishing_unregisters_and_exits_zero() {
     assert!(status.success(), "exit status {status:?}");
     let left: Vec<String> = master.registered_nodes().into_iter().filter(|n| n.ends_with("edge_mpc_controller")).collect();
     assert!(left.is_empty(), "still registered: {left:?}");
+}
+
+#[test]
+fn rosnode_kill_shuts_the_controller_down_cleanly() {
+    let Some(bin) = rosmaster() else { return };
+    let master = Master::start(&bin, free_port());
+    let mut ctl = Controller::start(&master, "{}\n");
+    let out = ros_python(&master, &["/usr/bin/rosnode", "kill", "/hummingbird/edge_mpc_controller"]).output().unwrap_or_else(|e| panic!("{e}"));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let status = wait_for("the controller to exit", Duration::from_secs(20), || ctl.proc.0.try_wait().ok().flatten());
+    assert!(status.success(), "exit status {status:?}");
+    assert!(!master.registered_nodes().iter().any(|n| n.ends_with("edge_mpc_controller")));
 }
 
 #[test]

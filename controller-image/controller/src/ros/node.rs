@@ -331,6 +331,18 @@ impl RosNode {
         }
     }
 
+    /// Every TCPROS connection: (topic, `in` or `out`, link).
+    pub fn connections(&self) -> Vec<(String, &'static str, LinkInfo)> {
+        let mut out = vec![];
+        for t in lock(&self.inner.subs).values() {
+            out.extend(lock(&t.links).values().map(|l| (t.topic.clone(), "in", l.clone())));
+        }
+        for t in lock(&self.inner.pubs).values() {
+            out.extend(lock(&t.links).iter().map(|l| (t.topic.clone(), "out", l.info.clone())));
+        }
+        out
+    }
+
     /// TCPROS connections of a subscribed topic.
     pub fn subscriber_links(&self, topic: &str) -> Vec<LinkInfo> {
         let subs = lock(&self.inner.subs);
