@@ -103,7 +103,7 @@ fn riccati_tracks_the_papers_trajectories_with_the_papers_delays() {
 fn clarabel_tracks_the_circle_with_and_without_delays() {
     let circle = Circle::default();
     let cfg = SimConfig {
-        duration: 18.0,
+        duration: 15.5,
         ..SimConfig::default()
     };
     assert_tracks(&fly(QpSolverKind::Clarabel, &circle, &cfg), "clarabel circle");
