@@ -1,0 +1,264 @@
+//! Network delay injection: a delay distribution per direction and an in-order link.
+//!
+//! A spec is written as one of
+//!
+//! | spec | delay of each message |
+//! |---|---|
+//! | `none` | 0 |
+//! | `fixed:20ms` (or just `20ms`) | always 20 ms |
+//! | `uniform:5ms..30ms` | uniform between the two |
+//! | `paper` | the paper's Wi-Fi: uplink mean 8.9 ms max 170 ms, downlink mean 16.1 ms max 260 ms |
+//! | `heavy:MEDIAN,SIGMA,P_TAIL,TAIL_SCALE,TAIL_SHAPE,MAX` | lognormal body, Pareto tail, capped ([`mpc::sim::DelayModel::HeavyTail`]) |
+//!
+//! Durations take `s`, `ms` or `us`. Links deliver in order, as TCP does: a late message
+//! holds back the ones behind it.
+
+use std::collections::VecDeque;
+use std::fmt;
+use std::str::FromStr;
+
+use mpc::sim::{DelayModel, Rng};
+
+/// Which way a message goes; `paper` means a different distribution for each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    /// UAV to edge (odometry), d1.
+    Uplink,
+    /// Edge to UAV (commands), d3.
+    Downlink,
+}
+
+/// A delay distribution.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DelaySpec {
+    None,
+    Fixed(f64),
+    Uniform(f64, f64),
+    /// The paper's measured Wi-Fi for the link's direction.
+    Paper,
+    Model(DelayModel),
+}
+
+impl DelaySpec {
+    /// The sampler of this spec for one direction.
+    pub fn model(&self, dir: Direction) -> Delay {
+        match *self {
+            DelaySpec::None => Delay::Model(DelayModel::None),
+            DelaySpec::Fixed(d) => Delay::Model(DelayModel::Constant(d)),
+            DelaySpec::Uniform(a, b) => Delay::Uniform(a, b),
+            DelaySpec::Paper => Delay::Model(match dir {
+                Direction::Uplink => DelayModel::paper_uplink(),
+                Direction::Downlink => DelayModel::paper_downlink(),
+            }),
+            DelaySpec::Model(ref m) => Delay::Model(m.clone()),
+        }
+    }
+
+    pub fn is_none(&self) -> bool {
+        matches!(self, DelaySpec::None | DelaySpec::Fixed(0.0))
+    }
+}
+
+/// A sampler of one link's delays.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Delay {
+    Uniform(f64, f64),
+    Model(DelayModel),
+}
+
+impl Delay {
+    /// One delay, s.
+    pub fn sample(&self, rng: &mut Rng) -> f64 {
+        match self {
+            Delay::Uniform(a, b) => a + (b - a) * rng.uniform(),
+            Delay::Model(m) => m.sample(rng),
+        }
+    }
+}
+
+/// Parses `20ms`, `0.02s`, `500us` or a bare number of seconds.
+pub fn parse_duration(s: &str) -> Result<f64, String> {
+    let s = s.trim();
+    let (num, scale) = if let Some(n) = s.strip_suffix("ms") {
+        (n, 1e-3)
+    } else if let Some(n) = s.strip_suffix("us") {
+        (n, 1e-6)
+    } else if let Some(n) = s.strip_suffix('s') {
+        (n, 1.0)
+    } else {
+        (s, 1.0)
+    };
+    let v: f64 = num.trim().parse().map_err(|_| format!("not a duration: {s:?} (write 20ms, 0.02s or 500us)"))?;
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("a delay must be a non-negative duration, got {s:?}"));
+    }
+    Ok(v * scale)
+}
+
+impl FromStr for DelaySpec {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let s = s.trim();
+        let (kind, rest) = s.split_once(':').unwrap_or((s, ""));
+        match kind {
+            "none" | "" => Ok(DelaySpec::None),
+            "paper" => Ok(DelaySpec::Paper),
+            "fixed" => Ok(DelaySpec::Fixed(parse_duration(rest)?)),
+            "uniform" => {
+                let (a, b) = rest.split_once("..").ok_or_else(|| format!("uniform needs MIN..MAX, got {rest:?}"))?;
+                let (a, b) = (parse_duration(a)?, parse_duration(b)?);
+                if a > b {
+                    return Err(format!("uniform: {a} s is above {b} s"));
+                }
+                Ok(DelaySpec::Uniform(a, b))
+            }
+            "heavy" => {
+                let v: Vec<&str> = rest.split(',').collect();
+                if v.len() != 6 {
+                    return Err("heavy needs MEDIAN,SIGMA,P_TAIL,TAIL_SCALE,TAIL_SHAPE,MAX".into());
+                }
+                let num = |x: &str| x.trim().parse::<f64>().map_err(|_| format!("not a number: {x:?}"));
+                Ok(DelaySpec::Model(DelayModel::HeavyTail {
+                    body_median: parse_duration(v[0])?,
+                    body_sigma: num(v[1])?,
+                    tail_probability: num(v[2])?,
+                    tail_scale: parse_duration(v[3])?,
+                    tail_shape: num(v[4])?,
+                    max: parse_duration(v[5])?,
+                }))
+            }
+            _ => Ok(DelaySpec::Fixed(parse_duration(s).map_err(|_| {
+                format!("unknown delay {s:?}: use none, fixed:20ms, uniform:5ms..30ms, paper or heavy:...")
+            })?)),
+        }
+    }
+}
+
+impl fmt::Display for DelaySpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            DelaySpec::None => write!(f, "none"),
+            DelaySpec::Fixed(d) => write!(f, "fixed:{}ms", d * 1e3),
+            DelaySpec::Uniform(a, b) => write!(f, "uniform:{}ms..{}ms", a * 1e3, b * 1e3),
+            DelaySpec::Paper => write!(f, "paper"),
+            DelaySpec::Model(m) => write!(f, "{m:?}"),
+        }
+    }
+}
+
+/// An in-order link: each message is released at its send time plus a sampled delay,
+/// but never before the message ahead of it.
+#[derive(Debug)]
+pub struct Link<T> {
+    delay: Delay,
+    rng: Rng,
+    queue: VecDeque<(f64, f64, T)>,
+    last_release: f64,
+}
+
+impl<T> Link<T> {
+    pub fn new(delay: Delay, seed: u64) -> Self {
+        Self { delay, rng: Rng::new(seed), queue: VecDeque::new(), last_release: f64::NEG_INFINITY }
+    }
+
+    /// Sends `msg` at time `now` (s, any monotonic clock); returns when it will be released.
+    pub fn send(&mut self, now: f64, msg: T) -> f64 {
+        let release = (now + self.delay.sample(&mut self.rng)).max(self.last_release);
+        self.last_release = release;
+        self.queue.push_back((now, release, msg));
+        release
+    }
+
+    /// The next message due at `now`: `(sent, released, msg)`.
+    pub fn due(&mut self, now: f64) -> Option<(f64, f64, T)> {
+        if self.queue.front().is_some_and(|m| m.1 <= now) { self.queue.pop_front() } else { None }
+    }
+
+    /// Release time of the next message.
+    pub fn next_release(&self) -> Option<f64> {
+        self.queue.front().map(|m| m.1)
+    }
+
+    pub fn len(&self) -> usize {
+        self.queue.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.queue.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples(spec: &str, dir: Direction, n: usize) -> Vec<f64> {
+        let d = spec.parse::<DelaySpec>().unwrap_or_else(|e| panic!("{e}")).model(dir);
+        let mut rng = Rng::new(42);
+        (0..n).map(|_| d.sample(&mut rng)).collect()
+    }
+
+    fn mean(v: &[f64]) -> f64 {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+
+    #[test]
+    fn specs_parse_and_refuse_nonsense() {
+        assert_eq!("none".parse(), Ok(DelaySpec::None));
+        assert_eq!("20ms".parse(), Ok(DelaySpec::Fixed(0.02)));
+        assert_eq!("fixed:0.5s".parse(), Ok(DelaySpec::Fixed(0.5)));
+        assert_eq!("uniform:5ms..30ms".parse(), Ok(DelaySpec::Uniform(0.005, 0.03)));
+        assert_eq!("paper".parse(), Ok(DelaySpec::Paper));
+        assert!("heavy:6ms,0.4,0.02,30ms,1.2,170ms".parse::<DelaySpec>().is_ok());
+        for bad in ["uniform:30ms..5ms", "fixed:-1ms", "sometimes", "uniform:5ms", "heavy:1,2"] {
+            assert!(bad.parse::<DelaySpec>().is_err(), "{bad} accepted");
+        }
+    }
+
+    #[test]
+    fn fixed_and_uniform_have_their_distribution() {
+        assert!(samples("fixed:20ms", Direction::Uplink, 1000).iter().all(|d| *d == 0.02));
+        let u = samples("uniform:10ms..30ms", Direction::Downlink, 100_000);
+        assert!(u.iter().all(|d| (0.01..0.03).contains(d)));
+        assert!((mean(&u) - 0.02).abs() < 2e-4, "mean {}", mean(&u));
+        // each tenth of the range holds a tenth of the samples (chi-square, 9 dof, p = 0.001: 27.9)
+        let mut bins = [0usize; 10];
+        u.iter().for_each(|d| bins[(((d - 0.01) / 0.002) as usize).min(9)] += 1);
+        let e = u.len() as f64 / 10.0;
+        let chi2: f64 = bins.iter().map(|&b| (b as f64 - e).powi(2) / e).sum();
+        assert!(chi2 < 27.9, "chi2 {chi2}, bins {bins:?}");
+    }
+
+    #[test]
+    fn paper_delays_have_the_papers_means_and_maxima() {
+        for (dir, avg, max) in [(Direction::Uplink, 0.0089, 0.170), (Direction::Downlink, 0.0161, 0.260)] {
+            let s = samples("paper", dir, 100_000);
+            let top = s.iter().copied().fold(0.0, f64::max);
+            assert!((mean(&s) - avg).abs() < 0.1 * avg, "{dir:?}: mean {} vs {avg}", mean(&s));
+            assert!(top <= max && top > 0.8 * max, "{dir:?}: max {top} vs {max}");
+            // heavy-tailed: the 99.9th percentile is several times the mean
+            let mut sorted = s.clone();
+            sorted.sort_by(f64::total_cmp);
+            assert!(sorted[sorted.len() * 999 / 1000] > 4.0 * avg, "{dir:?}: no tail");
+        }
+    }
+
+    #[test]
+    fn link_delivers_in_order_after_the_delay() {
+        let mut link = Link::new(DelaySpec::Uniform(0.0, 0.1).model(Direction::Uplink), 3);
+        let mut released = Vec::new();
+        for k in 0..1000 {
+            let now = k as f64 * 0.01;
+            link.send(now, k);
+            while let Some((sent, at, m)) = link.due(now) {
+                assert!(at >= sent && at <= now);
+                released.push(m);
+            }
+        }
+        assert!(released.windows(2).all(|w| w[0] + 1 == w[1]), "out of order or lost");
+        let mut none = Link::new(DelaySpec::None.model(Direction::Downlink), 3);
+        none.send(1.0, ());
+        assert!(none.due(1.0).is_some() && none.is_empty());
+    }
+}

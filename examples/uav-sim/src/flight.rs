@@ -1,0 +1,442 @@
+//! A flight: the simulated UAV behind a ROS1 node, the reference publisher and the recorder.
+//!
+//! The UAV side runs in its own thread in real time: every plant step (1 ms) it takes the
+//! commands that have arrived and whose injected downlink delay has passed, answers each
+//! with `edge_mpc_msgs/CommandLatency` (so the controller measures d3), integrates the
+//! plant, and every odometry period (10 ms) measures it, stamps the odometry with the wall
+//! clock and sends it over the uplink, which holds it for the injected uplink delay.
+
+use std::io::{IsTerminal as _, Read as _, Write as _};
+use std::net::{Ipv4Addr, TcpStream, ToSocketAddrs as _};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::Context as _;
+use edge_mpc_controller::msgs::{CommandLatency, Header, MultiDofTrajectory, Odometry, RollPitchYawrateThrust};
+use edge_mpc_controller::ros::wire::Time;
+use edge_mpc_controller::ros::{NodeOptions, RosNode};
+use edge_mpc_controller::status::StatusReport;
+use mpc::sim::Rng;
+
+use crate::delay::{DelaySpec, Direction, Link};
+use crate::plant::{Command, Plant, PlantParams, PlantState, SensorNoise, Wind, measure};
+use crate::recorder::{DownlinkSample, Extras, FlightLog, FlightMeta, HostCpu, Sample, StatusPoll, histogram_delta, parse_histograms};
+use crate::reference::{TrajectoryParams, window_message};
+
+/// Everything a flight needs.
+#[derive(Debug, Clone)]
+pub struct FlightOptions {
+    pub master_uri: String,
+    /// ROS namespace of the UAV; topics resolve in it.
+    pub namespace: String,
+    pub odometry_topic: String,
+    pub command_topic: String,
+    pub reference_topic: String,
+    pub latency_feedback_topic: String,
+    pub trajectory: TrajectoryParams,
+    /// Run the simulated UAV.
+    pub simulate: bool,
+    /// Publish the reference.
+    pub publish_reference: bool,
+    /// Flight time, s; `None` until SIGINT/SIGTERM.
+    pub duration: Option<f64>,
+    pub takeoff: f64,
+    pub tolerance: f64,
+    pub uplink: DelaySpec,
+    pub downlink: DelaySpec,
+    pub seed: u64,
+    pub plant: PlantParams,
+    pub wind_mean: [f64; 3],
+    pub gust_sigma: f64,
+    pub gust_tau: f64,
+    pub noise: SensorNoise,
+    pub odometry_rate: f64,
+    pub plant_step: f64,
+    /// Where the UAV starts on the ground; default below the trajectory's first point.
+    pub start_xy: Option<[f64; 2]>,
+    /// `host:port` of the controller's HTTP server (`/status`, `/metrics`), to record d2 and CPU.
+    pub controller_http: Option<String>,
+    /// How long to wait for the controller to connect, s.
+    pub connect_timeout: f64,
+    /// Print a progress line.
+    pub progress: bool,
+}
+
+impl Default for FlightOptions {
+    fn default() -> Self {
+        Self {
+            master_uri: "http://127.0.0.1:11311/".into(),
+            namespace: "/hummingbird".into(),
+            odometry_topic: "odometry_sensor1/odometry".into(),
+            command_topic: "command/roll_pitch_yawrate_thrust".into(),
+            reference_topic: "command/trajectory".into(),
+            latency_feedback_topic: "command/latency_feedback".into(),
+            trajectory: TrajectoryParams::default(),
+            simulate: true,
+            publish_reference: true,
+            duration: Some(30.0),
+            takeoff: 5.0,
+            tolerance: 0.4,
+            uplink: DelaySpec::None,
+            downlink: DelaySpec::None,
+            seed: 1,
+            plant: PlantParams::default(),
+            wind_mean: [0.0; 3],
+            gust_sigma: 0.0,
+            gust_tau: 2.0,
+            noise: SensorNoise::default(),
+            odometry_rate: 100.0,
+            plant_step: 0.001,
+            start_xy: None,
+            controller_http: None,
+            connect_timeout: 60.0,
+            progress: true,
+        }
+    }
+}
+
+impl FlightOptions {
+    fn resolve(&self, topic: &str) -> String {
+        if topic.starts_with('/') { topic.to_owned() } else { format!("{}/{topic}", self.namespace.trim_end_matches('/')) }
+    }
+}
+
+fn wall(t0: SystemTime, t: f64) -> Time {
+    Time::from_system(t0 + Duration::from_secs_f64(t.max(0.0)))
+}
+
+/// One HTTP GET (HTTP/1.0), the body of a 200 answer.
+pub fn http_get(addr: &str, path: &str) -> anyhow::Result<String> {
+    let sock = addr.to_socket_addrs()?.next().with_context(|| format!("no address for {addr}"))?;
+    let mut s = TcpStream::connect_timeout(&sock, Duration::from_secs(1))?;
+    s.set_read_timeout(Some(Duration::from_secs(2)))?;
+    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
+    let mut text = String::new();
+    s.read_to_string(&mut text)?;
+    let (head, body) = text.split_once("\r\n\r\n").context("no HTTP header")?;
+    anyhow::ensure!(head.split_whitespace().nth(1) == Some("200"), "GET {path}: {}", head.lines().next().unwrap_or(""));
+    Ok(body.to_owned())
+}
+
+/// (user, system, total) jiffies of the whole machine, from /proc/stat.
+fn host_jiffies() -> Option<(f64, f64, f64)> {
+    let text = std::fs::read_to_string("/proc/stat").ok()?;
+    let v: Vec<f64> = text.lines().next()?.split_whitespace().skip(1).filter_map(|x| x.parse().ok()).collect();
+    // user nice system idle iowait irq softirq steal
+    let user = v.first()? + v.get(1)?;
+    let system = v.get(2)? + v.get(5).unwrap_or(&0.0) + v.get(6).unwrap_or(&0.0);
+    Some((user, system, v.iter().take(8).sum()))
+}
+
+#[derive(Default)]
+struct Shared {
+    samples: Vec<Sample>,
+    downlink: Vec<DownlinkSample>,
+    polls: Vec<StatusPoll>,
+    host: Vec<HostCpu>,
+    odometry_sent: u64,
+    commands_received: u64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Flies, and returns the log (empty of samples when the UAV is not simulated).
+pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<FlightLog> {
+    let env = |k: &str| std::env::var(k).ok();
+    let host = edge_mpc_controller::app::advertise_host(&opts.master_uri, env).context("cannot tell which address to advertise: set ROS_IP")?;
+    let name = opts.resolve(&format!("uav_sim_{}", std::process::id()));
+    let node = RosNode::start(NodeOptions {
+        name,
+        master_uri: opts.master_uri.clone(),
+        advertise_host: host,
+        bind_ip: Ipv4Addr::UNSPECIFIED.into(),
+        call_timeout: Duration::from_secs(2),
+        master_check_interval: Duration::from_millis(500),
+    })
+    .await
+    .with_context(|| format!("cannot register with the ROS master at {}", opts.master_uri))?;
+    let traj: Arc<dyn mpc::trajectory::Trajectory + Send + Sync> = Arc::from(opts.trajectory.build());
+    let (cmd_tx, cmd_rx) = mpsc::channel::<(RollPitchYawrateThrust, Instant, Time)>();
+    let command_topic = opts.resolve(&opts.command_topic);
+    let mut odom_pub = None;
+    let mut feedback_pub = None;
+    if opts.simulate {
+        odom_pub = Some(node.advertise::<Odometry>(&opts.resolve(&opts.odometry_topic), true).await);
+        feedback_pub = Some(node.advertise::<CommandLatency>(&opts.resolve(&opts.latency_feedback_topic), true).await);
+        node.subscribe::<RollPitchYawrateThrust>(&command_topic, move |m, received| {
+            if let Ok(cmd) = m {
+                let _ = cmd_tx.send((cmd, Instant::now(), received));
+            }
+        })
+        .await;
+    }
+    let reference_pub = if opts.publish_reference { Some(node.advertise::<MultiDofTrajectory>(&opts.resolve(&opts.reference_topic), false).await) } else { None };
+
+    // wait for the controller on every link
+    let waited = Instant::now();
+    let mut said = false;
+    loop {
+        let ok = odom_pub.as_ref().is_none_or(|p| !p.links().is_empty())
+            && feedback_pub.as_ref().is_none_or(|p| !p.links().is_empty())
+            && (!opts.simulate || !node.subscriber_links(&command_topic).is_empty())
+            && reference_pub.as_ref().is_none_or(|p| !p.links().is_empty());
+        if ok {
+            break;
+        }
+        if stop.load(Ordering::Relaxed) {
+            node.shutdown().await;
+            anyhow::bail!("stopped before the controller connected");
+        }
+        if waited.elapsed().as_secs_f64() > opts.connect_timeout {
+            node.shutdown().await;
+            anyhow::bail!("the controller did not connect within {} s (is it registered with {}?)", opts.connect_timeout, opts.master_uri);
+        }
+        if !said && waited.elapsed() > Duration::from_secs(2) {
+            eprintln!("[uav-sim] waiting for the controller to connect through {}", opts.master_uri);
+            said = true;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // let the controller's hover commands flow a moment, so the first ones are not counted as the flight's
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    while cmd_rx.try_recv().is_ok() {}
+
+    let metrics_before = opts.controller_http.as_deref().and_then(|a| http_get(a, "/metrics").ok()).map(|t| parse_histograms(&t));
+    let shared = Arc::new(Mutex::new(Shared::default()));
+    let t0 = Instant::now();
+    let t0_wall = SystemTime::now();
+    let done = Arc::new(AtomicBool::new(false));
+    let started_unix_s = t0_wall.duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+
+    // the UAV
+    let sim = if let (Some(odom_pub), Some(feedback_pub)) = (odom_pub, feedback_pub) {
+        let (opts, shared, done, traj) = (opts.clone(), shared.clone(), done.clone(), traj.clone());
+        let rt = tokio::runtime::Handle::current();
+        Some(std::thread::Builder::new().name("uav-sim".into()).spawn(move || {
+            let _rt = rt.enter();
+            let dt = opts.plant_step;
+            let odom_period = 1.0 / opts.odometry_rate;
+            let first = traj.state_at(0.0);
+            let [x0, y0] = opts.start_xy.unwrap_or([first[0], first[1]]);
+            let mut plant = Plant::new(opts.plant.clone(), PlantState::on_ground(x0, y0), Command::default());
+            let mut wind = Wind::new(opts.wind_mean, opts.gust_sigma, opts.gust_tau);
+            let mut rng = Rng::new(opts.seed.wrapping_mul(3).wrapping_add(1));
+            let mut up: Link<(usize, Odometry)> = Link::new(opts.uplink.model(Direction::Uplink), opts.seed);
+            let mut down: Link<RollPitchYawrateThrust> = Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17));
+            let mut sim_t = 0.0f64;
+            let mut steps = 0u64;
+            let mut next_odom = 0.0f64;
+            let mut w = [0.0; 3];
+            while !done.load(Ordering::Relaxed) {
+                let now = t0.elapsed().as_secs_f64();
+                while let Ok((cmd, arrived, _)) = cmd_rx.try_recv() {
+                    let at = arrived.saturating_duration_since(t0).as_secs_f64();
+                    down.send(at, cmd);
+                }
+                while sim_t + dt <= now {
+                    let t_next = (steps + 1) as f64 * dt;
+                    while let Some((_, _, cmd)) = down.due(t_next) {
+                        let received = Time::now();
+                        plant.command = Command { roll: cmd.roll, pitch: cmd.pitch, yaw_rate: cmd.yaw_rate, thrust_n: cmd.thrust[2] };
+                        feedback_pub.publish(&CommandLatency {
+                            header: Header { seq: feedback_pub.next_seq(), stamp: received, frame_id: String::new() },
+                            command_seq: cmd.header.seq,
+                            command_stamp: cmd.header.stamp,
+                            received,
+                        });
+                        let mut s = lock(&shared);
+                        s.commands_received += 1;
+                        s.downlink.push(DownlinkSample { t: t_next, delay: received.seconds_since(cmd.header.stamp) });
+                    }
+                    w = wind.step(dt, &mut rng);
+                    plant.step(dt, w);
+                    steps += 1;
+                    sim_t = t_next;
+                    if sim_t + 1e-9 >= next_odom {
+                        next_odom += odom_period;
+                        let m = measure(&plant, &opts.noise, &mut rng);
+                        let stamp = wall(t0_wall, sim_t);
+                        let odom = Odometry {
+                            header: Header { seq: odom_pub.next_seq(), stamp, frame_id: "world".into() },
+                            child_frame_id: "hummingbird/base_link".into(),
+                            position: m.position,
+                            orientation: m.orientation,
+                            linear: m.linear_body,
+                            angular: m.angular_body,
+                            ..Odometry::default()
+                        };
+                        let r = traj.state_at(sim_t);
+                        let c = plant.command;
+                        let mut s = lock(&shared);
+                        let index = s.samples.len();
+                        s.samples.push(Sample {
+                            t: sim_t,
+                            reference: [r[0], r[1], r[2], r[3], r[4], r[5]],
+                            position: plant.state.position,
+                            velocity: plant.state.velocity,
+                            rpy: plant.state.rpy,
+                            command: [c.thrust_n, c.roll, c.pitch, c.yaw_rate],
+                            uplink_hold: f64::NAN,
+                        });
+                        drop(s);
+                        up.send(sim_t, (index, odom));
+                    }
+                }
+                let now = t0.elapsed().as_secs_f64();
+                while let Some((sent, _, (index, odom))) = up.due(now) {
+                    odom_pub.publish(&odom);
+                    let mut s = lock(&shared);
+                    s.odometry_sent += 1;
+                    if let Some(sample) = s.samples.get_mut(index) {
+                        sample.uplink_hold = t0.elapsed().as_secs_f64() - sent;
+                    }
+                }
+                let next = (sim_t + dt).min(up.next_release().unwrap_or(f64::INFINITY));
+                let wait = next - t0.elapsed().as_secs_f64();
+                if wait > 0.0 {
+                    std::thread::sleep(Duration::from_secs_f64(wait));
+                }
+            }
+            let _ = w;
+        })?)
+    } else {
+        None
+    };
+
+    // the reference: a window of points ten times a second
+    let reference_task = reference_pub.map(|p| {
+        let (traj, done) = (traj.clone(), done.clone());
+        let stamp = Time::from_system(t0_wall);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_millis(100));
+            let mut seq = 0;
+            while !done.load(Ordering::Relaxed) {
+                tick.tick().await;
+                let mut msg = window_message(traj.as_ref(), stamp, t0.elapsed().as_secs_f64(), 2.5, 0.02);
+                msg.header.seq = seq;
+                seq += 1;
+                p.publish(&msg);
+            }
+        })
+    });
+
+    // the controller's status and the machine's CPU, twice a second
+    let poller = {
+        let (shared, done, addr) = (shared.clone(), done.clone(), opts.controller_http.clone());
+        std::thread::Builder::new().name("uav-sim-poll".into()).spawn(move || {
+            let mut last = host_jiffies();
+            while !done.load(Ordering::Relaxed) {
+                let t = t0.elapsed().as_secs_f64();
+                if let Some(a) = addr.as_deref() {
+                    if let Ok(status) = http_get(a, "/status").and_then(|b| Ok(serde_json::from_str::<StatusReport>(&b)?)) {
+                        lock(&shared).polls.push(StatusPoll { t, status });
+                    }
+                }
+                let now = host_jiffies();
+                if let (Some(a), Some(b)) = (last, now) {
+                    let total = (b.2 - a.2).max(1.0);
+                    lock(&shared).host.push(HostCpu { t, user_pct: (b.0 - a.0) / total * 100.0, system_pct: (b.1 - a.1) / total * 100.0 });
+                }
+                last = now;
+                let next = t0 + Duration::from_secs_f64((t / 0.5).floor() * 0.5 + 0.5);
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            }
+        })?
+    };
+
+    // fly
+    let tty = std::io::stderr().is_terminal();
+    let mut last_progress = -10.0f64;
+    loop {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let t = t0.elapsed().as_secs_f64();
+        let over = opts.duration.is_some_and(|d| t >= d);
+        if opts.progress && (t - last_progress >= if tty { 1.0 } else { 5.0 } || over) {
+            last_progress = t;
+            let s = lock(&shared);
+            let total = opts.duration.map(|d| format!("/{d:.0}")).unwrap_or_default();
+            let mut line = format!("[uav-sim] {} {t:5.1}{total} s", opts.trajectory.kind.name());
+            if let Some(x) = s.samples.last() {
+                let e = x.error();
+                let p = x.position;
+                line += &format!(
+                    "  at ({:5.2}, {:5.2}, {:5.2}) m  error {:.3} m",
+                    p[0],
+                    p[1],
+                    p[2],
+                    (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
+                );
+            }
+            if let Some(p) = s.polls.last() {
+                let f = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
+                line += &format!("  p99 d1 {} d2 {} d3 {} ms", f(p.status.uplink.p99_ms), f(p.status.execution.p99_ms), f(p.status.downlink.p99_ms));
+            }
+            if tty {
+                eprint!("\r{line}   ");
+            } else {
+                eprintln!("{line}");
+            }
+        }
+        if over || stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    if tty && opts.progress {
+        eprintln!();
+    }
+    let duration = t0.elapsed().as_secs_f64();
+    let metrics_after = opts.controller_http.as_deref().and_then(|a| http_get(a, "/metrics").ok()).map(|t| parse_histograms(&t));
+    done.store(true, Ordering::Relaxed);
+    if let Some(s) = sim {
+        let _ = s.join();
+    }
+    let _ = poller.join();
+    if let Some(t) = reference_task {
+        let _ = t.await;
+    }
+    node.shutdown().await;
+
+    let mut histograms = std::collections::BTreeMap::new();
+    if let Some(after) = metrics_after {
+        for (key, metric) in [
+            ("uplink", "edge_mpc_uplink_delay_seconds"),
+            ("execution", "edge_mpc_execution_time_seconds"),
+            ("downlink", "edge_mpc_downlink_delay_seconds"),
+        ] {
+            if let Some(end) = after.get(metric) {
+                histograms.insert(key.to_owned(), histogram_delta(metrics_before.as_ref().and_then(|b| b.get(metric)), end));
+            }
+        }
+    }
+    let s = std::mem::take(&mut *lock(&shared));
+    let noise = opts.noise;
+    Ok(FlightLog {
+        samples: s.samples,
+        downlink: s.downlink,
+        extras: Extras {
+            meta: FlightMeta {
+                trajectory: opts.trajectory.kind.name().into(),
+                trajectory_params: serde_json::to_value(&opts.trajectory).unwrap_or_default(),
+                duration_s: duration,
+                takeoff_s: opts.takeoff,
+                tolerance_m: opts.tolerance,
+                uplink_delay: opts.uplink.to_string(),
+                downlink_delay: opts.downlink.to_string(),
+                controller: opts.controller_http.clone().unwrap_or_default(),
+                master_uri: opts.master_uri.clone(),
+                wind: format!("mean {:?} m/s, gusts {} m/s over {} s", opts.wind_mean, opts.gust_sigma, opts.gust_tau),
+                noise: format!("position {} m, velocity {} m/s, attitude {} rad", noise.position, noise.velocity, noise.attitude),
+                started_unix_s,
+                odometry_sent: s.odometry_sent,
+                commands_received: s.commands_received,
+            },
+            polls: s.polls,
+            host_cpu: s.host,
+            histograms,
+        },
+    })
+}

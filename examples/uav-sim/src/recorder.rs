@@ -1,0 +1,586 @@
+//! The flight log and its summary.
+//!
+//! The log holds what the UAV side saw (reference, true state, the command it applied,
+//! how long each odometry message was held on the uplink, the downlink delay d3 of every
+//! command) and what the controller reported (its `/status` polled twice a second, its
+//! Prometheus delay histograms at the start and the end of the flight), and the edge
+//! machine's CPU load. A report directory holds it as `flight.csv`, `downlink.csv` and
+//! `log.json`; [`summarize`] computes the summary from those alone.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Context as _;
+use edge_mpc_controller::status::{StatusReport, nearest_rank};
+use serde::{Deserialize, Serialize};
+
+/// One odometry tick (100 Hz): reference, truth and the command held.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample {
+    /// Flight time, s.
+    pub t: f64,
+    /// Reference position and velocity.
+    pub reference: [f64; 6],
+    /// True position, m.
+    pub position: [f64; 3],
+    /// True velocity, m/s.
+    pub velocity: [f64; 3],
+    /// True roll, pitch, yaw, rad.
+    pub rpy: [f64; 3],
+    /// The command applied: thrust (N), roll, pitch (rad), yaw rate (rad/s).
+    pub command: [f64; 4],
+    /// How long this odometry message was held on the UAV side before it went out
+    /// (the injected uplink delay plus the simulator's own scheduling), s; NaN if never sent.
+    pub uplink_hold: f64,
+}
+
+const SAMPLE_COLUMNS: &str = "t,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,x,y,z,vx,vy,vz,roll,pitch,yaw,thrust_n,cmd_roll,cmd_pitch,cmd_yaw_rate,uplink_hold_s";
+
+impl Sample {
+    fn values(&self) -> Vec<f64> {
+        let mut v = vec![self.t];
+        v.extend(self.reference);
+        v.extend(self.position);
+        v.extend(self.velocity);
+        v.extend(self.rpy);
+        v.extend(self.command);
+        v.push(self.uplink_hold);
+        v
+    }
+
+    fn from_values(v: &[f64]) -> Option<Self> {
+        if v.len() != 21 {
+            return None;
+        }
+        let a3 = |i: usize| [v[i], v[i + 1], v[i + 2]];
+        Some(Self {
+            t: v[0],
+            reference: [v[1], v[2], v[3], v[4], v[5], v[6]],
+            position: a3(7),
+            velocity: a3(10),
+            rpy: a3(13),
+            command: [v[16], v[17], v[18], v[19]],
+            uplink_hold: v[20],
+        })
+    }
+
+    /// Position error, truth minus reference, m.
+    pub fn error(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| self.position[i] - self.reference[i])
+    }
+}
+
+/// The downlink delay d3 of one command as the UAV measured it (arrival, after the
+/// injected delay, minus the command's stamp).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DownlinkSample {
+    /// Flight time of the arrival, s.
+    pub t: f64,
+    /// d3, s.
+    pub delay: f64,
+}
+
+/// One poll of the controller's `/status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusPoll {
+    pub t: f64,
+    pub status: StatusReport,
+}
+
+/// CPU load of the edge machine over one poll interval (from /proc/stat), percent of all cores.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HostCpu {
+    pub t: f64,
+    pub user_pct: f64,
+    pub system_pct: f64,
+}
+
+/// One Prometheus histogram over the flight (end minus start).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Histogram {
+    /// Upper bounds of the buckets, s (the last, +Inf, is `f64::MAX`).
+    pub le: Vec<f64>,
+    /// Samples per bucket (not cumulative).
+    pub counts: Vec<f64>,
+    pub sum: f64,
+    pub count: f64,
+}
+
+/// What was flown, for the report.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FlightMeta {
+    pub trajectory: String,
+    pub trajectory_params: serde_json::Value,
+    pub duration_s: f64,
+    pub takeoff_s: f64,
+    pub tolerance_m: f64,
+    pub uplink_delay: String,
+    pub downlink_delay: String,
+    pub controller: String,
+    pub master_uri: String,
+    pub wind: String,
+    pub noise: String,
+    pub started_unix_s: f64,
+    pub odometry_sent: u64,
+    pub commands_received: u64,
+}
+
+/// The part of the log that is not a table.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Extras {
+    pub meta: FlightMeta,
+    pub polls: Vec<StatusPoll>,
+    pub host_cpu: Vec<HostCpu>,
+    /// `uplink`, `execution`, `downlink`: the controller's histograms over the flight.
+    pub histograms: BTreeMap<String, Histogram>,
+}
+
+/// A whole flight.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FlightLog {
+    pub samples: Vec<Sample>,
+    pub downlink: Vec<DownlinkSample>,
+    pub extras: Extras,
+}
+
+fn csv(header: &str, rows: impl Iterator<Item = Vec<f64>>) -> String {
+    let mut out = String::from(header);
+    out.push('\n');
+    for r in rows {
+        let line: Vec<String> = r.iter().map(|v| format!("{v}")).collect();
+        out.push_str(&line.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+fn parse_csv(text: &str) -> anyhow::Result<Vec<Vec<f64>>> {
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .map(|(i, l)| {
+            l.split(',').map(|v| v.trim().parse::<f64>()).collect::<Result<Vec<_>, _>>().with_context(|| format!("row {}", i + 2))
+        })
+        .collect()
+}
+
+impl FlightLog {
+    /// Writes `flight.csv`, `downlink.csv` and `log.json` into `dir`.
+    pub fn save(&self, dir: &Path) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        std::fs::write(dir.join("flight.csv"), csv(SAMPLE_COLUMNS, self.samples.iter().map(Sample::values)))?;
+        std::fs::write(dir.join("downlink.csv"), csv("t,downlink_s", self.downlink.iter().map(|d| vec![d.t, d.delay])))?;
+        std::fs::write(dir.join("log.json"), serde_json::to_string_pretty(&self.extras)?)?;
+        Ok(())
+    }
+
+    /// Reads what [`FlightLog::save`] wrote.
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        let read = |f: &str| std::fs::read_to_string(dir.join(f)).with_context(|| format!("reading {}", dir.join(f).display()));
+        let samples = parse_csv(&read("flight.csv")?)
+            .context("flight.csv")?
+            .iter()
+            .map(|r| Sample::from_values(r).context("flight.csv: a row without 21 columns"))
+            .collect::<anyhow::Result<_>>()?;
+        let downlink = parse_csv(&read("downlink.csv")?)
+            .context("downlink.csv")?
+            .iter()
+            .map(|r| match r[..] {
+                [t, delay] => Ok(DownlinkSample { t, delay }),
+                _ => anyhow::bail!("downlink.csv: a row without 2 columns"),
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let extras = serde_json::from_str(&read("log.json")?).context("log.json")?;
+        Ok(Self { samples, downlink, extras })
+    }
+}
+
+/// Quantiles of one delay, milliseconds.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DelayStats {
+    /// Where the numbers come from.
+    pub source: String,
+    pub samples: u64,
+    pub mean_ms: Option<f64>,
+    pub p50_ms: Option<f64>,
+    pub p99_ms: Option<f64>,
+    pub max_ms: Option<f64>,
+}
+
+impl DelayStats {
+    /// Exact statistics of samples in seconds.
+    pub fn of_samples(source: &str, seconds: &[f64]) -> Self {
+        let mut v: Vec<f64> = seconds.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let ms = |q: f64| nearest_rank(&v, q).map(|s| s * 1e3);
+        Self {
+            source: source.into(),
+            samples: v.len() as u64,
+            mean_ms: (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64 * 1e3),
+            p50_ms: ms(0.5),
+            p99_ms: ms(0.99),
+            max_ms: ms(1.0),
+        }
+    }
+}
+
+/// CPU load, percent.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CpuStats {
+    pub source: String,
+    pub user_avg_pct: f64,
+    pub system_avg_pct: f64,
+    pub user_max_pct: f64,
+    pub system_max_pct: f64,
+    pub total_max_pct: f64,
+}
+
+impl CpuStats {
+    fn of(source: &str, points: &[(f64, f64)]) -> Self {
+        let n = points.len().max(1) as f64;
+        Self {
+            source: source.into(),
+            user_avg_pct: points.iter().map(|p| p.0).sum::<f64>() / n,
+            system_avg_pct: points.iter().map(|p| p.1).sum::<f64>() / n,
+            user_max_pct: points.iter().map(|p| p.0).fold(0.0, f64::max),
+            system_max_pct: points.iter().map(|p| p.1).fold(0.0, f64::max),
+            total_max_pct: points.iter().map(|p| p.0 + p.1).fold(0.0, f64::max),
+        }
+    }
+}
+
+/// The flight's summary.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Summary {
+    pub trajectory: String,
+    pub uplink_delay: String,
+    pub downlink_delay: String,
+    pub duration_s: f64,
+    /// Errors count from this flight time on.
+    pub takeoff_s: f64,
+    /// Tolerance on each axis, m (the paper's 0.4).
+    pub tolerance_m: f64,
+    /// Samples after take-off.
+    pub samples: u64,
+    /// RMS of the Euclidean position error after take-off, m.
+    pub rms_error_m: f64,
+    /// Largest Euclidean position error after take-off, m.
+    pub max_error_m: f64,
+    /// Per axis, m.
+    pub rms_error_axis_m: [f64; 3],
+    pub max_error_axis_m: [f64; 3],
+    /// Share of the samples after take-off with every axis within the tolerance.
+    pub within_tolerance: f64,
+    /// d1, d2, d3 as the controller measured them.
+    pub uplink: DelayStats,
+    pub execution: DelayStats,
+    pub downlink: DelayStats,
+    /// The same links as the UAV side saw them, per message.
+    pub uplink_uav_side: DelayStats,
+    pub downlink_uav_side: DelayStats,
+    pub controller_cpu: CpuStats,
+    pub host_cpu: CpuStats,
+    pub odometry_sent: u64,
+    pub commands_received: u64,
+    /// Controller counters over the flight (last poll minus first).
+    pub deadline_misses: u64,
+    pub fallbacks: u64,
+    pub hover_commands: u64,
+}
+
+/// The controller's view of one delay over the flight: the mean from its Prometheus
+/// histogram (exact: sum over count), the median of its windowed medians, the largest
+/// of its windowed p99s and maxima.
+fn controller_delay(log: &FlightLog, name: &str, pick: impl Fn(&StatusReport) -> &edge_mpc_controller::status::DelaySummary) -> DelayStats {
+    let polls = &log.extras.polls;
+    let mut p50: Vec<f64> = polls.iter().filter_map(|p| pick(&p.status).p50_ms).collect();
+    p50.sort_by(f64::total_cmp);
+    let top = |f: &dyn Fn(&edge_mpc_controller::status::DelaySummary) -> Option<f64>| {
+        polls.iter().filter_map(|p| f(pick(&p.status))).fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+    };
+    let h = log.extras.histograms.get(name);
+    DelayStats {
+        source: "controller (Prometheus mean; windowed /status quantiles)".into(),
+        samples: h.map(|h| h.count.round() as u64).unwrap_or(0),
+        mean_ms: h.filter(|h| h.count > 0.0).map(|h| h.sum / h.count * 1e3),
+        p50_ms: nearest_rank(&p50, 0.5),
+        p99_ms: top(&|d| d.p99_ms),
+        max_ms: top(&|d| d.max_ms),
+    }
+}
+
+/// CPU percent of one core, user and system, between consecutive polls.
+pub fn controller_cpu_series(polls: &[StatusPoll]) -> Vec<(f64, f64, f64)> {
+    polls
+        .windows(2)
+        .filter(|w| w[1].t > w[0].t)
+        .map(|w| {
+            let dt = w[1].t - w[0].t;
+            let (a, b) = (&w[0].status.cpu, &w[1].status.cpu);
+            (w[1].t, ((b.user_seconds - a.user_seconds) / dt * 100.0).max(0.0), ((b.system_seconds - a.system_seconds) / dt * 100.0).max(0.0))
+        })
+        .collect()
+}
+
+/// The summary, from the log alone.
+pub fn summarize(log: &FlightLog) -> Summary {
+    let meta = &log.extras.meta;
+    let tol = meta.tolerance_m;
+    let after: Vec<[f64; 3]> = log.samples.iter().filter(|s| s.t >= meta.takeoff_s).map(Sample::error).collect();
+    let n = after.len().max(1) as f64;
+    let dist = |e: &[f64; 3]| (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+    let rms_axis = [0, 1, 2].map(|i| (after.iter().map(|e| e[i] * e[i]).sum::<f64>() / n).sqrt());
+    let max_axis = [0, 1, 2].map(|i| after.iter().map(|e| e[i].abs()).fold(0.0, f64::max));
+    let within = after.iter().filter(|e| e.iter().all(|v| v.abs() <= tol)).count() as f64 / n;
+    let polls = &log.extras.polls;
+    let counter = |f: fn(&StatusReport) -> u64| match (polls.first(), polls.last()) {
+        (Some(a), Some(b)) => f(&b.status).saturating_sub(f(&a.status)),
+        _ => 0,
+    };
+    let cpu: Vec<(f64, f64)> = controller_cpu_series(polls).iter().map(|c| (c.1, c.2)).collect();
+    let host: Vec<(f64, f64)> = log.extras.host_cpu.iter().map(|c| (c.user_pct, c.system_pct)).collect();
+    let holds: Vec<f64> = log.samples.iter().map(|s| s.uplink_hold).collect();
+    let d3: Vec<f64> = log.downlink.iter().map(|d| d.delay).collect();
+    Summary {
+        trajectory: meta.trajectory.clone(),
+        uplink_delay: meta.uplink_delay.clone(),
+        downlink_delay: meta.downlink_delay.clone(),
+        duration_s: meta.duration_s,
+        takeoff_s: meta.takeoff_s,
+        tolerance_m: tol,
+        samples: after.len() as u64,
+        rms_error_m: (after.iter().map(|e| dist(e).powi(2)).sum::<f64>() / n).sqrt(),
+        max_error_m: after.iter().map(dist).fold(0.0, f64::max),
+        rms_error_axis_m: rms_axis,
+        max_error_axis_m: max_axis,
+        within_tolerance: if after.is_empty() { 0.0 } else { within },
+        uplink: controller_delay(log, "uplink", |s| &s.uplink),
+        execution: controller_delay(log, "execution", |s| &s.execution),
+        downlink: controller_delay(log, "downlink", |s| &s.downlink),
+        uplink_uav_side: DelayStats::of_samples("UAV side: odometry held before sending (injected + scheduling)", &holds),
+        downlink_uav_side: DelayStats::of_samples("UAV side: command arrival (after injection) minus its stamp", &d3),
+        controller_cpu: CpuStats::of("controller process, % of one core (/status cpu)", &cpu),
+        host_cpu: CpuStats::of("edge machine, % of all cores (/proc/stat)", &host),
+        odometry_sent: meta.odometry_sent,
+        commands_received: meta.commands_received,
+        deadline_misses: counter(|s| s.counters.deadline_misses_total),
+        fallbacks: counter(|s| s.counters.fallbacks_total),
+        hover_commands: counter(|s| s.counters.hover_commands_total),
+    }
+}
+
+fn ms(v: Option<f64>) -> String {
+    v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into())
+}
+
+/// The summary as Markdown.
+pub fn markdown(s: &Summary) -> String {
+    let mut m = String::new();
+    let _ = writeln!(m, "# Flight report: {}\n", s.trajectory);
+    let _ = writeln!(
+        m,
+        "{:.0} s flight, errors from {:.0} s on (after take-off); injected delays: uplink `{}`, downlink `{}`.\n",
+        s.duration_s, s.takeoff_s, s.uplink_delay, s.downlink_delay
+    );
+    let _ = writeln!(m, "## Tracking\n\n| | value |\n|---|---|");
+    let _ = writeln!(m, "| RMS error (Euclidean) | {:.3} m |", s.rms_error_m);
+    let _ = writeln!(m, "| max error (Euclidean) | {:.3} m |", s.max_error_m);
+    let a = s.rms_error_axis_m;
+    let b = s.max_error_axis_m;
+    let _ = writeln!(m, "| RMS error x / y / z | {:.3} / {:.3} / {:.3} m |", a[0], a[1], a[2]);
+    let _ = writeln!(m, "| max error x / y / z | {:.3} / {:.3} / {:.3} m |", b[0], b[1], b[2]);
+    let _ = writeln!(m, "| time within {} m on every axis | {:.1} % |", s.tolerance_m, s.within_tolerance * 100.0);
+    let _ = writeln!(m, "| samples after take-off | {} |\n", s.samples);
+    let _ = writeln!(m, "## Delays (ms)\n\n| delay | source | samples | mean | p50 | p99 | max |\n|---|---|---|---|---|---|---|");
+    for (name, d) in [
+        ("d1 uplink", &s.uplink),
+        ("d2 execution", &s.execution),
+        ("d3 downlink", &s.downlink),
+        ("d1 uplink", &s.uplink_uav_side),
+        ("d3 downlink", &s.downlink_uav_side),
+    ] {
+        let _ = writeln!(m, "| {name} | {} | {} | {} | {} | {} | {} |", d.source, d.samples, ms(d.mean_ms), ms(d.p50_ms), ms(d.p99_ms), ms(d.max_ms));
+    }
+    let _ = writeln!(m, "\n## CPU\n\n| | user avg | system avg | user max | system max | total max |\n|---|---|---|---|---|---|");
+    for c in [&s.controller_cpu, &s.host_cpu] {
+        let _ = writeln!(
+            m,
+            "| {} | {:.1} % | {:.1} % | {:.1} % | {:.1} % | {:.1} % |",
+            c.source, c.user_avg_pct, c.system_avg_pct, c.user_max_pct, c.system_max_pct, c.total_max_pct
+        );
+    }
+    let _ = writeln!(
+        m,
+        "\nOdometry sent {}, commands received {}; controller over the flight: {} deadline misses, {} fallbacks, {} hover commands.",
+        s.odometry_sent, s.commands_received, s.deadline_misses, s.fallbacks, s.hover_commands
+    );
+    m
+}
+
+/// One line for a terminal.
+pub fn one_line(s: &Summary) -> String {
+    format!(
+        "{}: RMS {:.3} m, max {:.3} m, {:.1} % within {} m per axis; d1 p99 {} ms, d2 p99 {} ms, d3 p99 {} ms",
+        s.trajectory,
+        s.rms_error_m,
+        s.max_error_m,
+        s.within_tolerance * 100.0,
+        s.tolerance_m,
+        ms(s.uplink.p99_ms),
+        ms(s.execution.p99_ms),
+        ms(s.downlink.p99_ms.or(s.downlink_uav_side.p99_ms))
+    )
+}
+
+/// Parses the controller's Prometheus (OpenMetrics) text into histograms by metric name
+/// (cumulative bucket counts, sum, count).
+pub fn parse_histograms(text: &str) -> BTreeMap<String, Histogram> {
+    let mut out: BTreeMap<String, Histogram> = BTreeMap::new();
+    for line in text.lines().filter(|l| !l.starts_with('#')) {
+        let Some((key, value)) = line.rsplit_once(' ') else { continue };
+        let Ok(value) = value.trim().parse::<f64>() else { continue };
+        let (name, labels) = key.split_once('{').map(|(n, l)| (n, l.trim_end_matches('}'))).unwrap_or((key, ""));
+        if let Some(base) = name.strip_suffix("_bucket") {
+            let le = labels.split(',').find_map(|l| l.trim().strip_prefix("le=")).map(|v| v.trim_matches('"'));
+            // +Inf is kept as f64::MAX: JSON has no infinity
+            let le = match le {
+                Some("+Inf") => f64::MAX,
+                Some(v) => match v.parse() {
+                    Ok(v) => v,
+                    Err(_) => continue,
+                },
+                None => continue,
+            };
+            let h = out.entry(base.to_owned()).or_default();
+            h.le.push(le);
+            h.counts.push(value);
+        } else if let Some(base) = name.strip_suffix("_sum") {
+            out.entry(base.to_owned()).or_default().sum = value;
+        } else if let Some(base) = name.strip_suffix("_count") {
+            out.entry(base.to_owned()).or_default().count = value;
+        }
+    }
+    out
+}
+
+/// `end - start` of a cumulative histogram, as per-bucket counts.
+pub fn histogram_delta(start: Option<&Histogram>, end: &Histogram) -> Histogram {
+    let base = |i: usize| start.and_then(|s| s.counts.get(i)).copied().unwrap_or(0.0);
+    let cumulative: Vec<f64> = end.counts.iter().enumerate().map(|(i, c)| (c - base(i)).max(0.0)).collect();
+    let counts = cumulative.iter().enumerate().map(|(i, c)| if i == 0 { *c } else { (c - cumulative[i - 1]).max(0.0) }).collect();
+    Histogram {
+        le: end.le.clone(),
+        counts,
+        sum: end.sum - start.map_or(0.0, |s| s.sum),
+        count: end.count - start.map_or(0.0, |s| s.count),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flight whose numbers are known: after take-off (t >= 5) the x error is 0.1 m for
+    /// the first half and 0.5 m for the second; y and z are exact.
+    fn known_flight() -> FlightLog {
+        let samples = (0..1000)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let ex = if t < 5.0 { 3.0 } else if t < 7.5 { 0.1 } else { 0.5 };
+                let r = [t, 2.0, 1.5, 0.1, 0.0, 0.0];
+                Sample {
+                    t,
+                    reference: r,
+                    position: [r[0] + ex, r[1], r[2]],
+                    uplink_hold: (k % 10) as f64 * 0.001,
+                    ..Sample::default()
+                }
+            })
+            .collect();
+        let downlink = (1..=100).map(|k| DownlinkSample { t: k as f64 * 0.1, delay: k as f64 * 0.001 }).collect();
+        let mut s0 = StatusReport::default();
+        s0.cpu.user_seconds = 1.0;
+        s0.counters.deadline_misses_total = 3;
+        s0.execution.p99_ms = Some(0.5);
+        s0.execution.p50_ms = Some(0.2);
+        let mut s1 = s0.clone();
+        s1.cpu.user_seconds = 1.5;
+        s1.cpu.system_seconds = 0.1;
+        s1.counters.deadline_misses_total = 5;
+        s1.execution.p99_ms = Some(0.9);
+        s1.execution.max_ms = Some(2.0);
+        let mut histograms = BTreeMap::new();
+        histograms.insert("execution".into(), Histogram { le: vec![0.001, f64::MAX], counts: vec![900.0, 100.0], sum: 0.5, count: 1000.0 });
+        FlightLog {
+            samples,
+            downlink,
+            extras: Extras {
+                meta: FlightMeta { trajectory: "circle".into(), duration_s: 10.0, takeoff_s: 5.0, tolerance_m: 0.4, ..FlightMeta::default() },
+                polls: vec![StatusPoll { t: 1.0, status: s0 }, StatusPoll { t: 2.0, status: s1 }],
+                host_cpu: vec![HostCpu { t: 1.0, user_pct: 20.0, system_pct: 5.0 }, HostCpu { t: 2.0, user_pct: 40.0, system_pct: 15.0 }],
+                histograms,
+            },
+        }
+    }
+
+    #[test]
+    fn summary_matches_the_raw_log() {
+        let dir = std::env::temp_dir().join(format!("uav-sim-summary-{}", std::process::id()));
+        known_flight().save(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        let log = FlightLog::load(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(log, known_flight(), "the log round-trips through its files");
+        // recompute from the CSV text itself
+        let text = std::fs::read_to_string(dir.join("flight.csv")).unwrap_or_default();
+        let errors: Vec<f64> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap_or(f64::NAN)).collect::<Vec<_>>())
+            .filter(|r| r[0] >= 5.0)
+            .map(|r| ((r[7] - r[1]).powi(2) + (r[8] - r[2]).powi(2) + (r[9] - r[3]).powi(2)).sqrt())
+            .collect();
+        let _ = std::fs::remove_dir_all(&dir);
+        let s = summarize(&log);
+        assert_eq!(s.samples, errors.len() as u64);
+        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        assert!((s.rms_error_m - rms).abs() < 1e-9 && (rms - ((0.01 + 0.25) / 2.0f64).sqrt()).abs() < 1e-3);
+        assert!((s.max_error_m - 0.5).abs() < 1e-9);
+        assert!((s.max_error_axis_m[0] - 0.5).abs() < 1e-9 && s.max_error_axis_m[1] == 0.0);
+        assert!((s.within_tolerance - 0.5).abs() < 1e-9, "{}", s.within_tolerance);
+        // d3 1..100 ms: nearest-rank quantiles
+        assert_eq!(s.downlink_uav_side.samples, 100);
+        assert!((s.downlink_uav_side.p50_ms.unwrap_or(0.0) - 50.0).abs() < 1e-9);
+        assert!((s.downlink_uav_side.p99_ms.unwrap_or(0.0) - 99.0).abs() < 1e-9);
+        assert!((s.downlink_uav_side.max_ms.unwrap_or(0.0) - 100.0).abs() < 1e-9);
+        assert!((s.downlink_uav_side.mean_ms.unwrap_or(0.0) - 50.5).abs() < 1e-9);
+        assert!((s.uplink_uav_side.max_ms.unwrap_or(0.0) - 9.0).abs() < 1e-9);
+        // the controller's numbers
+        assert!((s.execution.mean_ms.unwrap_or(0.0) - 0.5).abs() < 1e-9);
+        assert_eq!(s.execution.p99_ms, Some(0.9));
+        assert_eq!(s.execution.max_ms, Some(2.0));
+        assert_eq!(s.execution.samples, 1000);
+        assert_eq!(s.deadline_misses, 2);
+        assert!((s.controller_cpu.user_avg_pct - 50.0).abs() < 1e-9 && (s.controller_cpu.system_avg_pct - 10.0).abs() < 1e-9);
+        assert!((s.host_cpu.user_avg_pct - 30.0).abs() < 1e-9 && (s.host_cpu.total_max_pct - 55.0).abs() < 1e-9);
+        let md = markdown(&s);
+        assert!(md.contains("| RMS error (Euclidean) | 0.361 m |"), "{md}");
+        assert!(md.contains("50.0 %"));
+    }
+
+    #[test]
+    fn prometheus_histograms_parse_and_subtract() {
+        let before = "# TYPE edge_mpc_execution_time_seconds histogram\n\
+            edge_mpc_execution_time_seconds_sum 0.5\nedge_mpc_execution_time_seconds_count 10\n\
+            edge_mpc_execution_time_seconds_bucket{le=\"0.001\"} 8\nedge_mpc_execution_time_seconds_bucket{le=\"+Inf\"} 10\n\
+            edge_mpc_steps_total 10\n";
+        let after = before.replace("_sum 0.5", "_sum 1.5").replace("_count 10", "_count 30").replace("} 8", "} 20").replace("} 10", "} 30");
+        let (a, b) = (parse_histograms(before), parse_histograms(&after));
+        let h = &b["edge_mpc_execution_time_seconds"];
+        assert_eq!(h.le, vec![0.001, f64::MAX]);
+        assert_eq!(h.counts, vec![20.0, 30.0]);
+        let d = histogram_delta(a.get("edge_mpc_execution_time_seconds"), h);
+        assert_eq!(d.counts, vec![12.0, 8.0]);
+        assert_eq!((d.sum, d.count), (1.0, 20.0));
+    }
+}
