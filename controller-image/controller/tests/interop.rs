@@ -68,6 +68,7 @@ impl Master {
             .arg(bin)
             .args(["--core", "-p", &port.to_string()])
             .env("ROS_IP", "127.0.0.1")
+            .env("ROS_HOME", std::env::temp_dir().join("edge-mpc-ros-home"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
