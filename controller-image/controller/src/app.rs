@@ -228,8 +228,26 @@ impl Shared {
     }
 }
 
+/// Where the control loop's commands go: the ROS1 publisher here; a ROS 2 transport
+/// would implement it too, leaving the loop untouched.
+pub trait CommandSink {
+    /// The next `header.seq`.
+    fn next_seq(&self) -> u32;
+    /// Sends a command without blocking.
+    fn send(&self, cmd: &RollPitchYawrateThrust);
+}
+
+impl CommandSink for Publisher<RollPitchYawrateThrust> {
+    fn next_seq(&self) -> u32 {
+        Publisher::next_seq(self)
+    }
+    fn send(&self, cmd: &RollPitchYawrateThrust) {
+        self.publish(cmd);
+    }
+}
+
 /// Runs the control loop on the calling thread until [`Shared::stop`].
-pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &Publisher<RollPitchYawrateThrust>, period: Duration, trigger: ControlTrigger) {
+pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &dyn CommandSink, period: Duration, trigger: ControlTrigger) {
     let t = &shared.telemetry;
     let mut next = Instant::now() + period;
     let mut seen = 0u64;
@@ -287,7 +305,7 @@ pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &Pub
         cmd.header.seq = publisher.next_seq();
         cmd.header.stamp = Time::now();
         shared.record_sent(cmd.header.seq, cmd.header.stamp);
-        publisher.publish(&cmd);
+        publisher.send(&cmd);
         let published = Instant::now();
         t.counters.commands.inc();
         match result.kind {
@@ -483,6 +501,58 @@ mod tests {
         let env = |k: &str| (k == "ROS_IP").then(|| "10.0.0.3".to_owned());
         assert_eq!(advertise_host("http://127.0.0.1:11311", env).ok().as_deref(), Some("10.0.0.3"));
         assert_eq!(advertise_host("http://127.0.0.1:11311", no_env).ok().as_deref(), Some("127.0.0.1"));
+    }
+
+    /// Collects commands; asks the loop to stop after `limit`.
+    struct Sink {
+        seq: std::sync::atomic::AtomicU32,
+        got: Mutex<Vec<RollPitchYawrateThrust>>,
+        shared: Arc<Shared>,
+        limit: usize,
+    }
+
+    impl CommandSink for Sink {
+        fn next_seq(&self) -> u32 {
+            self.seq.fetch_add(1, Ordering::Relaxed)
+        }
+        fn send(&self, cmd: &RollPitchYawrateThrust) {
+            let mut got = lock(&self.got);
+            got.push(cmd.clone());
+            if got.len() >= self.limit {
+                self.shared.stop();
+            }
+        }
+    }
+
+    fn run_loop(trigger: ControlTrigger, with_state: bool) -> (Vec<RollPitchYawrateThrust>, StatusReport) {
+        let shared = Arc::new(Shared::new(Telemetry::new(Duration::from_secs(60)), Duration::from_secs(60)));
+        if with_state {
+            let odom = Odometry { header: crate::msgs::Header { stamp: Time::now(), ..Default::default() }, position: [0.0, 0.0, 1.0], ..Default::default() };
+            shared.on_odometry("/odom", Ok(odom), Time::now());
+        }
+        let params = edge_mpc_config::MpcParams { horizon: 10, ..Default::default() };
+        let settings = StepSettings { mass_kg: 0.716, stale_after: Duration::from_secs(60), solve_budget: Duration::from_secs(1), delay_compensation: true };
+        let controller = Controller::new(Box::new(crate::law::PdLaw::new(&params)), settings);
+        let sink = Sink { seq: Default::default(), got: Mutex::default(), shared: shared.clone(), limit: 20 };
+        control_loop(&shared, controller, &sink, Duration::from_millis(1), trigger);
+        let got = lock(&sink.got).clone();
+        (got, shared.telemetry.report(Instant::now()))
+    }
+
+    #[test]
+    fn the_loop_fills_seq_and_stamps_and_counts_every_step() {
+        for trigger in [ControlTrigger::Timer, ControlTrigger::State] {
+            let (cmds, report) = run_loop(trigger, true);
+            assert_eq!(cmds.len(), 20, "{trigger:?}");
+            assert!(cmds.iter().enumerate().all(|(i, c)| c.header.seq == i as u32), "{trigger:?}");
+            assert!(cmds.windows(2).all(|w| w[0].header.stamp <= w[1].header.stamp) && !cmds[0].header.stamp.is_zero());
+            assert!(cmds.iter().all(|c| (c.thrust[2] - 0.716 * 9.81).abs() < 1e-6), "hover at the held state");
+            assert_eq!((report.counters.steps_total, report.counters.commands_total, report.execution.samples), (20, 20, 20));
+            assert_eq!(report.counters.stale_states_total, 0);
+        }
+        let (cmds, report) = run_loop(ControlTrigger::Timer, false);
+        assert_eq!(cmds.len(), 20);
+        assert_eq!((report.counters.stale_states_total, report.counters.hover_commands_total), (20, 20), "no state: hover, counted");
     }
 
     #[test]
