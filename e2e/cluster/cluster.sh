@@ -692,8 +692,15 @@ cmd_status() {
 
 usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
 
+# up and down of the same cluster never interleave (two callers on one machine).
+lock() {
+  exec 9>"/run/edge-mpc-cluster-$(printf '%s' "$S" | sha256sum | cut -c1-12).lock"
+  flock -n 9 || { log "another up/down of $S is running; waiting for it"; flock -w 900 9 || die "lock timeout"; }
+}
+
 main() {
   local cmd="${1:-}"; shift || true
+  case "$cmd" in up|down) need_root; lock ;; esac
   case "$cmd" in
     up) cmd_up ;;
     down) cmd_down ;;
