@@ -7,7 +7,7 @@
 //! | `none` | 0 |
 //! | `fixed:20ms` (or just `20ms`) | always 20 ms |
 //! | `uniform:5ms..30ms` | uniform between the two |
-//! | `paper` | the paper's Wi-Fi: uplink mean 8.9 ms max 170 ms, downlink mean 16.1 ms max 260 ms |
+//! | `paper` | the paper's Wi-Fi as delivered ([`paper`]): uplink mean 8.9 ms max 170 ms, downlink mean 16.1 ms max 260 ms |
 //! | `heavy:MEDIAN,SIGMA,P_TAIL,TAIL_SCALE,TAIL_SHAPE,MAX` | lognormal body, Pareto tail, capped ([`mpc::sim::DelayModel::HeavyTail`]) |
 //!
 //! Durations take `s`, `ms` or `us`. Links deliver in order, as TCP does: a late message
@@ -46,16 +46,39 @@ impl DelaySpec {
             DelaySpec::None => Delay::Model(DelayModel::None),
             DelaySpec::Fixed(d) => Delay::Model(DelayModel::Constant(d)),
             DelaySpec::Uniform(a, b) => Delay::Uniform(a, b),
-            DelaySpec::Paper => Delay::Model(match dir {
-                Direction::Uplink => DelayModel::paper_uplink(),
-                Direction::Downlink => DelayModel::paper_downlink(),
-            }),
+            DelaySpec::Paper => Delay::Model(paper(dir)),
             DelaySpec::Model(ref m) => Delay::Model(m.clone()),
         }
     }
 
     pub fn is_none(&self) -> bool {
         matches!(self, DelaySpec::None | DelaySpec::Fixed(0.0))
+    }
+}
+
+/// The paper's Wi-Fi for one direction, as delivered: calibrated so that the delays
+/// messages see through an in-order [`Link`] at 100 Hz have the paper's averages and
+/// maxima (uplink 8.9 ms, max 170 ms; downlink 16.1 ms, max 260 ms). A long delay holds
+/// back the messages behind it (as TCP does), which adds to the mean, so the tail is rarer
+/// than in [`DelayModel::paper_uplink`], whose per-message samples have those means.
+pub fn paper(dir: Direction) -> DelayModel {
+    match dir {
+        Direction::Uplink => DelayModel::HeavyTail {
+            body_median: 0.0070,
+            body_sigma: 0.40,
+            tail_probability: 0.003,
+            tail_scale: 0.030,
+            tail_shape: 1.0,
+            max: 0.170,
+        },
+        Direction::Downlink => DelayModel::HeavyTail {
+            body_median: 0.0130,
+            body_sigma: 0.40,
+            tail_probability: 0.0015,
+            tail_scale: 0.050,
+            tail_shape: 1.0,
+            max: 0.260,
+        },
     }
 }
 
@@ -231,16 +254,29 @@ mod tests {
     }
 
     #[test]
-    fn paper_delays_have_the_papers_means_and_maxima() {
+    fn paper_delays_have_the_papers_means_and_maxima_as_delivered() {
         for (dir, avg, max) in [(Direction::Uplink, 0.0089, 0.170), (Direction::Downlink, 0.0161, 0.260)] {
-            let s = samples("paper", dir, 100_000);
-            let top = s.iter().copied().fold(0.0, f64::max);
-            assert!((mean(&s) - avg).abs() < 0.1 * avg, "{dir:?}: mean {} vs {avg}", mean(&s));
-            assert!(top <= max && top > 0.8 * max, "{dir:?}: max {top} vs {max}");
-            // heavy-tailed: the 99.9th percentile is several times the mean
-            let mut sorted = s.clone();
+            // 100 Hz through an in-order link, 200 000 messages (over half an hour of flight)
+            let mut link = Link::new(DelaySpec::Paper.model(dir), 11);
+            let mut delivered = Vec::with_capacity(200_000);
+            for k in 0..200_000 {
+                let now = k as f64 * 0.01;
+                link.send(now, ());
+                while let Some((sent, at, ())) = link.due(now + 0.3) {
+                    delivered.push(at - sent);
+                }
+            }
+            let top = delivered.iter().copied().fold(0.0, f64::max);
+            assert!((mean(&delivered) - avg).abs() < 0.1 * avg, "{dir:?}: mean {} vs {avg}", mean(&delivered));
+            assert!(top <= max + 1e-12 && top > 0.9 * max, "{dir:?}: max {top} vs {max}");
+            // heavy-tailed: some messages take over five times the mean, a few over ten
+            let over = |f: f64| delivered.iter().filter(|d| **d > f * avg).count();
+            assert!(over(5.0) > 500 && over(10.0) > 100, "{dir:?}: no tail ({} over 5x, {} over 10x)", over(5.0), over(10.0));
+            // and the body is near the median of the paper's Wi-Fi, not at zero
+            let mut sorted = delivered.clone();
             sorted.sort_by(f64::total_cmp);
-            assert!(sorted[sorted.len() * 999 / 1000] > 4.0 * avg, "{dir:?}: no tail");
+            let p50 = sorted[sorted.len() / 2];
+            assert!(p50 > 0.5 * avg && p50 < avg, "{dir:?}: median {p50}");
         }
     }
 

@@ -311,9 +311,16 @@ fn controller_delay(log: &FlightLog, name: &str, pick: impl Fn(&StatusReport) ->
     }
 }
 
-/// CPU percent of one core, user and system, between consecutive polls.
+/// CPU percent of one core, user and system, over spans of at least a second (the
+/// process's CPU times count in 10 ms ticks).
 pub fn controller_cpu_series(polls: &[StatusPoll]) -> Vec<(f64, f64, f64)> {
-    polls
+    let mut spans: Vec<&StatusPoll> = Vec::new();
+    for p in polls {
+        if spans.last().is_none_or(|l| p.t - l.t >= 0.999) {
+            spans.push(p);
+        }
+    }
+    spans
         .windows(2)
         .filter(|w| w[1].t > w[0].t)
         .map(|w| {

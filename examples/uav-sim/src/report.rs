@@ -160,12 +160,12 @@ fn path3d(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
         .draw()
         .map_err(err)?;
     chart
-        .draw_series(LineSeries::new(s.iter().map(|v| (v.reference[0], v.reference[2], v.reference[1])), REF.stroke_width(2)))
+        .draw_series(LineSeries::new(s.iter().map(|v| (v.reference[0], v.reference[2], v.reference[1])), REF.stroke_width(5)))
         .map_err(err)?
         .label("reference")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(2)));
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(5)));
     chart
-        .draw_series(LineSeries::new(s.iter().map(|v| (v.position[0], v.position[2], v.position[1])), REAL.stroke_width(2)))
+        .draw_series(LineSeries::new(s.iter().map(|v| (v.position[0], v.position[2], v.position[1])), REAL.stroke_width(1)))
         .map_err(err)?
         .label("UAV")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REAL.stroke_width(2)));
@@ -211,10 +211,10 @@ fn axes(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
             .map_err(err)?;
         takeoff_band(&mut chart, takeoff, lo, hi)?;
         chart
-            .draw_series(LineSeries::new(s.iter().map(|v| (v.t, v.reference[i])), REF.stroke_width(2)))
+            .draw_series(LineSeries::new(s.iter().map(|v| (v.t, v.reference[i])), REF.stroke_width(5)))
             .map_err(err)?
             .label("reference")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(2)));
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(5)));
         chart
             .draw_series(LineSeries::new(s.iter().map(|v| (v.t, v.position[i])), REAL.stroke_width(2)))
             .map_err(err)?
@@ -323,13 +323,7 @@ fn series_panel(area: &Area<'_>, caption: &str, t_end: f64, points: &[(f64, f64)
 }
 
 fn bucket_label(le: f64) -> String {
-    if le >= f64::MAX / 2.0 {
-        "+Inf".into()
-    } else if le < 1e-3 {
-        format!("{:.0}us", le * 1e6)
-    } else {
-        format!("{}ms", (le * 1e3 * 100.0).round() / 100.0)
-    }
+    if le >= f64::MAX / 2.0 { "Inf".into() } else { format!("{}", (le * 1e3 * 1000.0).round() / 1000.0) }
 }
 
 /// A histogram panel over the controller's Prometheus buckets (or, without them, over the samples).
@@ -367,9 +361,10 @@ fn histogram_panel(area: &Area<'_>, caption: &str, h: Option<&Histogram>, fallba
         .x_labels(labels.len() * 2 + 1)
         .x_label_formatter(&|x| {
             let i = x.floor() as usize;
-            if (x - x.floor() - 0.5).abs() < 0.26 { labels.get(i).map(|l| format!("<={l}")).unwrap_or_default() } else { String::new() }
+            let every = if labels.len() > 10 { 2 } else { 1 };
+            if (x - x.floor() - 0.5).abs() < 0.26 && i % every == 0 { labels.get(i).cloned().unwrap_or_default() } else { String::new() }
         })
-        .x_desc("bucket (upper bound)")
+        .x_desc("bucket upper bound (ms)")
         .y_desc("messages")
         .label_style((FONT, 12))
         .axis_desc_style((FONT, 14))
