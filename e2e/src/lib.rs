@@ -485,3 +485,57 @@ pub fn kubectl(args: &[&str]) -> anyhow::Result<String> {
     }
     Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
+
+/// The UAV simulator binary of this workspace (`examples/uav-sim`), built if needed.
+pub fn uav_sim_binary() -> anyhow::Result<PathBuf> {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("target"));
+    let bin = target.join("debug/edge-mpc-uav-sim");
+    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["build", "-q", "-p", "edge-mpc-uav-sim", "--bin", "edge-mpc-uav-sim"])
+        .current_dir(repo_root())
+        .status()?;
+    if !status.success() || !bin.exists() {
+        bail!("could not build {}", bin.display());
+    }
+    Ok(bin)
+}
+
+/// Flies the simulated UAV on this machine against a Ready MpcController's ROS master
+/// (`edge-mpc-uav-sim fly ARGS --master-uri ... --controller-http ... --report DIR`) and
+/// returns the report's `summary.json`. The simulator's output goes to `DIR/uav-sim.log`.
+pub async fn fly_uav_sim(
+    master_uri: &str,
+    controller_http: SocketAddr,
+    report: &Path,
+    args: &[&str],
+) -> anyhow::Result<serde_json::Value> {
+    let bin = uav_sim_binary()?;
+    std::fs::create_dir_all(report)?;
+    let log = report.join("uav-sim.log");
+    let file = std::fs::File::create(&log)?;
+    let mut cmd = Command::new(bin);
+    cmd.arg("fly")
+        .args(args)
+        .args([
+            "--master-uri",
+            master_uri,
+            "--controller-http",
+            &controller_http.to_string(),
+            "--quiet",
+        ])
+        .arg("--report")
+        .arg(report)
+        .stdout(file.try_clone()?)
+        .stderr(file);
+    let status = tokio::task::spawn_blocking(move || cmd.status()).await??;
+    if !status.success() {
+        bail!(
+            "edge-mpc-uav-sim exited with {status}:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+    }
+    let text = std::fs::read_to_string(report.join("summary.json")).context("summary.json")?;
+    Ok(serde_json::from_str(&text)?)
+}

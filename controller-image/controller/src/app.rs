@@ -22,7 +22,11 @@ use crate::telemetry::Telemetry;
 
 /// Command-line arguments.
 #[derive(Debug, Clone, clap::Parser)]
-#[command(name = "edge-mpc-controller", version, about = "edge-mpc's MPC controller: a ROS1 node that flies a UAV and measures every delay")]
+#[command(
+    name = "edge-mpc-controller",
+    version,
+    about = "edge-mpc's MPC controller: a ROS1 node that flies a UAV and measures every delay"
+)]
 pub struct Args {
     /// Config file (YAML, the ControllerConfig schema); without it every default applies.
     #[arg(long, env = "EDGE_MPC_CONFIG")]
@@ -42,10 +46,14 @@ pub struct Args {
 }
 
 /// Reads the config file and applies the environment (`ROS_MASTER_URI`); the error names the field.
-pub fn load_config(path: Option<&std::path::Path>, env: impl Fn(&str) -> Option<String>) -> anyhow::Result<ControllerConfig> {
+pub fn load_config(
+    path: Option<&std::path::Path>,
+    env: impl Fn(&str) -> Option<String>,
+) -> anyhow::Result<ControllerConfig> {
     let value: serde_json::Value = match path {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read config file {}", p.display()))?;
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("cannot read config file {}", p.display()))?;
             if text.trim().is_empty() {
                 serde_json::json!({})
             } else {
@@ -57,7 +65,9 @@ pub fn load_config(path: Option<&std::path::Path>, env: impl Fn(&str) -> Option<
     let mut config = ControllerConfig::from_json_value(value).map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
     if let Some(uri) = env("ROS_MASTER_URI").filter(|u| !u.is_empty()) {
         config.runtime.ros_master_uri = uri;
-        config.validate().map_err(|e| anyhow::anyhow!("invalid config (ROS_MASTER_URI): {e}"))?;
+        config
+            .validate()
+            .map_err(|e| anyhow::anyhow!("invalid config (ROS_MASTER_URI): {e}"))?;
     }
     Ok(config)
 }
@@ -143,12 +153,20 @@ impl Shared {
             let mut reference = lock(&self.reference);
             if reference.is_none() {
                 let p = [state.x[0], state.x[1], state.x[2]];
-                *reference = Some(Arc::new(Reference::Hold { position: p, yaw: state.yaw }));
+                *reference = Some(Arc::new(Reference::Hold {
+                    position: p,
+                    yaw: state.yaw,
+                }));
             }
         }
         let mut latest = lock(&self.latest);
         latest.0 += 1;
-        latest.1 = Some(StateSample { state, stamp, received, arrived });
+        latest.1 = Some(StateSample {
+            state,
+            stamp,
+            received,
+            arrived,
+        });
         drop(latest);
         self.new_state.notify_all();
     }
@@ -167,15 +185,23 @@ impl Shared {
 
     /// Takes a latency feedback message: d3 of a command this controller sent.
     pub fn on_latency(&self, topic: &str, msg: Result<CommandLatency, crate::ros::wire::DecodeError>) {
-        let Ok(m) = msg else { return self.telemetry.malformed(topic) };
-        let known = lock(&self.sent).iter().any(|(seq, stamp)| *seq == m.command_seq && *stamp == m.command_stamp);
+        let Ok(m) = msg else {
+            return self.telemetry.malformed(topic);
+        };
+        let known = lock(&self.sent)
+            .iter()
+            .any(|(seq, stamp)| *seq == m.command_seq && *stamp == m.command_stamp);
         if !known {
             self.telemetry.counters.latency_feedback_unmatched.inc();
             return;
         }
         let d3 = m.received.seconds_since(m.command_stamp);
         let old = f64::from_bits(self.downlink_estimate.load(Ordering::Relaxed));
-        let new = if self.telemetry.counters.latency_feedback.get() == 0 { d3 } else { 0.9 * old + 0.1 * d3 };
+        let new = if self.telemetry.counters.latency_feedback.get() == 0 {
+            d3
+        } else {
+            0.9 * old + 0.1 * d3
+        };
         self.downlink_estimate.store(new.to_bits(), Ordering::Relaxed);
         self.telemetry.downlink(Instant::now(), d3);
     }
@@ -223,7 +249,11 @@ impl Shared {
                 nodelay: l.nodelay_on_socket,
             })
             .collect();
-        r.ros = RosLink { registered: node.is_registered(), node: node.name().to_owned(), connections };
+        r.ros = RosLink {
+            registered: node.is_registered(),
+            node: node.name().to_owned(),
+            connections,
+        };
         r
     }
 }
@@ -247,7 +277,13 @@ impl CommandSink for Publisher<RollPitchYawrateThrust> {
 }
 
 /// Runs the control loop on the calling thread until [`Shared::stop`].
-pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &dyn CommandSink, period: Duration, trigger: ControlTrigger) {
+pub fn control_loop(
+    shared: &Shared,
+    mut controller: Controller,
+    publisher: &dyn CommandSink,
+    period: Duration,
+    trigger: ControlTrigger,
+) {
     let t = &shared.telemetry;
     let mut next = Instant::now() + period;
     let mut seen = 0u64;
@@ -278,7 +314,11 @@ pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &dyn
                     if now >= deadline {
                         break;
                     }
-                    latest = shared.new_state.wait_timeout(latest, deadline - now).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+                    latest = shared
+                        .new_state
+                        .wait_timeout(latest, deadline - now)
+                        .map(|(g, _)| g)
+                        .unwrap_or_else(|p| p.into_inner().0);
                 }
                 let arrived = latest.1.map(|s| s.arrived);
                 let fresh = latest.0 != seen;
@@ -298,7 +338,12 @@ pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &dyn
         let wall = Time::now();
         let state = lock(&shared.latest).1;
         let reference = lock(&shared.reference).clone();
-        let reference = reference.unwrap_or_else(|| Arc::new(Reference::Hold { position: [0.0; 3], yaw: 0.0 }));
+        let reference = reference.unwrap_or_else(|| {
+            Arc::new(Reference::Hold {
+                position: [0.0; 3],
+                yaw: 0.0,
+            })
+        });
         let d3 = f64::from_bits(shared.downlink_estimate.load(Ordering::Relaxed));
         let result = controller.step(state.as_ref(), &reference, start, wall, d3);
         let mut cmd = result.command;
@@ -328,12 +373,20 @@ pub fn control_loop(shared: &Shared, mut controller: Controller, publisher: &dyn
             t.counters.solve_overruns.inc();
         }
         let missed = published > scheduled + period;
-        let solve = result.solve_time.map(|d| (d.as_secs_f64(), result.iterations, result.status));
+        let solve = result
+            .solve_time
+            .map(|d| (d.as_secs_f64(), result.iterations, result.status));
         t.step(published, published.duration_since(start).as_secs_f64(), missed, solve);
     }
 }
 
-async fn serve_http(listener: tokio::net::TcpListener, shared: Arc<Shared>, node: RosNode, revision: String, uav: String) -> std::io::Result<()> {
+async fn serve_http(
+    listener: tokio::net::TcpListener,
+    shared: Arc<Shared>,
+    node: RosNode,
+    revision: String,
+    uav: String,
+) -> std::io::Result<()> {
     use axum::http::{StatusCode, header};
     use axum::routing::get;
     let status = {
@@ -350,13 +403,28 @@ async fn serve_http(listener: tokio::net::TcpListener, shared: Arc<Shared>, node
         move || {
             let _ = shared.report(&node);
             let text = shared.telemetry.prometheus_text();
-            async move { ([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], text) }
+            async move {
+                (
+                    [(
+                        header::CONTENT_TYPE,
+                        "application/openmetrics-text; version=1.0.0; charset=utf-8",
+                    )],
+                    text,
+                )
+            }
         }
     };
     let ready = move || {
         let ok = node.is_registered() && shared.solver_ready.load(Ordering::Acquire);
         async move {
-            if ok { (StatusCode::OK, "ready\n") } else { (StatusCode::SERVICE_UNAVAILABLE, "not registered with the ROS master, or the solver is not set up\n") }
+            if ok {
+                (StatusCode::OK, "ready\n")
+            } else {
+                (
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "not registered with the ROS master, or the solver is not set up\n",
+                )
+            }
         }
     };
     let app = axum::Router::new()
@@ -395,8 +463,16 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let uav = &config.uav;
     let rt = &config.runtime;
     let law = law::build(args.law, &config.mpc).map_err(|e| anyhow::anyhow!("cannot set up the control law: {e}"))?;
-    info!(law = law.name(), horizon = law.horizon(), rate_hz = config.mpc.rate_hz, "control law ready");
-    let shared = Arc::new(Shared::new(Telemetry::new(rt.status_window.std()), rt.stale_state_after.std()));
+    info!(
+        law = law.name(),
+        horizon = law.horizon(),
+        rate_hz = config.mpc.rate_hz,
+        "control law ready"
+    );
+    let shared = Arc::new(Shared::new(
+        Telemetry::new(rt.status_window.std()),
+        rt.stale_state_after.std(),
+    ));
 
     let host = advertise_host(&rt.ros_master_uri, env).context("cannot tell which address to advertise: set ROS_IP")?;
     let name = uav.resolve(&args.node_name);
@@ -410,33 +486,55 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     };
     let node = RosNode::start(opts).await.context("cannot open the ROS node's ports")?;
 
-    let listen = args.listen.unwrap_or(SocketAddr::from((Ipv4Addr::UNSPECIFIED, rt.metrics_port)));
-    let listener = tokio::net::TcpListener::bind(listen).await.with_context(|| format!("cannot listen on {listen}"))?;
+    let listen = args
+        .listen
+        .unwrap_or(SocketAddr::from((Ipv4Addr::UNSPECIFIED, rt.metrics_port)));
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .with_context(|| format!("cannot listen on {listen}"))?;
     info!(addr = %listener.local_addr()?, "serving /metrics, /status, /healthz, /readyz");
     let revision = std::env::var("EDGE_MPC_REVISION").unwrap_or_default();
-    tokio::spawn(serve_http(listener, shared.clone(), node.clone(), revision, uav.name.clone()));
+    tokio::spawn(serve_http(
+        listener,
+        shared.clone(),
+        node.clone(),
+        revision,
+        uav.name.clone(),
+    ));
 
-    let command = node.advertise::<RollPitchYawrateThrust>(&uav.resolve(&uav.command_topic), true).await;
+    let command = node
+        .advertise::<RollPitchYawrateThrust>(&uav.resolve(&uav.command_topic), true)
+        .await;
     let topic = uav.resolve(&uav.odometry_topic);
     let s = shared.clone();
-    node.subscribe::<Odometry>(&topic.clone(), move |m, t| s.on_odometry(&topic, m, t)).await;
+    node.subscribe::<Odometry>(&topic.clone(), move |m, t| s.on_odometry(&topic, m, t))
+        .await;
     let topic = uav.resolve(&uav.reference_topic);
     let s = shared.clone();
     node.subscribe::<MultiDofTrajectory>(&topic.clone(), move |m, t| {
-        let r = m.map_err(drop).map(|m| if m.is_finite() { Reference::from_trajectory(&m, t) } else { None });
+        let r = m.map_err(drop).map(|m| {
+            if m.is_finite() {
+                Reference::from_trajectory(&m, t)
+            } else {
+                None
+            }
+        });
         s.on_reference(&topic, r);
     })
     .await;
     let topic = uav.resolve(&uav.setpoint_topic);
     let s = shared.clone();
     node.subscribe::<PoseStamped>(&topic.clone(), move |m, _| {
-        let r = m.map_err(drop).map(|m| m.is_finite().then(|| Reference::from_setpoint(&m)));
+        let r = m
+            .map_err(drop)
+            .map(|m| m.is_finite().then(|| Reference::from_setpoint(&m)));
         s.on_reference(&topic, r);
     })
     .await;
     let topic = uav.resolve(&uav.latency_feedback_topic);
     let s = shared.clone();
-    node.subscribe::<CommandLatency>(&topic.clone(), move |m, _| s.on_latency(&topic, m)).await;
+    node.subscribe::<CommandLatency>(&topic.clone(), move |m, _| s.on_latency(&topic, m))
+        .await;
 
     let settings = StepSettings {
         mass_kg: uav.mass_kg,
@@ -459,7 +557,10 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     shared.stop();
     let joined = tokio::task::spawn_blocking(move || control.join().is_ok());
     let _ = tokio::time::timeout(Duration::from_millis(500), joined).await;
-    if tokio::time::timeout(Duration::from_millis(1500), node.shutdown()).await.is_err() {
+    if tokio::time::timeout(Duration::from_millis(1500), node.shutdown())
+        .await
+        .is_err()
+    {
         warn!("unregistering from the master timed out");
     }
     Ok(())
@@ -482,10 +583,18 @@ mod tests {
         let err = load_config(Some(&file), no_env).expect_err("horizon 0");
         assert!(err.to_string().contains("mpc.horizon"), "{err}");
         std::fs::write(&file, "runtime: {metricsPort: 9200}\n").unwrap_or_default();
-        let ok = load_config(Some(&file), |k| (k == "ROS_MASTER_URI").then(|| "http://10.0.0.9:11311".to_owned()));
+        let ok = load_config(Some(&file), |k| {
+            (k == "ROS_MASTER_URI").then(|| "http://10.0.0.9:11311".to_owned())
+        });
         let ok = ok.unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!((ok.runtime.metrics_port, ok.runtime.ros_master_uri.as_str()), (9200, "http://10.0.0.9:11311"));
-        let err = load_config(Some(&file), |k| (k == "ROS_MASTER_URI").then(|| "10.0.0.9:11311".to_owned())).expect_err("no scheme");
+        assert_eq!(
+            (ok.runtime.metrics_port, ok.runtime.ros_master_uri.as_str()),
+            (9200, "http://10.0.0.9:11311")
+        );
+        let err = load_config(Some(&file), |k| {
+            (k == "ROS_MASTER_URI").then(|| "10.0.0.9:11311".to_owned())
+        })
+        .expect_err("no scheme");
         assert!(err.to_string().contains("runtime.rosMasterUri"), "{err}");
         assert!(load_config(Some(&dir.join("missing.yaml")), no_env).is_err());
         let _ = std::fs::remove_dir_all(&dir);
@@ -497,10 +606,19 @@ mod tests {
             "ROS_HOSTNAME" => Some("uav-edge".to_owned()),
             _ => None,
         };
-        assert_eq!(advertise_host("http://127.0.0.1:11311", env).ok().as_deref(), Some("uav-edge"));
+        assert_eq!(
+            advertise_host("http://127.0.0.1:11311", env).ok().as_deref(),
+            Some("uav-edge")
+        );
         let env = |k: &str| (k == "ROS_IP").then(|| "10.0.0.3".to_owned());
-        assert_eq!(advertise_host("http://127.0.0.1:11311", env).ok().as_deref(), Some("10.0.0.3"));
-        assert_eq!(advertise_host("http://127.0.0.1:11311", no_env).ok().as_deref(), Some("127.0.0.1"));
+        assert_eq!(
+            advertise_host("http://127.0.0.1:11311", env).ok().as_deref(),
+            Some("10.0.0.3")
+        );
+        assert_eq!(
+            advertise_host("http://127.0.0.1:11311", no_env).ok().as_deref(),
+            Some("127.0.0.1")
+        );
     }
 
     /// Collects commands; asks the loop to stop after `limit`.
@@ -525,15 +643,38 @@ mod tests {
     }
 
     fn run_loop(trigger: ControlTrigger, with_state: bool) -> (Vec<RollPitchYawrateThrust>, StatusReport) {
-        let shared = Arc::new(Shared::new(Telemetry::new(Duration::from_secs(60)), Duration::from_secs(60)));
+        let shared = Arc::new(Shared::new(
+            Telemetry::new(Duration::from_secs(60)),
+            Duration::from_secs(60),
+        ));
         if with_state {
-            let odom = Odometry { header: crate::msgs::Header { stamp: Time::now(), ..Default::default() }, position: [0.0, 0.0, 1.0], ..Default::default() };
+            let odom = Odometry {
+                header: crate::msgs::Header {
+                    stamp: Time::now(),
+                    ..Default::default()
+                },
+                position: [0.0, 0.0, 1.0],
+                ..Default::default()
+            };
             shared.on_odometry("/odom", Ok(odom), Time::now());
         }
-        let params = edge_mpc_config::MpcParams { horizon: 10, ..Default::default() };
-        let settings = StepSettings { mass_kg: 0.716, stale_after: Duration::from_secs(60), solve_budget: Duration::from_secs(1), delay_compensation: true };
+        let params = edge_mpc_config::MpcParams {
+            horizon: 10,
+            ..Default::default()
+        };
+        let settings = StepSettings {
+            mass_kg: 0.716,
+            stale_after: Duration::from_secs(60),
+            solve_budget: Duration::from_secs(1),
+            delay_compensation: true,
+        };
         let controller = Controller::new(Box::new(crate::law::PdLaw::new(&params)), settings);
-        let sink = Sink { seq: Default::default(), got: Mutex::default(), shared: shared.clone(), limit: 20 };
+        let sink = Sink {
+            seq: Default::default(),
+            got: Mutex::default(),
+            shared: shared.clone(),
+            limit: 20,
+        };
         control_loop(&shared, controller, &sink, Duration::from_millis(1), trigger);
         let got = lock(&sink.got).clone();
         (got, shared.telemetry.report(Instant::now()))
@@ -544,15 +685,32 @@ mod tests {
         for trigger in [ControlTrigger::Timer, ControlTrigger::State] {
             let (cmds, report) = run_loop(trigger, true);
             assert_eq!(cmds.len(), 20, "{trigger:?}");
-            assert!(cmds.iter().enumerate().all(|(i, c)| c.header.seq == i as u32), "{trigger:?}");
+            assert!(
+                cmds.iter().enumerate().all(|(i, c)| c.header.seq == i as u32),
+                "{trigger:?}"
+            );
             assert!(cmds.windows(2).all(|w| w[0].header.stamp <= w[1].header.stamp) && !cmds[0].header.stamp.is_zero());
-            assert!(cmds.iter().all(|c| (c.thrust[2] - 0.716 * 9.81).abs() < 1e-6), "hover at the held state");
-            assert_eq!((report.counters.steps_total, report.counters.commands_total, report.execution.samples), (20, 20, 20));
+            assert!(
+                cmds.iter().all(|c| (c.thrust[2] - 0.716 * 9.81).abs() < 1e-6),
+                "hover at the held state"
+            );
+            assert_eq!(
+                (
+                    report.counters.steps_total,
+                    report.counters.commands_total,
+                    report.execution.samples
+                ),
+                (20, 20, 20)
+            );
             assert_eq!(report.counters.stale_states_total, 0);
         }
         let (cmds, report) = run_loop(ControlTrigger::Timer, false);
         assert_eq!(cmds.len(), 20);
-        assert_eq!((report.counters.stale_states_total, report.counters.hover_commands_total), (20, 20), "no state: hover, counted");
+        assert_eq!(
+            (report.counters.stale_states_total, report.counters.hover_commands_total),
+            (20, 20),
+            "no state: hover, counted"
+        );
     }
 
     #[test]
@@ -560,14 +718,28 @@ mod tests {
         let shared = Shared::new(Telemetry::new(Duration::from_secs(10)), Duration::from_millis(100));
         let stamp = Time { sec: 100, nsec: 0 };
         shared.record_sent(7, stamp);
-        let fb = |seq| CommandLatency { command_seq: seq, command_stamp: stamp, received: Time { sec: 100, nsec: 400_000 }, ..Default::default() };
+        let fb = |seq| CommandLatency {
+            command_seq: seq,
+            command_stamp: stamp,
+            received: Time {
+                sec: 100,
+                nsec: 400_000,
+            },
+            ..Default::default()
+        };
         shared.on_latency("/fb", Ok(fb(7)));
         shared.on_latency("/fb", Ok(fb(8)));
         shared.on_latency("/fb", Err(crate::ros::wire::DecodeError::Truncated(0)));
         let r = shared.telemetry.report(Instant::now());
         assert_eq!(r.downlink.samples, 1);
         assert_eq!(r.downlink.max_ms, Some(0.4));
-        assert_eq!((r.counters.latency_feedback_unmatched_total, r.counters.malformed_messages_total), (1, 1));
+        assert_eq!(
+            (
+                r.counters.latency_feedback_unmatched_total,
+                r.counters.malformed_messages_total
+            ),
+            (1, 1)
+        );
     }
 
     #[test]
@@ -578,22 +750,52 @@ mod tests {
         shared.on_odometry("/odom", Ok(odom), Time::now());
         shared.on_odometry("/odom", Err(crate::ros::wire::DecodeError::Utf8), Time::now());
         assert!(lock(&shared.latest).1.is_none());
-        shared.on_odometry("/odom", Ok(Odometry { header: crate::msgs::Header { stamp: Time::now(), ..Default::default() }, ..Default::default() }), Time::now());
+        shared.on_odometry(
+            "/odom",
+            Ok(Odometry {
+                header: crate::msgs::Header {
+                    stamp: Time::now(),
+                    ..Default::default()
+                },
+                ..Default::default()
+            }),
+            Time::now(),
+        );
         assert!(lock(&shared.latest).1.is_some());
         let r = shared.telemetry.report(Instant::now());
-        assert_eq!((r.counters.non_finite_messages_total, r.counters.malformed_messages_total, r.counters.states_total), (1, 1, 1));
+        assert_eq!(
+            (
+                r.counters.non_finite_messages_total,
+                r.counters.malformed_messages_total,
+                r.counters.states_total
+            ),
+            (1, 1, 1)
+        );
         assert_eq!((r.uplink.samples, r.counters.unsynchronised_stamps_total), (1, 0));
     }
 
     #[test]
     fn simulation_time_stamps_give_no_uplink_sample() {
         let shared = Shared::new(Telemetry::new(Duration::from_secs(10)), Duration::from_millis(100));
-        let sim = Odometry { header: crate::msgs::Header { stamp: Time { sec: 42, nsec: 0 }, ..Default::default() }, ..Default::default() };
+        let sim = Odometry {
+            header: crate::msgs::Header {
+                stamp: Time { sec: 42, nsec: 0 },
+                ..Default::default()
+            },
+            ..Default::default()
+        };
         let now = Time::now();
         shared.on_odometry("/odom", Ok(sim), now);
         let sample = lock(&shared.latest).1.map(|s| s.stamp);
         assert_eq!(sample, Some(now), "aged from its arrival");
         let r = shared.telemetry.report(Instant::now());
-        assert_eq!((r.uplink.samples, r.counters.states_total, r.counters.unsynchronised_stamps_total), (0, 1, 1));
+        assert_eq!(
+            (
+                r.uplink.samples,
+                r.counters.states_total,
+                r.counters.unsynchronised_stamps_total
+            ),
+            (0, 1, 1)
+        );
     }
 }

@@ -28,16 +28,30 @@ pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     let [x, y, z, w] = q.map(|c| c / n);
     // v' = v + 2w (u x v) + 2 u x (u x v), u = (x, y, z)
     let u = [x, y, z];
-    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
     let t = cross(u, v).map(|c| 2.0 * c);
     let ut = cross(u, t);
-    [v[0] + w * t[0] + ut[0], v[1] + w * t[1] + ut[1], v[2] + w * t[2] + ut[2]]
+    [
+        v[0] + w * t[0] + ut[0],
+        v[1] + w * t[1] + ut[1],
+        v[2] + w * t[2] + ut[2],
+    ]
 }
 
 /// Wraps an angle to (-pi, pi].
 pub fn wrap(a: f64) -> f64 {
     let r = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    if r <= -std::f64::consts::PI { r + std::f64::consts::TAU } else { r }
+    if r <= -std::f64::consts::PI {
+        r + std::f64::consts::TAU
+    } else {
+        r
+    }
 }
 
 /// A state of the UAV as the MPC sees it, with its yaw.
@@ -59,7 +73,10 @@ pub fn odometry_to_state(odom: &Odometry) -> UavState {
     let pitch_w = pitch_b * c + roll_b * s;
     let roll_w = roll_b * c - pitch_b * s;
     let p = odom.position;
-    UavState { x: [p[0], p[1], p[2], v[0], v[1], v[2], roll_w, pitch_w], yaw }
+    UavState {
+        x: [p[0], p[1], p[2], v[0], v[1], v[2], roll_w, pitch_w],
+        yaw,
+    }
 }
 
 /// The RotorS command for an input: roll and pitch rotated into the heading frame,
@@ -84,19 +101,29 @@ pub enum Reference {
     /// A `PoseStamped` setpoint.
     Setpoint { position: [f64; 3], yaw: f64 },
     /// A `MultiDOFJointTrajectory`: points (time, position, velocity, yaw), time in ns since the epoch.
-    Trajectory { points: Vec<(i64, [f64; 3], [f64; 3], f64)> },
+    Trajectory {
+        points: Vec<(i64, [f64; 3], [f64; 3], f64)>,
+    },
 }
 
 impl Reference {
     /// The reference of a setpoint message.
     pub fn from_setpoint(m: &PoseStamped) -> Self {
-        Reference::Setpoint { position: m.position, yaw: quat_to_rpy(m.orientation)[2] }
+        Reference::Setpoint {
+            position: m.position,
+            yaw: quat_to_rpy(m.orientation)[2],
+        }
     }
 
     /// The reference of a trajectory message (first joint of each point); `None` when it has no usable point.
     /// `received` stands in for an unset `header.stamp`.
     pub fn from_trajectory(m: &MultiDofTrajectory, received: Time) -> Option<Self> {
-        let start = if m.header.stamp.is_zero() { received } else { m.header.stamp }.as_nanos();
+        let start = if m.header.stamp.is_zero() {
+            received
+        } else {
+            m.header.stamp
+        }
+        .as_nanos();
         let points: Vec<_> = m
             .points
             .iter()
@@ -205,14 +232,23 @@ pub struct Controller {
 
 impl std::fmt::Debug for Controller {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Controller").field("law", &self.law.name()).field("settings", &self.settings).finish()
+        f.debug_struct("Controller")
+            .field("law", &self.law.name())
+            .field("settings", &self.settings)
+            .finish()
     }
 }
 
 impl Controller {
     pub fn new(law: Box<dyn ControlLaw>, settings: StepSettings) -> Self {
         let n = law.horizon();
-        Self { law, settings, reference_buf: Vec::with_capacity(n + 1), sent: VecDeque::with_capacity(256), was_stale: true }
+        Self {
+            law,
+            settings,
+            reference_buf: Vec::with_capacity(n + 1),
+            sent: VecDeque::with_capacity(256),
+            was_stale: true,
+        }
     }
 
     /// The hover command.
@@ -238,7 +274,18 @@ impl Controller {
             self.was_stale = true;
             let hover = self.law.hover_input();
             let yaw = state.map(|s| s.state.yaw).unwrap_or(0.0);
-            return self.finish(StepKind::HoverStale, hover, yaw, yaw, "none", 0, None, false, false, now_wall);
+            return self.finish(
+                StepKind::HoverStale,
+                hover,
+                yaw,
+                yaw,
+                "none",
+                0,
+                None,
+                false,
+                false,
+                now_wall,
+            );
         };
         self.was_stale = false;
         let yaw = sample.state.yaw;
@@ -246,8 +293,15 @@ impl Controller {
             let age = now_wall.seconds_since(sample.stamp).max(0.0);
             let delay = (age + expected_downlink.max(0.0)).min(1.0);
             let stamp_ns = sample.stamp.as_nanos();
-            let inputs: Vec<(f64, Input)> = self.sent.iter().map(|(t, u)| ((t - stamp_ns) as f64 * 1e-9, *u)).collect();
-            (self.law.predict(&sample.state.x, delay, &inputs), stamp_ns + (delay * 1e9) as i64)
+            let inputs: Vec<(f64, Input)> = self
+                .sent
+                .iter()
+                .map(|(t, u)| ((t - stamp_ns) as f64 * 1e-9, *u))
+                .collect();
+            (
+                self.law.predict(&sample.state.x, delay, &inputs),
+                stamp_ns + (delay * 1e9) as i64,
+            )
         } else {
             (sample.state.x, sample.stamp.as_nanos())
         };
@@ -277,7 +331,18 @@ impl Controller {
                     self.law.set_last_input(input);
                 }
                 let failed = out.failed || !finite;
-                self.finish(kind, input, yaw, yaw_ref, out.status, out.iterations, Some(out.solve_time), failed, overrun, now_wall)
+                self.finish(
+                    kind,
+                    input,
+                    yaw,
+                    yaw_ref,
+                    out.status,
+                    out.iterations,
+                    Some(out.solve_time),
+                    failed,
+                    overrun,
+                    now_wall,
+                )
             }
             Err(_) => {
                 let (kind, input) = match self.law.planned_input(1) {
@@ -310,7 +375,16 @@ impl Controller {
             self.sent.pop_front();
         }
         let command = command(&input, yaw, yaw_ref, self.settings.mass_kg);
-        StepResult { kind, command, input, status, iterations, solve_time, solver_failed, overrun }
+        StepResult {
+            kind,
+            command,
+            input,
+            status,
+            iterations,
+            solve_time,
+            solver_failed,
+            overrun,
+        }
     }
 }
 
@@ -327,7 +401,11 @@ mod tests {
 
     #[test]
     fn body_twist_is_rotated_into_the_world() {
-        let odom = Odometry { orientation: yaw_quat(FRAC_PI_2), linear: [1.0, 0.0, 0.0], ..Odometry::default() };
+        let odom = Odometry {
+            orientation: yaw_quat(FRAC_PI_2),
+            linear: [1.0, 0.0, 0.0],
+            ..Odometry::default()
+        };
         let s = odometry_to_state(&odom);
         assert!((s.x[3]).abs() < 1e-12 && (s.x[4] - 1.0).abs() < 1e-12, "{:?}", s.x);
         assert!((s.yaw - FRAC_PI_2).abs() < 1e-12);
@@ -341,9 +419,21 @@ mod tests {
             let (sr, cr) = (cmd.roll / 2.0).sin_cos();
             let (sp, cp) = (cmd.pitch / 2.0).sin_cos();
             let (sy, cy) = (yaw / 2.0).sin_cos();
-            let q = [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy];
-            let s = odometry_to_state(&Odometry { orientation: q, ..Odometry::default() });
-            assert!((s.x[6] - 0.1).abs() < 1e-9 && (s.x[7] + 0.05).abs() < 1e-9, "yaw {yaw}: {:?}", s.x);
+            let q = [
+                sr * cp * cy - cr * sp * sy,
+                cr * sp * cy + sr * cp * sy,
+                cr * cp * sy - sr * sp * cy,
+                cr * cp * cy + sr * sp * sy,
+            ];
+            let s = odometry_to_state(&Odometry {
+                orientation: q,
+                ..Odometry::default()
+            });
+            assert!(
+                (s.x[6] - 0.1).abs() < 1e-9 && (s.x[7] + 0.05).abs() < 1e-9,
+                "yaw {yaw}: {:?}",
+                s.x
+            );
         }
     }
 
@@ -352,14 +442,23 @@ mod tests {
         let cmd = command(&[10.0, 0.0, 0.0], 0.2, 0.0, 0.716);
         assert!((cmd.thrust[2] - 7.16).abs() < 1e-12);
         assert!((cmd.yaw_rate + YAW_GAIN * 0.2).abs() < 1e-12);
-        assert_eq!(command(&[10.0, 0.0, 0.0], 3.0, -3.0, 1.0).yaw_rate, (YAW_GAIN * wrap(-6.0)).clamp(-1.0, 1.0));
-        assert!(command(&[10.0, 0.0, 0.0], 3.1, -3.1, 1.0).yaw_rate > 0.0, "the short way round");
+        assert_eq!(
+            command(&[10.0, 0.0, 0.0], 3.0, -3.0, 1.0).yaw_rate,
+            (YAW_GAIN * wrap(-6.0)).clamp(-1.0, 1.0)
+        );
+        assert!(
+            command(&[10.0, 0.0, 0.0], 3.1, -3.1, 1.0).yaw_rate > 0.0,
+            "the short way round"
+        );
     }
 
     #[test]
     fn trajectory_interpolates_and_holds_its_ends() {
         let r = Reference::Trajectory {
-            points: vec![(0, [0.0; 3], [1.0, 0.0, 0.0], 0.0), (1_000_000_000, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], 0.0)],
+            points: vec![
+                (0, [0.0; 3], [1.0, 0.0, 0.0], 0.0),
+                (1_000_000_000, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], 0.0),
+            ],
         };
         assert_eq!(r.at(500_000_000).0, [0.5, 0.0, 0.0]);
         assert_eq!(r.at(5_000_000_000), ([1.0, 0.0, 0.0], [0.0; 3], 0.0));
@@ -370,11 +469,21 @@ mod tests {
     }
 
     fn settings() -> StepSettings {
-        StepSettings { mass_kg: 0.716, stale_after: Duration::from_millis(100), solve_budget: Duration::from_millis(8), delay_compensation: true }
+        StepSettings {
+            mass_kg: 0.716,
+            stale_after: Duration::from_millis(100),
+            solve_budget: Duration::from_millis(8),
+            delay_compensation: true,
+        }
     }
 
     fn sample(now: Instant, wall: Time, x: State) -> StateSample {
-        StateSample { state: UavState { x, yaw: 0.0 }, stamp: wall, received: wall, arrived: now }
+        StateSample {
+            state: UavState { x, yaw: 0.0 },
+            stamp: wall,
+            received: wall,
+            arrived: now,
+        }
     }
 
     #[test]
@@ -382,7 +491,10 @@ mod tests {
         let mut c = Controller::new(Box::new(PdLaw::new(&MpcParams::default())), settings());
         let now = Instant::now();
         let wall = Time::now();
-        let hold = Reference::Hold { position: [0.0, 0.0, 1.0], yaw: 0.0 };
+        let hold = Reference::Hold {
+            position: [0.0, 0.0, 1.0],
+            yaw: 0.0,
+        };
         let r = c.step(None, &hold, now, wall, 0.0);
         assert_eq!(r.kind, StepKind::HoverStale);
         assert!((r.command.thrust[2] - 0.716 * 9.81).abs() < 1e-9);
@@ -415,8 +527,19 @@ mod tests {
             if self.fail {
                 return Err("broken".into());
             }
-            let solve_time = if self.slow { Duration::from_secs(1) } else { Duration::ZERO };
-            Ok(LawOutput { input: [11.0, 0.0, 0.0], status: "solved", failed: false, iterations: 4, solve_time, plan_used: false })
+            let solve_time = if self.slow {
+                Duration::from_secs(1)
+            } else {
+                Duration::ZERO
+            };
+            Ok(LawOutput {
+                input: [11.0, 0.0, 0.0],
+                status: "solved",
+                failed: false,
+                iterations: 4,
+                solve_time,
+                plan_used: false,
+            })
         }
         fn planned_input(&self, _: usize) -> Option<Input> {
             self.plan
@@ -470,14 +593,34 @@ mod tests {
         let mut c = Controller::new(Box::new(law), settings());
         let now = Instant::now();
         let stamp = Time { sec: 1000, nsec: 0 };
-        let wall = Time { sec: 1000, nsec: 30_000_000 };
-        let s = StateSample { state: UavState { x: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0], yaw: 0.0 }, stamp, received: wall, arrived: now };
-        let hold = Reference::Hold { position: [0.0, 0.0, 1.0], yaw: 0.0 };
+        let wall = Time {
+            sec: 1000,
+            nsec: 30_000_000,
+        };
+        let s = StateSample {
+            state: UavState {
+                x: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+                yaw: 0.0,
+            },
+            stamp,
+            received: wall,
+            arrived: now,
+        };
+        let hold = Reference::Hold {
+            position: [0.0, 0.0, 1.0],
+            yaw: 0.0,
+        };
         c.step(Some(&s), &hold, now, wall, 0.020);
         let x0 = seen.lock().unwrap_or_else(|p| p.into_inner()).unwrap_or_default();
         // 30 ms of age plus 20 ms of downlink at 1 m/s (a little drag): about 5 cm ahead.
         assert!((x0[0] - 0.05).abs() < 0.002, "{x0:?}");
-        let mut c = Controller::new(Box::new(Recorder(seen.clone(), PdLaw::new(&MpcParams::default()))), StepSettings { delay_compensation: false, ..settings() });
+        let mut c = Controller::new(
+            Box::new(Recorder(seen.clone(), PdLaw::new(&MpcParams::default()))),
+            StepSettings {
+                delay_compensation: false,
+                ..settings()
+            },
+        );
         c.step(Some(&s), &hold, now, wall, 0.020);
         assert_eq!(seen.lock().unwrap_or_else(|p| p.into_inner()).map(|x| x[0]), Some(0.0));
     }
@@ -487,16 +630,54 @@ mod tests {
         let now = Instant::now();
         let wall = Time::now();
         let s = sample(now, wall, [0.0; 8]);
-        let hold = Reference::Hold { position: [0.0; 3], yaw: 0.0 };
-        let mut c = Controller::new(Box::new(Flaky { fail: true, plan: Some([10.0, 0.1, 0.0]), slow: false }), settings());
+        let hold = Reference::Hold {
+            position: [0.0; 3],
+            yaw: 0.0,
+        };
+        let mut c = Controller::new(
+            Box::new(Flaky {
+                fail: true,
+                plan: Some([10.0, 0.1, 0.0]),
+                slow: false,
+            }),
+            settings(),
+        );
         let r = c.step(Some(&s), &hold, now, wall, 0.0);
-        assert_eq!((r.kind, r.input, r.solver_failed), (StepKind::Fallback, [10.0, 0.1, 0.0], true));
-        let mut c = Controller::new(Box::new(Flaky { fail: true, plan: None, slow: false }), settings());
+        assert_eq!(
+            (r.kind, r.input, r.solver_failed),
+            (StepKind::Fallback, [10.0, 0.1, 0.0], true)
+        );
+        let mut c = Controller::new(
+            Box::new(Flaky {
+                fail: true,
+                plan: None,
+                slow: false,
+            }),
+            settings(),
+        );
         assert_eq!(c.step(Some(&s), &hold, now, wall, 0.0).kind, StepKind::HoverNoInput);
-        let mut c = Controller::new(Box::new(Flaky { fail: false, plan: Some([10.0, 0.0, 0.0]), slow: true }), settings());
+        let mut c = Controller::new(
+            Box::new(Flaky {
+                fail: false,
+                plan: Some([10.0, 0.0, 0.0]),
+                slow: true,
+            }),
+            settings(),
+        );
         let r = c.step(Some(&s), &hold, now, wall, 0.0);
-        assert_eq!((r.kind, r.input, r.overrun), (StepKind::Solved, [11.0, 0.0, 0.0], true), "late but solved: counted, sent");
-        let mut c = Controller::new(Box::new(Flaky { fail: false, plan: None, slow: false }), settings());
+        assert_eq!(
+            (r.kind, r.input, r.overrun),
+            (StepKind::Solved, [11.0, 0.0, 0.0], true),
+            "late but solved: counted, sent"
+        );
+        let mut c = Controller::new(
+            Box::new(Flaky {
+                fail: false,
+                plan: None,
+                slow: false,
+            }),
+            settings(),
+        );
         assert_eq!(c.step(Some(&s), &hold, now, wall, 0.0).kind, StepKind::Solved);
     }
 }

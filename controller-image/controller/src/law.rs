@@ -62,12 +62,21 @@ pub struct PdLaw {
 impl PdLaw {
     pub fn new(params: &MpcParams) -> Self {
         let hover = [params.model.gravity, 0.0, 0.0];
-        Self { params: params.clone(), last: hover, kp: [2.0, 2.0, 4.0], kd: [2.5, 2.5, 3.0] }
+        Self {
+            params: params.clone(),
+            last: hover,
+            kp: [2.0, 2.0, 4.0],
+            kd: [2.5, 2.5, 3.0],
+        }
     }
 
     fn clamp(&self, u: Input) -> Input {
         let c = &self.params.constraints;
-        [u[0].clamp(c.thrust.min, c.thrust.max), u[1].clamp(-c.roll.max, c.roll.max), u[2].clamp(-c.pitch.max, c.pitch.max)]
+        [
+            u[0].clamp(c.thrust.min, c.thrust.max),
+            u[1].clamp(-c.roll.max, c.roll.max),
+            u[2].clamp(-c.pitch.max, c.pitch.max),
+        ]
     }
 
     /// Time derivative of the paper's model (equation 1).
@@ -90,12 +99,26 @@ impl PdLaw {
 }
 
 /// Predicts on a model given by its derivative: explicit Euler steps of at most 1 ms.
-pub fn predict_with(f: impl Fn(&State, &Input) -> State, x: &State, delay: f64, inputs: &[(f64, Input)], hover: Input) -> State {
+pub fn predict_with(
+    f: impl Fn(&State, &Input) -> State,
+    x: &State,
+    delay: f64,
+    inputs: &[(f64, Input)],
+    hover: Input,
+) -> State {
     let mut x = *x;
     if delay.is_nan() || delay <= 0.0 {
         return x;
     }
-    let input_at = |t: f64| inputs.iter().rev().find(|(ti, _)| *ti <= t).or(inputs.first()).map(|(_, u)| *u).unwrap_or(hover);
+    let input_at = |t: f64| {
+        inputs
+            .iter()
+            .rev()
+            .find(|(ti, _)| *ti <= t)
+            .or(inputs.first())
+            .map(|(_, u)| *u)
+            .unwrap_or(hover)
+    };
     let steps = (delay / 1e-3).ceil().max(1.0) as usize;
     let h = delay / steps as f64;
     for i in 0..steps {
@@ -122,7 +145,9 @@ impl ControlLaw for PdLaw {
         let start = Instant::now();
         let r = reference.get(1).or(reference.first()).ok_or("empty reference")?;
         let g = self.params.model.gravity;
-        let a: Vec<f64> = (0..3).map(|i| self.kp[i] * (r[i] - x0[i]) + self.kd[i] * (r[3 + i] - x0[3 + i])).collect();
+        let a: Vec<f64> = (0..3)
+            .map(|i| self.kp[i] * (r[i] - x0[i]) + self.kd[i] * (r[3 + i] - x0[3 + i]))
+            .collect();
         let az = a[2] + g;
         let thrust = (a[0] * a[0] + a[1] * a[1] + az * az).sqrt();
         let roll = (-a[1] / thrust.max(1e-6)).clamp(-1.0, 1.0).asin();
@@ -132,7 +157,14 @@ impl ControlLaw for PdLaw {
             return Err("non-finite input".into());
         }
         self.last = input;
-        Ok(LawOutput { input, status: "solved", failed: false, iterations: 1, solve_time: start.elapsed(), plan_used: false })
+        Ok(LawOutput {
+            input,
+            status: "solved",
+            failed: false,
+            iterations: 1,
+            solve_time: start.elapsed(),
+            plan_used: false,
+        })
     }
     fn planned_input(&self, _k: usize) -> Option<Input> {
         Some(self.last)

@@ -52,7 +52,11 @@ impl Header {
         w.string(&self.frame_id);
     }
     fn decode(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
-        Ok(Self { seq: r.u32()?, stamp: r.time()?, frame_id: r.string()? })
+        Ok(Self {
+            seq: r.u32()?,
+            stamp: r.time()?,
+            frame_id: r.string()?,
+        })
     }
 }
 
@@ -131,7 +135,11 @@ impl RosMessage for PoseStamped {
         w.f64s(&self.orientation);
     }
     fn decode(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
-        Ok(Self { header: Header::decode(r)?, position: r.f64s()?, orientation: r.f64s()? })
+        Ok(Self {
+            header: Header::decode(r)?,
+            position: r.f64s()?,
+            orientation: r.f64s()?,
+        })
     }
     fn is_finite(&self) -> bool {
         finite(&self.position) && finite(&self.orientation)
@@ -192,22 +200,40 @@ impl RosMessage for MultiDofTrajectory {
         let mut points = Vec::with_capacity(n);
         for _ in 0..n {
             let k = r.len(56)?;
-            let transforms = (0..k).map(|_| Ok((r.f64s()?, r.f64s()?))).collect::<Result<_, DecodeError>>()?;
+            let transforms = (0..k)
+                .map(|_| Ok((r.f64s()?, r.f64s()?)))
+                .collect::<Result<_, DecodeError>>()?;
             let k = r.len(48)?;
-            let velocities = (0..k).map(|_| Ok((r.f64s()?, r.f64s()?))).collect::<Result<_, DecodeError>>()?;
+            let velocities = (0..k)
+                .map(|_| Ok((r.f64s()?, r.f64s()?)))
+                .collect::<Result<_, DecodeError>>()?;
             let k = r.len(48)?;
-            let accelerations = (0..k).map(|_| Ok((r.f64s()?, r.f64s()?))).collect::<Result<_, DecodeError>>()?;
+            let accelerations = (0..k)
+                .map(|_| Ok((r.f64s()?, r.f64s()?)))
+                .collect::<Result<_, DecodeError>>()?;
             let secs = r.i32()?;
             let nsecs = r.i32()?;
             let time_from_start_ns = i64::from(secs) * 1_000_000_000 + i64::from(nsecs);
-            points.push(TrajectoryPoint { transforms, velocities, accelerations, time_from_start_ns });
+            points.push(TrajectoryPoint {
+                transforms,
+                velocities,
+                accelerations,
+                time_from_start_ns,
+            });
         }
-        Ok(Self { header, joint_names, points })
+        Ok(Self {
+            header,
+            joint_names,
+            points,
+        })
     }
     fn is_finite(&self) -> bool {
         self.points.iter().all(|p| {
             p.transforms.iter().all(|(t, q)| finite(t) && finite(q))
-                && p.velocities.iter().chain(&p.accelerations).all(|(l, a)| finite(l) && finite(a))
+                && p.velocities
+                    .iter()
+                    .chain(&p.accelerations)
+                    .all(|(l, a)| finite(l) && finite(a))
         })
     }
 }
@@ -232,7 +258,13 @@ impl RosMessage for RollPitchYawrateThrust {
         w.f64s(&self.thrust);
     }
     fn decode(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
-        Ok(Self { header: Header::decode(r)?, roll: r.f64()?, pitch: r.f64()?, yaw_rate: r.f64()?, thrust: r.f64s()? })
+        Ok(Self {
+            header: Header::decode(r)?,
+            roll: r.f64()?,
+            pitch: r.f64()?,
+            yaw_rate: r.f64()?,
+            thrust: r.f64s()?,
+        })
     }
     fn is_finite(&self) -> bool {
         finite(&[self.roll, self.pitch, self.yaw_rate]) && finite(&self.thrust)
@@ -260,7 +292,12 @@ impl RosMessage for CommandLatency {
         w.time(self.received);
     }
     fn decode(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
-        Ok(Self { header: Header::decode(r)?, command_seq: r.u32()?, command_stamp: r.time()?, received: r.time()? })
+        Ok(Self {
+            header: Header::decode(r)?,
+            command_seq: r.u32()?,
+            command_stamp: r.time()?,
+            received: r.time()?,
+        })
     }
     fn is_finite(&self) -> bool {
         true
@@ -274,7 +311,11 @@ mod tests {
     fn round_trip<M: RosMessage + PartialEq + std::fmt::Debug>(m: M) {
         let bytes = m.to_bytes();
         assert_eq!(M::from_bytes(&bytes).as_ref(), Ok(&m));
-        assert!(M::from_bytes(&bytes[..bytes.len() - 1]).is_err(), "{} truncated", M::TYPE);
+        assert!(
+            M::from_bytes(&bytes[..bytes.len() - 1]).is_err(),
+            "{} truncated",
+            M::TYPE
+        );
         let mut longer = bytes.clone();
         longer.push(0);
         assert!(M::from_bytes(&longer).is_err(), "{} with trailing bytes", M::TYPE);
@@ -282,11 +323,34 @@ mod tests {
 
     #[test]
     fn messages_round_trip_and_refuse_bad_lengths() {
-        let header = Header { seq: 3, stamp: Time { sec: 5, nsec: 6 }, frame_id: "world".into() };
-        round_trip(Odometry { header: header.clone(), position: [1.0, 2.0, 3.0], ..Odometry::default() });
-        round_trip(PoseStamped { header: header.clone(), position: [1.0, 2.0, 3.0], orientation: [0.0, 0.0, 0.0, 1.0] });
-        round_trip(RollPitchYawrateThrust { header: header.clone(), roll: 0.1, pitch: -0.2, yaw_rate: 0.0, thrust: [0.0, 0.0, 7.0] });
-        round_trip(CommandLatency { header: header.clone(), command_seq: 9, command_stamp: Time { sec: 1, nsec: 2 }, received: Time::now() });
+        let header = Header {
+            seq: 3,
+            stamp: Time { sec: 5, nsec: 6 },
+            frame_id: "world".into(),
+        };
+        round_trip(Odometry {
+            header: header.clone(),
+            position: [1.0, 2.0, 3.0],
+            ..Odometry::default()
+        });
+        round_trip(PoseStamped {
+            header: header.clone(),
+            position: [1.0, 2.0, 3.0],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        });
+        round_trip(RollPitchYawrateThrust {
+            header: header.clone(),
+            roll: 0.1,
+            pitch: -0.2,
+            yaw_rate: 0.0,
+            thrust: [0.0, 0.0, 7.0],
+        });
+        round_trip(CommandLatency {
+            header: header.clone(),
+            command_seq: 9,
+            command_stamp: Time { sec: 1, nsec: 2 },
+            received: Time::now(),
+        });
         round_trip(MultiDofTrajectory {
             header,
             joint_names: vec!["base_link".into()],

@@ -53,9 +53,16 @@ struct Book {
 
 /// Runs the peer until it has published `messages` odometry messages, then waits a little for the last commands.
 pub async fn run(opts: PeerOptions) -> std::io::Result<PeerReport> {
-    let node = RosNode::start(NodeOptions::loopback(&format!("/edge_mpc_peer_{}", std::process::id()), &opts.master_uri)).await?;
+    let node = RosNode::start(NodeOptions::loopback(
+        &format!("/edge_mpc_peer_{}", std::process::id()),
+        &opts.master_uri,
+    ))
+    .await?;
     let odom_pub = node.advertise::<Odometry>(&opts.odometry_topic, true).await;
-    let feedback = Arc::new(node.advertise::<CommandLatency>(&opts.latency_feedback_topic, true).await);
+    let feedback = Arc::new(
+        node.advertise::<CommandLatency>(&opts.latency_feedback_topic, true)
+            .await,
+    );
     let book = Arc::new(Mutex::new(Book::default()));
     let (b, fb) = (book.clone(), feedback.clone());
     node.subscribe::<RollPitchYawrateThrust>(&opts.command_topic, move |m, received| {
@@ -66,13 +73,19 @@ pub async fn run(opts: PeerOptions) -> std::io::Result<PeerReport> {
         }
         let d3 = received.seconds_since(cmd.header.stamp);
         let reply = CommandLatency {
-            header: Header { seq: fb.next_seq(), stamp: Time::now(), frame_id: String::new() },
+            header: Header {
+                seq: fb.next_seq(),
+                stamp: Time::now(),
+                frame_id: String::new(),
+            },
             command_seq: cmd.header.seq,
             command_stamp: cmd.header.stamp,
             received,
         };
         fb.publish(&reply);
-        let last_odom = book.last_odom_stamp.filter(|t| *t <= cmd.header.stamp && !book.answered);
+        let last_odom = book
+            .last_odom_stamp
+            .filter(|t| *t <= cmd.header.stamp && !book.answered);
         let r = &mut book.report;
         r.commands_received += 1;
         r.downlink.push(d3);
@@ -89,7 +102,10 @@ pub async fn run(opts: PeerOptions) -> std::io::Result<PeerReport> {
     .await;
     // Wait until the controller is connected both ways before measuring.
     for _ in 0..200 {
-        if !odom_pub.links().is_empty() && !feedback.links().is_empty() && !node.subscriber_links(&opts.command_topic).is_empty() {
+        if !odom_pub.links().is_empty()
+            && !feedback.links().is_empty()
+            && !node.subscriber_links(&opts.command_topic).is_empty()
+        {
             break;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -97,7 +113,10 @@ pub async fn run(opts: PeerOptions) -> std::io::Result<PeerReport> {
     book.lock().unwrap_or_else(|p| p.into_inner()).measuring = true;
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / opts.rate_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut odom = Odometry { position: opts.position, ..Odometry::default() };
+    let mut odom = Odometry {
+        position: opts.position,
+        ..Odometry::default()
+    };
     odom.header.frame_id = "world".into();
     odom.child_frame_id = "base_link".into();
     for _ in 0..opts.messages {

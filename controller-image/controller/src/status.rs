@@ -84,7 +84,12 @@ impl DelaySummary {
         let mut sorted: Vec<f64> = samples.iter().copied().filter(|v| !v.is_nan()).collect();
         sorted.sort_by(f64::total_cmp);
         let ms = |q: f64| nearest_rank(&sorted, q).map(|s| s * 1e3);
-        Self { samples: sorted.len() as u64, p50_ms: ms(0.5), p99_ms: ms(0.99), max_ms: ms(1.0) }
+        Self {
+            samples: sorted.len() as u64,
+            p50_ms: ms(0.5),
+            p99_ms: ms(0.99),
+            max_ms: ms(1.0),
+        }
     }
 }
 
@@ -212,15 +217,27 @@ mod tests {
         assert_eq!(s.p50_ms, Some(2.0));
         assert_eq!(s.max_ms, Some(3.0));
         let json = serde_json::to_value(DelaySummary::from_seconds(&[])).unwrap_or_default();
-        assert_eq!(json, serde_json::json!({"samples": 0, "p50_ms": null, "p99_ms": null, "max_ms": null}));
+        assert_eq!(
+            json,
+            serde_json::json!({"samples": 0, "p50_ms": null, "p99_ms": null, "max_ms": null})
+        );
     }
 
     #[test]
     fn report_has_the_documented_top_level_fields() {
         let json = serde_json::to_value(StatusReport::default()).unwrap_or_default();
         for key in [
-            "revision", "window_seconds", "uplink", "execution", "downlink", "deadline_misses", "steps",
-            "deadline_miss_ratio", "uav_link", "cpu", "counters",
+            "revision",
+            "window_seconds",
+            "uplink",
+            "execution",
+            "downlink",
+            "deadline_misses",
+            "steps",
+            "deadline_miss_ratio",
+            "uav_link",
+            "cpu",
+            "counters",
         ] {
             assert!(json.get(key).is_some(), "missing {key}");
         }

@@ -17,8 +17,10 @@ use prometheus_client::registry::Registry;
 use crate::status::{self, CpuTime, DelaySummary, StatusReport};
 
 /// Bucket bounds of the delay histograms, seconds: 25 us to 1 s.
-const DELAY_BUCKETS: &[f64] =
-    &[0.000025, 0.00005, 0.0001, 0.0002, 0.0003, 0.0005, 0.00075, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0];
+const DELAY_BUCKETS: &[f64] = &[
+    0.000025, 0.00005, 0.0001, 0.0002, 0.0003, 0.0005, 0.00075, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5,
+    1.0,
+];
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct StatusLabel {
@@ -42,7 +44,11 @@ impl Window {
         self.prune(now, window);
     }
     fn prune(&mut self, now: Instant, window: Duration) {
-        while self.samples.front().is_some_and(|(t, _)| now.saturating_duration_since(*t) > window) {
+        while self
+            .samples
+            .front()
+            .is_some_and(|(t, _)| now.saturating_duration_since(*t) > window)
+        {
             self.samples.pop_front();
         }
     }
@@ -131,32 +137,106 @@ impl Telemetry {
             last: Mutex::new(("none".into(), 0)),
         };
         let r = &mut t.registry;
-        r.register_with_unit("uplink_delay", "d1: state arrival minus its header stamp", prometheus_client::registry::Unit::Seconds, t.uplink.clone());
-        r.register_with_unit("execution_time", "d2: control step start to command publication", prometheus_client::registry::Unit::Seconds, t.execution.clone());
-        r.register_with_unit("downlink_delay", "d3: command arrival at the UAV minus its header stamp (latency feedback)", prometheus_client::registry::Unit::Seconds, t.downlink.clone());
-        r.register_with_unit("solve_time", "time of the solver alone, part of d2", prometheus_client::registry::Unit::Seconds, t.solve.clone());
+        r.register_with_unit(
+            "uplink_delay",
+            "d1: state arrival minus its header stamp",
+            prometheus_client::registry::Unit::Seconds,
+            t.uplink.clone(),
+        );
+        r.register_with_unit(
+            "execution_time",
+            "d2: control step start to command publication",
+            prometheus_client::registry::Unit::Seconds,
+            t.execution.clone(),
+        );
+        r.register_with_unit(
+            "downlink_delay",
+            "d3: command arrival at the UAV minus its header stamp (latency feedback)",
+            prometheus_client::registry::Unit::Seconds,
+            t.downlink.clone(),
+        );
+        r.register_with_unit(
+            "solve_time",
+            "time of the solver alone, part of d2",
+            prometheus_client::registry::Unit::Seconds,
+            t.solve.clone(),
+        );
         r.register("solver_iterations", "solver iterations per step", t.iterations.clone());
         r.register("solver_status", "solves by how they ended", t.solver_status.clone());
-        r.register("malformed_messages", "messages that did not decode, dropped", t.malformed.clone());
-        r.register("non_finite_messages", "messages with NaN or infinite numbers, dropped", t.non_finite.clone());
-        r.register_with_unit("process_cpu_user", "user CPU time of the controller process", prometheus_client::registry::Unit::Seconds, t.cpu_user.clone());
-        r.register_with_unit("process_cpu_system", "system CPU time of the controller process", prometheus_client::registry::Unit::Seconds, t.cpu_system.clone());
+        r.register(
+            "malformed_messages",
+            "messages that did not decode, dropped",
+            t.malformed.clone(),
+        );
+        r.register(
+            "non_finite_messages",
+            "messages with NaN or infinite numbers, dropped",
+            t.non_finite.clone(),
+        );
+        r.register_with_unit(
+            "process_cpu_user",
+            "user CPU time of the controller process",
+            prometheus_client::registry::Unit::Seconds,
+            t.cpu_user.clone(),
+        );
+        r.register_with_unit(
+            "process_cpu_system",
+            "system CPU time of the controller process",
+            prometheus_client::registry::Unit::Seconds,
+            t.cpu_system.clone(),
+        );
         let c = &t.counters;
         for (name, help, counter) in [
             ("steps", "control steps", &c.steps),
-            ("deadline_misses", "steps whose command went out after the step's deadline", &c.deadline_misses),
+            (
+                "deadline_misses",
+                "steps whose command went out after the step's deadline",
+                &c.deadline_misses,
+            ),
             ("commands", "commands published", &c.commands),
             ("states", "states accepted", &c.states),
-            ("stale_states", "steps that found the state stale or absent and hovered", &c.stale_states),
+            (
+                "stale_states",
+                "steps that found the state stale or absent and hovered",
+                &c.stale_states,
+            ),
             ("hover_commands", "steps that commanded a hover", &c.hover_commands),
-            ("fallbacks", "steps that sent the previous plan's next input", &c.fallbacks),
-            ("solver_failures", "solves that failed or hit the time limit", &c.solver_failures),
-            ("solve_overruns", "solves longer than the solve budget", &c.solve_overruns),
+            (
+                "fallbacks",
+                "steps that sent the previous plan's next input",
+                &c.fallbacks,
+            ),
+            (
+                "solver_failures",
+                "solves that failed or hit the time limit",
+                &c.solver_failures,
+            ),
+            (
+                "solve_overruns",
+                "solves longer than the solve budget",
+                &c.solve_overruns,
+            ),
             ("references", "reference messages accepted", &c.references),
-            ("latency_feedback", "latency feedback messages accepted", &c.latency_feedback),
-            ("latency_feedback_unmatched", "latency feedback for unknown commands, ignored", &c.latency_feedback_unmatched),
-            ("master_reregistrations", "registrations again after a master restart", &c.master_reregistrations),
-            ("unsynchronised_stamps", "states whose stamp is unset or off the controller's clock by more than a second", &c.unsynchronised_stamps),
+            (
+                "latency_feedback",
+                "latency feedback messages accepted",
+                &c.latency_feedback,
+            ),
+            (
+                "latency_feedback_unmatched",
+                "latency feedback for unknown commands, ignored",
+                &c.latency_feedback_unmatched,
+            ),
+            (
+                "master_reregistrations",
+                "registrations again after a master restart",
+                &c.master_reregistrations,
+            ),
+            (
+                "unsynchronised_stamps",
+                "states whose stamp is unset or off the controller's clock by more than a second",
+                &c.unsynchronised_stamps,
+            ),
         ] {
             r.register(name, help, counter.clone());
         }
@@ -196,7 +276,9 @@ impl Telemetry {
             self.iterations.observe(f64::from(iterations));
             w.solve.push(now, seconds, self.window);
             drop(w);
-            self.solver_status.get_or_create(&StatusLabel { status: status.into() }).inc();
+            self.solver_status
+                .get_or_create(&StatusLabel { status: status.into() })
+                .inc();
             *lock(&self.last) = (status.into(), iterations);
         }
     }
@@ -230,13 +312,24 @@ impl Telemetry {
         let mut guard = lock(&self.windows);
         let w = &mut *guard;
         let window = self.window;
-        for win in [&mut w.uplink, &mut w.execution, &mut w.downlink, &mut w.solve, &mut w.steps] {
+        for win in [
+            &mut w.uplink,
+            &mut w.execution,
+            &mut w.downlink,
+            &mut w.solve,
+            &mut w.steps,
+        ] {
             win.prune(now, window);
         }
         let steps = w.steps.samples.len() as u64;
         let misses = w.steps.samples.iter().filter(|(_, m)| *m > 0.5).count() as u64;
         let summary = |win: &Window| DelaySummary::from_seconds(&win.values());
-        let (uplink, execution, downlink, solve) = (summary(&w.uplink), summary(&w.execution), summary(&w.downlink), summary(&w.solve));
+        let (uplink, execution, downlink, solve) = (
+            summary(&w.uplink),
+            summary(&w.execution),
+            summary(&w.downlink),
+            summary(&w.solve),
+        );
         drop(guard);
         let c = &self.counters;
         let (last_status, last_iterations) = lock(&self.last).clone();
@@ -249,7 +342,10 @@ impl Telemetry {
             steps,
             deadline_misses: misses,
             deadline_miss_ratio: if steps == 0 { 0.0 } else { misses as f64 / steps as f64 },
-            solver: status::SolverSummary { last_status, last_iterations },
+            solver: status::SolverSummary {
+                last_status,
+                last_iterations,
+            },
             cpu: cpu_time(),
             counters: status::Counters {
                 steps_total: c.steps.get(),
@@ -285,8 +381,16 @@ pub fn parse_proc_stat(stat: &str) -> Option<CpuTime> {
     // The command name (field 2) may hold spaces and parentheses: split after the last ')'.
     let rest = &stat[stat.rfind(')')? + 1..];
     let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<u64>().ok()).map(|t| t as f64 / 100.0);
-    Some(CpuTime { user_seconds: ticks(11)?, system_seconds: ticks(12)? })
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<u64>().ok())
+            .map(|t| t as f64 / 100.0)
+    };
+    Some(CpuTime {
+        user_seconds: ticks(11)?,
+        system_seconds: ticks(12)?,
+    })
 }
 
 #[cfg(test)]
@@ -327,15 +431,27 @@ mod tests {
         let text = t.prometheus_text();
         assert!(text.contains("edge_mpc_execution_time_seconds_count 10"), "{text}");
         assert!(text.contains("edge_mpc_deadline_misses_total 1"), "{text}");
-        assert!(text.contains("edge_mpc_solver_status_total{status=\"solved\"} 10"), "{text}");
-        assert!(text.contains("edge_mpc_malformed_messages_total{topic=\"/odom\"} 1"), "{text}");
+        assert!(
+            text.contains("edge_mpc_solver_status_total{status=\"solved\"} 10"),
+            "{text}"
+        );
+        assert!(
+            text.contains("edge_mpc_malformed_messages_total{topic=\"/odom\"} 1"),
+            "{text}"
+        );
         assert!(text.contains("edge_mpc_process_cpu_user_seconds"), "{text}");
     }
 
     #[test]
     fn proc_stat_parses() {
         let line = "42 (a b) c) S 1 42 42 0 -1 4194560 1000 0 0 0 250 37 0 0 20 0 4 0 100 0 0";
-        assert_eq!(parse_proc_stat(line), Some(CpuTime { user_seconds: 2.5, system_seconds: 0.37 }));
+        assert_eq!(
+            parse_proc_stat(line),
+            Some(CpuTime {
+                user_seconds: 2.5,
+                system_seconds: 0.37
+            })
+        );
         assert!(cpu_time().user_seconds >= 0.0);
     }
 }

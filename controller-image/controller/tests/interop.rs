@@ -24,15 +24,23 @@ const CMD: &str = "/hummingbird/command/roll_pitch_yawrate_thrust";
 const FEEDBACK: &str = "/hummingbird/command/latency_feedback";
 
 fn rosmaster() -> Option<PathBuf> {
-    let found = ["/usr/bin/rosmaster", "/usr/local/bin/rosmaster"].iter().map(PathBuf::from).find(|p| p.exists());
+    let found = ["/usr/bin/rosmaster", "/usr/local/bin/rosmaster"]
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.exists());
     if found.is_none() {
-        println!("SKIPPED: rosmaster is not installed (apt-get install python3-rosmaster python3-rostopic ...); interop test not run");
+        println!(
+            "SKIPPED: rosmaster is not installed (apt-get install python3-rosmaster python3-rostopic ...); interop test not run"
+        );
     }
     found
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap_or_else(|e| panic!("no free port: {e}"))
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or_else(|e| panic!("no free port: {e}"))
 }
 
 /// Polls `f` until it returns `Some`, failing the test after `limit`.
@@ -73,8 +81,13 @@ impl Master {
             .stderr(Stdio::null())
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start rosmaster: {e}"));
-        let m = Master { port, _proc: Proc(child) };
-        wait_for("rosmaster to answer", Duration::from_secs(30), || m.call("getPid", vec!["/test".into()]).ok());
+        let m = Master {
+            port,
+            _proc: Proc(child),
+        };
+        wait_for("rosmaster to answer", Duration::from_secs(30), || {
+            m.call("getPid", vec!["/test".into()]).ok()
+        });
         m
     }
 
@@ -83,17 +96,27 @@ impl Master {
     }
 
     fn call(&self, method: &str, params: Vec<Value>) -> Result<Value, String> {
-        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| e.to_string())?;
-        rt.block_on(xmlrpc::ros_call(&self.uri(), method, &params, Duration::from_secs(2))).map_err(|e| e.to_string())
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| e.to_string())?;
+        rt.block_on(xmlrpc::ros_call(&self.uri(), method, &params, Duration::from_secs(2)))
+            .map_err(|e| e.to_string())
     }
 
     /// Every node name in the master's publisher and subscriber lists.
     fn registered_nodes(&self) -> Vec<String> {
-        let state = self.call("getSystemState", vec!["/test".into()]).unwrap_or(Value::Array(vec![]));
+        let state = self
+            .call("getSystemState", vec!["/test".into()])
+            .unwrap_or(Value::Array(vec![]));
         let mut nodes = vec![];
         for kind in state.as_array().unwrap_or_default().iter().take(2) {
             for topic in kind.as_array().unwrap_or_default() {
-                let names = topic.as_array().and_then(|t| t.get(1)).and_then(Value::as_array).unwrap_or_default();
+                let names = topic
+                    .as_array()
+                    .and_then(|t| t.get(1))
+                    .and_then(Value::as_array)
+                    .unwrap_or_default();
                 nodes.extend(names.iter().filter_map(|n| n.as_str().map(str::to_owned)));
             }
         }
@@ -111,17 +134,30 @@ fn python_bindings() -> &'static Path {
             let dir = out.join(pkg).join("msg");
             std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
             std::fs::write(out.join(pkg).join("__init__.py"), "").unwrap_or_else(|e| panic!("{e}"));
-            let files: Vec<PathBuf> = std::fs::read_dir(msg.join(pkg)).map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect()).unwrap_or_default();
+            let files: Vec<PathBuf> = std::fs::read_dir(msg.join(pkg))
+                .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
+                .unwrap_or_default();
             let status = Command::new(PY)
                 .arg("/usr/lib/genpy/genmsg_py.py")
                 .args(["-p", pkg])
                 .arg(format!("-I{pkg}:{}", msg.join(pkg).display()))
-                .args(["-Istd_msgs:/usr/share/std_msgs/msg", "-Igeometry_msgs:/usr/share/geometry_msgs/msg", "-o"])
+                .args([
+                    "-Istd_msgs:/usr/share/std_msgs/msg",
+                    "-Igeometry_msgs:/usr/share/geometry_msgs/msg",
+                    "-o",
+                ])
                 .arg(&dir)
                 .args(&files)
                 .status();
-            assert!(status.is_ok_and(|s| s.success()), "genpy failed for {pkg} (is python3-genpy installed?)");
-            let status = Command::new(PY).arg("/usr/lib/genpy/genmsg_py.py").args(["--initpy", "-p", pkg, "-o"]).arg(&dir).status();
+            assert!(
+                status.is_ok_and(|s| s.success()),
+                "genpy failed for {pkg} (is python3-genpy installed?)"
+            );
+            let status = Command::new(PY)
+                .arg("/usr/lib/genpy/genmsg_py.py")
+                .args(["--initpy", "-p", pkg, "-o"])
+                .arg(&dir)
+                .status();
             assert!(status.is_ok_and(|s| s.success()), "genpy --initpy failed for {pkg}");
         }
         out
@@ -148,7 +184,10 @@ fn wait_for_status(what: &str, ctl: &Controller, ok: impl Fn(&StatusReport) -> b
         if ok(&s) {
             return s;
         }
-        assert!(start.elapsed() < Duration::from_secs(30), "gave up waiting for {what}; last status: {s:?}");
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "gave up waiting for {what}; last status: {s:?}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -176,18 +215,30 @@ impl Controller {
             .stdin(Stdio::null())
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start the controller: {e}"));
-        let c = Controller { proc: Proc(child), http };
-        wait_for("the controller to be ready", Duration::from_secs(30), || (c.get("/readyz").0 == 200).then_some(()));
+        let c = Controller {
+            proc: Proc(child),
+            http,
+        };
+        wait_for("the controller to be ready", Duration::from_secs(30), || {
+            (c.get("/readyz").0 == 200).then_some(())
+        });
         c
     }
 
     fn get(&self, path: &str) -> (u16, String) {
-        let Ok(mut s) = TcpStream::connect(("127.0.0.1", self.http)) else { return (0, String::new()) };
+        let Ok(mut s) = TcpStream::connect(("127.0.0.1", self.http)) else {
+            return (0, String::new());
+        };
         let _ = write!(s, "GET {path} HTTP/1.0\r\nHost: localhost\r\n\r\n");
         let mut text = String::new();
         let _ = s.read_to_string(&mut text);
         let code = text.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-        (code, text.split_once("\r\n\r\n").map(|(_, b)| b.to_owned()).unwrap_or_default())
+        (
+            code,
+            text.split_once("\r\n\r\n")
+                .map(|(_, b)| b.to_owned())
+                .unwrap_or_default(),
+        )
     }
 
     fn status(&self) -> StatusReport {
@@ -198,17 +249,36 @@ impl Controller {
 
     fn metric(&self, name: &str) -> Option<f64> {
         let (_, body) = self.get("/metrics");
-        body.lines().find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')).and_then(|v| v.trim().parse().ok()))
+        body.lines().find_map(|l| {
+            l.strip_prefix(name)
+                .and_then(|rest| rest.strip_prefix(' '))
+                .and_then(|v| v.trim().parse().ok())
+        })
     }
 }
 
 fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap_or_else(|e| panic!("{e}"))
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Parses `thrust: ... z: <v>` values out of `rostopic echo` output.
 fn echoed_thrusts(text: &str) -> Vec<f64> {
-    text.split("---").filter_map(|m| m.split("thrust:").nth(1)?.split("z:").nth(1)?.split_whitespace().next()?.parse().ok()).collect()
+    text.split("---")
+        .filter_map(|m| {
+            m.split("thrust:")
+                .nth(1)?
+                .split("z:")
+                .nth(1)?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect()
 }
 
 #[test]
@@ -217,38 +287,84 @@ fn rostopic_odometry_and_references_make_commands_that_rostopic_echo_decodes() {
     let master = Master::start(&bin, free_port());
     let ctl = Controller::start(&master, "uav: {name: hummingbird}\n");
     let _odom = Proc(
-        ros_python(&master, &["/usr/bin/rostopic", "pub", "-s", "-r", "50", ODOM, "nav_msgs/Odometry",
-            "{header: {stamp: now, frame_id: world}, pose: {pose: {position: {z: 1.0}, orientation: {w: 1.0}}}}"])
+        ros_python(
+            &master,
+            &[
+                "/usr/bin/rostopic",
+                "pub",
+                "-s",
+                "-r",
+                "50",
+                ODOM,
+                "nav_msgs/Odometry",
+                "{header: {stamp: now, frame_id: world}, pose: {pose: {position: {z: 1.0}, orientation: {w: 1.0}}}}",
+            ],
+        )
         .stdout(Stdio::null())
         .spawn()
         .unwrap_or_else(|e| panic!("{e}")),
     );
-    wait_for("states from rostopic pub", Duration::from_secs(60), || (ctl.status().counters.states_total > 0).then_some(()));
+    wait_for("states from rostopic pub", Duration::from_secs(60), || {
+        (ctl.status().counters.states_total > 0).then_some(())
+    });
     // The state connection from rospy's publisher: TCP_NODELAY asked for and set on the controller's socket.
     let s = ctl.status();
-    let odom_in: Vec<_> = s.ros.connections.iter().filter(|c| c.topic == ODOM && c.direction == "in").collect();
-    assert!(!odom_in.is_empty() && odom_in.iter().all(|c| c.nodelay_requested && c.nodelay), "{odom_in:?}");
+    let odom_in: Vec<_> = s
+        .ros
+        .connections
+        .iter()
+        .filter(|c| c.topic == ODOM && c.direction == "in")
+        .collect();
+    assert!(
+        !odom_in.is_empty() && odom_in.iter().all(|c| c.nodelay_requested && c.nodelay),
+        "{odom_in:?}"
+    );
     // Hovering at the first state: the commands hold the hover thrust, m g.
-    let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "3", CMD]).output().unwrap_or_else(|e| panic!("{e}"));
+    let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "3", CMD])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
     let text = String::from_utf8_lossy(&out.stdout);
     let thrusts = echoed_thrusts(&text);
     assert_eq!(thrusts.len(), 3, "rostopic echo decoded: {text}");
-    assert!(thrusts.iter().all(|t| (t - 0.716 * 9.81).abs() < 0.05), "hover thrust in newtons: {thrusts:?}");
-    assert!(text.contains("roll:") && text.contains("yaw_rate:") && text.contains("seq:"), "{text}");
+    assert!(
+        thrusts.iter().all(|t| (t - 0.716 * 9.81).abs() < 0.05),
+        "hover thrust in newtons: {thrusts:?}"
+    );
+    assert!(
+        text.contains("roll:") && text.contains("yaw_rate:") && text.contains("seq:"),
+        "{text}"
+    );
 
     // A setpoint above: the commands climb (more thrust than hover).
     let _setpoint = Proc(
-        ros_python(&master, &["/usr/bin/rostopic", "pub", "-r", "5", "/hummingbird/command/pose", "geometry_msgs/PoseStamped",
-            "{pose: {position: {z: 3.0}, orientation: {w: 1.0}}}"])
+        ros_python(
+            &master,
+            &[
+                "/usr/bin/rostopic",
+                "pub",
+                "-r",
+                "5",
+                "/hummingbird/command/pose",
+                "geometry_msgs/PoseStamped",
+                "{pose: {position: {z: 3.0}, orientation: {w: 1.0}}}",
+            ],
+        )
         .stdout(Stdio::null())
         .spawn()
         .unwrap_or_else(|e| panic!("{e}")),
     );
-    wait_for("the setpoint", Duration::from_secs(60), || (ctl.status().counters.references_total > 0).then_some(()));
-    let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "3", CMD]).output().unwrap_or_else(|e| panic!("{e}"));
+    wait_for("the setpoint", Duration::from_secs(60), || {
+        (ctl.status().counters.references_total > 0).then_some(())
+    });
+    let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "3", CMD])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
     let thrusts = echoed_thrusts(&String::from_utf8_lossy(&out.stdout));
     assert_eq!(thrusts.len(), 3);
-    assert!(thrusts.iter().all(|t| *t > 0.716 * 9.81 + 0.1), "climbing towards z = 3: {thrusts:?}");
+    assert!(
+        thrusts.iter().all(|t| *t > 0.716 * 9.81 + 0.1),
+        "climbing towards z = 3: {thrusts:?}"
+    );
 
     // A trajectory is taken as well.
     let before = ctl.status().counters.references_total;
@@ -258,7 +374,9 @@ fn rostopic_odometry_and_references_make_commands_that_rostopic_echo_decodes() {
         .status();
     assert!(traj.is_ok_and(|s| s.success()));
     // The setpoint publisher keeps counting too, so look for the trajectory's own effect: more references.
-    wait_for("the trajectory", Duration::from_secs(30), || (ctl.status().counters.references_total > before).then_some(()));
+    wait_for("the trajectory", Duration::from_secs(30), || {
+        (ctl.status().counters.references_total > before).then_some(())
+    });
     let s = ctl.status();
     assert_eq!(s.revision, "rev-under-test");
     assert!(s.ros.registered && s.uav_link.state_arriving, "{s:?}");
@@ -288,15 +406,34 @@ fn a_rospy_subscriber_with_tcp_nodelay_gets_commands() {
     let script = std::env::temp_dir().join(format!("edge-mpc-listener-{}.py", std::process::id()));
     std::fs::write(&script, ROSPY_LISTENER).unwrap_or_else(|e| panic!("{e}"));
     let script = script.to_string_lossy().into_owned();
-    let listener = ros_python(&master, &[&script, CMD]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("{e}"));
+    let listener = ros_python(&master, &[&script, CMD])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
     // While it listens, the controller's own command socket has TCP_NODELAY, as rospy asked.
-    let s = wait_for_status("the rospy connection", &ctl, |s| s.ros.connections.iter().any(|c| c.direction == "out" && c.peer == "/nodelay_listener"));
-    let c = s.ros.connections.iter().find(|c| c.peer == "/nodelay_listener").cloned().unwrap_or_default();
+    let s = wait_for_status("the rospy connection", &ctl, |s| {
+        s.ros
+            .connections
+            .iter()
+            .any(|c| c.direction == "out" && c.peer == "/nodelay_listener")
+    });
+    let c = s
+        .ros
+        .connections
+        .iter()
+        .find(|c| c.peer == "/nodelay_listener")
+        .cloned()
+        .unwrap_or_default();
     assert!(c.nodelay_requested && c.nodelay && c.topic == CMD, "{c:?}");
     let out = listener.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
     let text = String::from_utf8_lossy(&out.stdout);
     // Without a state the controller commands hover, every period: those arrive.
-    assert!(text.contains("ENOUGH True CONSECUTIVE True"), "rospy listener: {text} {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        text.contains("ENOUGH True CONSECUTIVE True"),
+        "rospy listener: {text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -305,11 +442,19 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
     let master = Master::start(&bin, free_port());
     let rt = runtime();
     rt.block_on(async {
-        let publisher = RosNode::start(NodeOptions::loopback("/nodelay_pub", &master.uri())).await.unwrap_or_else(|e| panic!("{e}"));
-        let subscriber = RosNode::start(NodeOptions::loopback("/nodelay_sub", &master.uri())).await.unwrap_or_else(|e| panic!("{e}"));
+        let publisher = RosNode::start(NodeOptions::loopback("/nodelay_pub", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let subscriber = RosNode::start(NodeOptions::loopback("/nodelay_sub", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         // A publisher that sets TCP_NODELAY only when asked: our subscriber must ask.
-        let p = publisher.advertise::<RollPitchYawrateThrust>("/nodelay_topic", false).await;
-        subscriber.subscribe::<RollPitchYawrateThrust>("/nodelay_topic", |_, _| {}).await;
+        let p = publisher
+            .advertise::<RollPitchYawrateThrust>("/nodelay_topic", false)
+            .await;
+        subscriber
+            .subscribe::<RollPitchYawrateThrust>("/nodelay_topic", |_, _| {})
+            .await;
         let links = loop {
             let l = p.links();
             if !l.is_empty() {
@@ -320,20 +465,43 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
         assert!(links[0].nodelay_requested, "subscriber asked for TCP_NODELAY");
         assert!(links[0].nodelay_on_socket, "publisher socket has TCP_NODELAY");
         let sub_links = subscriber.subscriber_links("/nodelay_topic");
-        assert!(sub_links.iter().all(|l| l.nodelay_on_socket) && !sub_links.is_empty(), "{sub_links:?}");
+        assert!(
+            sub_links.iter().all(|l| l.nodelay_on_socket) && !sub_links.is_empty(),
+            "{sub_links:?}"
+        );
 
         // A raw subscriber that does not ask gets a socket without it on such a topic...
-        let port = match xmlrpc::ros_call(publisher.uri(), "requestTopic", &["/raw".into(), "/nodelay_topic".into(),
-            Value::Array(vec![Value::Array(vec!["TCPROS".into()])])], Duration::from_secs(2)).await {
+        let port = match xmlrpc::ros_call(
+            publisher.uri(),
+            "requestTopic",
+            &[
+                "/raw".into(),
+                "/nodelay_topic".into(),
+                Value::Array(vec![Value::Array(vec!["TCPROS".into()])]),
+            ],
+            Duration::from_secs(2),
+        )
+        .await
+        {
             Ok(Value::Array(a)) => a.get(2).and_then(Value::as_int).unwrap_or(0),
             other => panic!("requestTopic: {other:?}"),
         };
-        let mut raw = tokio::net::TcpStream::connect(("127.0.0.1", port as u16)).await.unwrap_or_else(|e| panic!("{e}"));
+        let mut raw = tokio::net::TcpStream::connect(("127.0.0.1", port as u16))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         let md5 = &edge_mpc_controller::ros::msgdef::info(RollPitchYawrateThrust::TYPE).md5;
-        let header = edge_mpc_controller::ros::tcpros::encode_header(&[("callerid", "/raw"), ("topic", "/nodelay_topic"),
-            ("md5sum", md5), ("type", RollPitchYawrateThrust::TYPE)]);
-        tokio::io::AsyncWriteExt::write_all(&mut raw, &header).await.unwrap_or_else(|e| panic!("{e}"));
-        let reply = edge_mpc_controller::ros::tcpros::read_header(&mut raw).await.unwrap_or_else(|e| panic!("{e}"));
+        let header = edge_mpc_controller::ros::tcpros::encode_header(&[
+            ("callerid", "/raw"),
+            ("topic", "/nodelay_topic"),
+            ("md5sum", md5),
+            ("type", RollPitchYawrateThrust::TYPE),
+        ]);
+        tokio::io::AsyncWriteExt::write_all(&mut raw, &header)
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let reply = edge_mpc_controller::ros::tcpros::read_header(&mut raw)
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(reply.get("md5sum"), Some(md5));
         let raw_link = loop {
             if let Some(l) = p.links().into_iter().find(|l| l.peer == "/raw") {
@@ -341,10 +509,15 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
         };
-        assert!(!raw_link.nodelay_requested && !raw_link.nodelay_on_socket, "{raw_link:?}");
+        assert!(
+            !raw_link.nodelay_requested && !raw_link.nodelay_on_socket,
+            "{raw_link:?}"
+        );
         // ...while the controller's command topic (advertised with force) always has it.
         let forced = publisher.advertise::<RollPitchYawrateThrust>("/forced", true).await;
-        let s2 = RosNode::start(NodeOptions::loopback("/nodelay_sub2", &master.uri())).await.unwrap_or_else(|e| panic!("{e}"));
+        let s2 = RosNode::start(NodeOptions::loopback("/nodelay_sub2", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         s2.subscribe::<RollPitchYawrateThrust>("/forced", |_, _| {}).await;
         let l = loop {
             if let Some(l) = forced.links().into_iter().next() {
@@ -367,21 +540,38 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
     let ctl = Controller::start(&master, "runtime: {staleStateAfter: 500ms}\n");
     let rt = runtime();
     let s = rt.block_on(async {
-        let node = RosNode::start(NodeOptions::loopback("/bad_uav", &master.uri())).await.unwrap_or_else(|e| panic!("{e}"));
+        let node = RosNode::start(NodeOptions::loopback("/bad_uav", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         let odom = node.advertise::<Odometry>(ODOM, true).await;
         while odom.links().is_empty() {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        let good = Odometry { header: Header { stamp: Time::now(), ..Header::default() }, position: [0.0, 0.0, 1.0], ..Odometry::default() };
+        let good = Odometry {
+            header: Header {
+                stamp: Time::now(),
+                ..Header::default()
+            },
+            position: [0.0, 0.0, 1.0],
+            ..Odometry::default()
+        };
         let bytes = good.to_bytes();
         odom.publish_bytes(&bytes[..bytes.len() / 2]); // truncated
         odom.publish_bytes(&[0xff; 7]); // garbage
         let mut nan = good.clone();
         nan.linear[0] = f64::NAN;
         odom.publish(&nan);
-        odom.publish(&Odometry { header: Header { stamp: Time::now(), ..Header::default() }, ..good.clone() });
+        odom.publish(&Odometry {
+            header: Header {
+                stamp: Time::now(),
+                ..Header::default()
+            },
+            ..good.clone()
+        });
         let s = wait_for_status("the bad messages to be counted", &ctl, |s| {
-            s.counters.malformed_messages_total >= 2 && s.counters.non_finite_messages_total >= 1 && s.counters.states_total >= 1
+            s.counters.malformed_messages_total >= 2
+                && s.counters.non_finite_messages_total >= 1
+                && s.counters.states_total >= 1
         });
         node.shutdown().await;
         s
@@ -390,8 +580,19 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
 
     // A UAV publishing through the restart: its connection must survive.
     let uav = Proc(
-        ros_python(&master, &["/usr/bin/rostopic", "pub", "-s", "-r", "50", ODOM, "nav_msgs/Odometry",
-            "{header: {stamp: now}, pose: {pose: {orientation: {w: 1.0}}}}"])
+        ros_python(
+            &master,
+            &[
+                "/usr/bin/rostopic",
+                "pub",
+                "-s",
+                "-r",
+                "50",
+                ODOM,
+                "nav_msgs/Odometry",
+                "{header: {stamp: now}, pose: {pose: {orientation: {w: 1.0}}}}",
+            ],
+        )
         .stdout(Stdio::null())
         .spawn()
         .unwrap_or_else(|e| panic!("{e}")),
@@ -400,7 +601,11 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
 
     // The master goes away and comes back empty on the same port.
     drop(master);
-    wait_for("the controller to notice the master is gone", Duration::from_secs(30), || (!ctl.status().ros.registered).then_some(()));
+    wait_for(
+        "the controller to notice the master is gone",
+        Duration::from_secs(30),
+        || (!ctl.status().ros.registered).then_some(()),
+    );
     assert_eq!(ctl.get("/readyz").0, 503);
     master = Master::start(&bin, port);
     let s = wait_for("re-registration", Duration::from_secs(30), || {
@@ -408,22 +613,44 @@ fn the_controller_survives_malformed_messages_and_a_master_restart() {
         (s.ros.registered && s.counters.master_reregistrations_total >= 1).then_some(s)
     });
     assert!(s.ros.registered);
-    assert!(master.registered_nodes().iter().any(|n| n == "/hummingbird/edge_mpc_controller"));
+    assert!(
+        master
+            .registered_nodes()
+            .iter()
+            .any(|n| n == "/hummingbird/edge_mpc_controller")
+    );
     // The UAV's old connection still delivers (it is the only odometry publisher now).
     let before = s.counters.states_total;
-    wait_for_status("states over the old connection", &ctl, |s| s.counters.states_total > before + 10 && s.uav_link.state_arriving);
+    wait_for_status("states over the old connection", &ctl, |s| {
+        s.counters.states_total > before + 10 && s.uav_link.state_arriving
+    });
     drop(uav);
     // New peers find it through the new master: states arrive and commands go out.
     let before = ctl.status().counters.states_total;
     let _odom = Proc(
-        ros_python(&master, &["/usr/bin/rostopic", "pub", "-s", "-r", "50", ODOM, "nav_msgs/Odometry",
-            "{header: {stamp: now}, pose: {pose: {orientation: {w: 1.0}}}}"])
+        ros_python(
+            &master,
+            &[
+                "/usr/bin/rostopic",
+                "pub",
+                "-s",
+                "-r",
+                "50",
+                ODOM,
+                "nav_msgs/Odometry",
+                "{header: {stamp: now}, pose: {pose: {orientation: {w: 1.0}}}}",
+            ],
+        )
         .stdout(Stdio::null())
         .spawn()
         .unwrap_or_else(|e| panic!("{e}")),
     );
-    wait_for("states after the restart", Duration::from_secs(60), || (ctl.status().counters.states_total > before).then_some(()));
-    let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "2", CMD]).output().unwrap_or_else(|e| panic!("{e}"));
+    wait_for("states after the restart", Duration::from_secs(60), || {
+        (ctl.status().counters.states_total > before).then_some(())
+    });
+    let out = ros_python(&master, &["/usr/bin/rostopic", "echo", "-n", "2", CMD])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(echoed_thrusts(&String::from_utf8_lossy(&out.stdout)).len(), 2);
     assert_eq!(ctl.get("/healthz").0, 200);
 }
@@ -433,13 +660,25 @@ fn sigterm_stops_publishing_unregisters_and_exits_zero() {
     let Some(bin) = rosmaster() else { return };
     let master = Master::start(&bin, free_port());
     let mut ctl = Controller::start(&master, "{}\n");
-    wait_for("registration", Duration::from_secs(30), || master.registered_nodes().iter().any(|n| n.ends_with("edge_mpc_controller")).then_some(()));
+    wait_for("registration", Duration::from_secs(30), || {
+        master
+            .registered_nodes()
+            .iter()
+            .any(|n| n.ends_with("edge_mpc_controller"))
+            .then_some(())
+    });
     let pid = ctl.proc.0.id().to_string();
     let killed = Command::new("kill").args(["-TERM", &pid]).status();
     assert!(killed.is_ok_and(|s| s.success()));
-    let status = wait_for("the controller to exit", Duration::from_secs(20), || ctl.proc.0.try_wait().ok().flatten());
+    let status = wait_for("the controller to exit", Duration::from_secs(20), || {
+        ctl.proc.0.try_wait().ok().flatten()
+    });
     assert!(status.success(), "exit status {status:?}");
-    let left: Vec<String> = master.registered_nodes().into_iter().filter(|n| n.ends_with("edge_mpc_controller")).collect();
+    let left: Vec<String> = master
+        .registered_nodes()
+        .into_iter()
+        .filter(|n| n.ends_with("edge_mpc_controller"))
+        .collect();
     assert!(left.is_empty(), "still registered: {left:?}");
 }
 
@@ -448,11 +687,23 @@ fn rosnode_kill_shuts_the_controller_down_cleanly() {
     let Some(bin) = rosmaster() else { return };
     let master = Master::start(&bin, free_port());
     let mut ctl = Controller::start(&master, "{}\n");
-    let out = ros_python(&master, &["/usr/bin/rosnode", "kill", "/hummingbird/edge_mpc_controller"]).output().unwrap_or_else(|e| panic!("{e}"));
+    let out = ros_python(
+        &master,
+        &["/usr/bin/rosnode", "kill", "/hummingbird/edge_mpc_controller"],
+    )
+    .output()
+    .unwrap_or_else(|e| panic!("{e}"));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let status = wait_for("the controller to exit", Duration::from_secs(20), || ctl.proc.0.try_wait().ok().flatten());
+    let status = wait_for("the controller to exit", Duration::from_secs(20), || {
+        ctl.proc.0.try_wait().ok().flatten()
+    });
     assert!(status.success(), "exit status {status:?}");
-    assert!(!master.registered_nodes().iter().any(|n| n.ends_with("edge_mpc_controller")));
+    assert!(
+        !master
+            .registered_nodes()
+            .iter()
+            .any(|n| n.ends_with("edge_mpc_controller"))
+    );
 }
 
 #[test]
@@ -461,7 +712,11 @@ fn a_bad_config_exits_non_zero_naming_the_field() {
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
     let file = dir.join("c.yaml");
     std::fs::write(&file, "mpc: {constraints: {thrust: {min: 10, max: 5}}}\n").unwrap_or_else(|e| panic!("{e}"));
-    let out = Command::new(env!("CARGO_BIN_EXE_edge-mpc-controller")).arg("--config").arg(&file).output().unwrap_or_else(|e| panic!("{e}"));
+    let out = Command::new(env!("CARGO_BIN_EXE_edge-mpc-controller"))
+        .arg("--config")
+        .arg(&file)
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("mpc.constraints.thrust"), "{err}");
@@ -485,10 +740,20 @@ fn status_and_metrics_report_what_the_peer_measured() {
         }))
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(report.odometry_sent, 200);
-    assert!(report.commands_received > 0 && report.round_trip.len() as u64 <= report.odometry_sent, "{report:?}");
+    assert!(
+        report.commands_received > 0 && report.round_trip.len() as u64 <= report.odometry_sent,
+        "{report:?}"
+    );
     assert_eq!(report.seq_gaps, 0);
-    println!("peer: {} odometry, {} commands, {} downlink samples", report.odometry_sent, report.commands_received, report.downlink.len());
-    let s = wait_for_status("every feedback to be counted", &ctl, |s| s.downlink.samples as usize == report.downlink.len());
+    println!(
+        "peer: {} odometry, {} commands, {} downlink samples",
+        report.odometry_sent,
+        report.commands_received,
+        report.downlink.len()
+    );
+    let s = wait_for_status("every feedback to be counted", &ctl, |s| {
+        s.downlink.samples as usize == report.downlink.len()
+    });
     // d3: the controller's window holds exactly the peer's samples.
     let mut d3 = report.downlink.clone();
     d3.sort_by(f64::total_cmp);
@@ -502,8 +767,14 @@ fn status_and_metrics_report_what_the_peer_measured() {
     assert_eq!(s.counters.states_total, report.odometry_sent);
     assert_eq!(s.counters.latency_feedback_unmatched_total, 0);
     // Prometheus counts the same samples.
-    assert_eq!(ctl.metric("edge_mpc_downlink_delay_seconds_count"), Some(report.downlink.len() as f64));
-    assert_eq!(ctl.metric("edge_mpc_uplink_delay_seconds_count"), Some(report.odometry_sent as f64));
+    assert_eq!(
+        ctl.metric("edge_mpc_downlink_delay_seconds_count"),
+        Some(report.downlink.len() as f64)
+    );
+    assert_eq!(
+        ctl.metric("edge_mpc_uplink_delay_seconds_count"),
+        Some(report.odometry_sent as f64)
+    );
     let sum: f64 = report.downlink.iter().map(|v| v.max(0.0)).sum();
     let prom_sum = ctl.metric("edge_mpc_downlink_delay_seconds_sum").unwrap_or(f64::NAN);
     assert!((prom_sum - sum).abs() < 1e-6, "{prom_sum} vs {sum}");

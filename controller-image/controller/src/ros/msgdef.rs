@@ -9,7 +9,10 @@ use md5::{Digest, Md5};
 
 macro_rules! msg {
     ($pkg:literal, $name:literal) => {
-        (concat!($pkg, "/", $name), include_str!(concat!("../../msg/", $pkg, "/", $name, ".msg")))
+        (
+            concat!($pkg, "/", $name),
+            include_str!(concat!("../../msg/", $pkg, "/", $name, ".msg")),
+        )
     };
 }
 
@@ -33,8 +36,8 @@ pub const DEFINITIONS: &[(&str, &str)] = &[
 ];
 
 const BUILTINS: &[&str] = &[
-    "bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "float32", "float64",
-    "string", "time", "duration", "char", "byte",
+    "bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "float32", "float64", "string",
+    "time", "duration", "char", "byte",
 ];
 
 /// The MD5 sum and full definition (with dependencies) of a message type.
@@ -59,7 +62,11 @@ fn lines(text: &str) -> impl Iterator<Item = Line<'_>> {
         }
         let (ty, rest) = line.split_once(char::is_whitespace)?;
         let rest = rest.trim();
-        if rest.contains('=') { Some(Line::Constant(line)) } else { Some(Line::Field { ty, name: rest }) }
+        if rest.contains('=') {
+            Some(Line::Constant(line))
+        } else {
+            Some(Line::Field { ty, name: rest })
+        }
     })
 }
 
@@ -79,7 +86,11 @@ fn resolve(package: &str, base: &str) -> String {
 }
 
 fn definition(full: &str) -> Result<&'static str, String> {
-    DEFINITIONS.iter().find(|(n, _)| *n == full).map(|(_, t)| *t).ok_or_else(|| format!("unknown message type {full}"))
+    DEFINITIONS
+        .iter()
+        .find(|(n, _)| *n == full)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| format!("unknown message type {full}"))
 }
 
 /// Computes the MD5 sum of a type, as genmsg's `compute_md5_text`.
@@ -93,7 +104,12 @@ pub fn compute_md5(full: &str) -> Result<String, String> {
             Line::Constant(c) => {
                 // genmsg normalises "type NAME = value" to "type NAME=value".
                 let (lhs, value) = c.split_once('=').unwrap_or((c, ""));
-                let _ = writeln!(constants, "{}={}", lhs.split_whitespace().collect::<Vec<_>>().join(" "), value.trim());
+                let _ = writeln!(
+                    constants,
+                    "{}={}",
+                    lhs.split_whitespace().collect::<Vec<_>>().join(" "),
+                    value.trim()
+                );
             }
             Line::Field { ty, name } => {
                 let base = base_type(ty);
@@ -135,7 +151,12 @@ pub fn full_definition(full: &str) -> Result<String, String> {
     deps(full, &mut out)?;
     let mut text = definition(full)?.trim_end().to_owned();
     for dep in out {
-        let _ = write!(text, "\n{}\nMSG: {dep}\n{}", "=".repeat(80), definition(&dep)?.trim_end());
+        let _ = write!(
+            text,
+            "\n{}\nMSG: {dep}\n{}",
+            "=".repeat(80),
+            definition(&dep)?.trim_end()
+        );
     }
     text.push('\n');
     Ok(text)
@@ -150,13 +171,16 @@ pub fn info(full: &str) -> &'static MsgInfo {
             .map(|(name, _)| {
                 let info = MsgInfo {
                     md5: compute_md5(name).unwrap_or_else(|e| panic!("bad built-in definition {name}: {e}")),
-                    full_definition: full_definition(name).unwrap_or_else(|e| panic!("bad built-in definition {name}: {e}")),
+                    full_definition: full_definition(name)
+                        .unwrap_or_else(|e| panic!("bad built-in definition {name}: {e}")),
                 };
                 (*name, info)
             })
             .collect()
     });
-    cache.get(full).unwrap_or_else(|| panic!("message type {full} is not among the built-in definitions"))
+    cache
+        .get(full)
+        .unwrap_or_else(|| panic!("message type {full} is not among the built-in definitions"))
 }
 
 #[cfg(test)]
@@ -170,7 +194,10 @@ mod tests {
             ("geometry_msgs/Vector3", "4a842b65f413084dc2b10fb484ea7f17"),
             ("geometry_msgs/PoseStamped", "d3812c3cbc69362b77dc0b19b345f8f5"),
             ("nav_msgs/Odometry", "cd5e73d190d741a2f92e81eda573aca7"),
-            ("trajectory_msgs/MultiDOFJointTrajectory", "ef145a45a5f47b77b7f5cdde4b16c942"),
+            (
+                "trajectory_msgs/MultiDOFJointTrajectory",
+                "ef145a45a5f47b77b7f5cdde4b16c942",
+            ),
             ("mav_msgs/RollPitchYawrateThrust", "10a56a30857affade0889a3662fc2bc9"),
             // As genpy computes it from msg/edge_mpc_msgs/CommandLatency.msg.
             ("edge_mpc_msgs/CommandLatency", "3c257b1d53ff5e96a8b043988b06164c"),

@@ -20,10 +20,10 @@ use tokio::task::JoinHandle;
 use tracing::{debug, info, warn};
 
 use super::msgdef;
+use super::net;
 use super::tcpros;
 use super::wire::{DecodeError, Time};
 use super::xmlrpc::{self, RpcError, Value};
-use super::net;
 use crate::msgs::RosMessage;
 
 /// How to start a node.
@@ -159,7 +159,6 @@ impl LinkOut {
     }
 }
 
-
 struct SubTopic {
     topic: String,
     msg_type: &'static str,
@@ -200,7 +199,10 @@ pub struct RosNode {
 
 impl std::fmt::Debug for RosNode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RosNode").field("name", &self.inner.opts.name).field("uri", &self.inner.slave_uri).finish()
+        f.debug_struct("RosNode")
+            .field("name", &self.inner.opts.name)
+            .field("uri", &self.inner.slave_uri)
+            .finish()
     }
 }
 
@@ -300,12 +302,20 @@ impl RosNode {
             warn!(topic, error = %e, "registering publisher failed; will retry");
             self.inner.registered.store(false, Ordering::Release);
         }
-        Publisher { node: self.clone(), topic: t, _m: PhantomData }
+        Publisher {
+            node: self.clone(),
+            topic: t,
+            _m: PhantomData,
+        }
     }
 
     /// Subscribes to a topic. The handler gets each message (or why it did not decode)
     /// and the time its last byte arrived; it runs on the connection's task, so it must be quick.
-    pub async fn subscribe<M: RosMessage>(&self, topic: &str, handler: impl Fn(Result<M, DecodeError>, Time) + Send + Sync + 'static) {
+    pub async fn subscribe<M: RosMessage>(
+        &self,
+        topic: &str,
+        handler: impl Fn(Result<M, DecodeError>, Time) + Send + Sync + 'static,
+    ) {
         let raw: Handler = Arc::new(move |bytes: &[u8], t: Time| handler(M::from_bytes(bytes), t));
         self.subscribe_raw(topic, M::TYPE, raw).await;
     }
@@ -346,24 +356,38 @@ impl RosNode {
     /// TCPROS connections of a subscribed topic.
     pub fn subscriber_links(&self, topic: &str) -> Vec<LinkInfo> {
         let subs = lock(&self.inner.subs);
-        subs.get(topic).map(|t| lock(&t.links).values().cloned().collect()).unwrap_or_default()
+        subs.get(topic)
+            .map(|t| lock(&t.links).values().cloned().collect())
+            .unwrap_or_default()
     }
 
     async fn master_call(&self, method: &str, params: &[Value]) -> Result<Value, RpcError> {
-        xmlrpc::ros_call(&self.inner.opts.master_uri, method, params, self.inner.opts.call_timeout).await
+        xmlrpc::ros_call(
+            &self.inner.opts.master_uri,
+            method,
+            params,
+            self.inner.opts.call_timeout,
+        )
+        .await
     }
 
     async fn register_publisher(&self, t: &PubTopic) -> Result<(), RpcError> {
         let me = self.inner.opts.name.as_str();
-        self.master_call("registerPublisher", &[me.into(), t.topic.as_str().into(), t.msg_type.into(), self.uri().into()])
-            .await
-            .map(drop)
+        self.master_call(
+            "registerPublisher",
+            &[me.into(), t.topic.as_str().into(), t.msg_type.into(), self.uri().into()],
+        )
+        .await
+        .map(drop)
     }
 
     async fn register_subscriber(&self, t: &Arc<SubTopic>) -> Result<(), RpcError> {
         let me = self.inner.opts.name.as_str();
         let publishers = self
-            .master_call("registerSubscriber", &[me.into(), t.topic.as_str().into(), t.msg_type.into(), self.uri().into()])
+            .master_call(
+                "registerSubscriber",
+                &[me.into(), t.topic.as_str().into(), t.msg_type.into(), self.uri().into()],
+            )
             .await?;
         self.update_publishers(t, &publishers);
         Ok(())
@@ -425,8 +449,12 @@ impl RosNode {
 
     /// Makes the subscriber's connections follow the master's list of publishers.
     fn update_publishers(&self, t: &Arc<SubTopic>, publishers: &Value) {
-        let uris: HashSet<String> =
-            publishers.as_array().unwrap_or_default().iter().filter_map(|v| v.as_str().map(str::to_owned)).collect();
+        let uris: HashSet<String> = publishers
+            .as_array()
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|v| v.as_str().map(str::to_owned))
+            .collect();
         *lock(&t.wanted) = uris.clone();
         let mut conns = lock(&t.connections);
         // A connection to a publisher the master no longer lists is kept until it closes:
@@ -463,11 +491,19 @@ impl RosNode {
     async fn connect_publisher(&self, t: &SubTopic, uri: &str) -> anyhow::Result<()> {
         let me = self.inner.opts.name.as_str();
         let protocols = Value::Array(vec![Value::Array(vec!["TCPROS".into()])]);
-        let answer = xmlrpc::ros_call(uri, "requestTopic", &[me.into(), t.topic.as_str().into(), protocols], self.inner.opts.call_timeout).await?;
+        let answer = xmlrpc::ros_call(
+            uri,
+            "requestTopic",
+            &[me.into(), t.topic.as_str().into(), protocols],
+            self.inner.opts.call_timeout,
+        )
+        .await?;
         let parts = answer.as_array().unwrap_or_default();
-        let (Some("TCPROS"), Some(host), Some(port)) =
-            (parts.first().and_then(Value::as_str), parts.get(1).and_then(Value::as_str), parts.get(2).and_then(Value::as_int))
-        else {
+        let (Some("TCPROS"), Some(host), Some(port)) = (
+            parts.first().and_then(Value::as_str),
+            parts.get(1).and_then(Value::as_str),
+            parts.get(2).and_then(Value::as_int),
+        ) else {
             anyhow::bail!("publisher offered no TCPROS: {answer:?}");
         };
         let addr = net::resolve(host, u16::try_from(port)?)?;
@@ -486,7 +522,12 @@ impl RosNode {
         if let Some(e) = reply.get("error") {
             anyhow::bail!("publisher refused: {e}");
         }
-        let info = LinkInfo { peer: uri.into(), addr, nodelay_requested: true, nodelay_on_socket: stream.nodelay()? };
+        let info = LinkInfo {
+            peer: uri.into(),
+            addr,
+            nodelay_requested: true,
+            nodelay_on_socket: stream.nodelay()?,
+        };
         lock(&t.links).insert(uri.into(), info);
         debug!(topic = %t.topic, publisher = %uri, "connected to publisher");
         let mut reader = BufReader::with_capacity(1 << 16, stream);
@@ -529,12 +570,24 @@ impl RosNode {
         let topic = lock(&self.inner.pubs).get(get("topic")).cloned();
         let refuse = |msg: String| tcpros::encode_header(&[("error", &msg)]);
         let Some(t) = topic else {
-            stream.write_all(&refuse(format!("{} does not publish {}", self.inner.opts.name, get("topic")))).await?;
+            stream
+                .write_all(&refuse(format!(
+                    "{} does not publish {}",
+                    self.inner.opts.name,
+                    get("topic")
+                )))
+                .await?;
             anyhow::bail!("subscriber asked for unknown topic {}", get("topic"));
         };
         let md5 = get("md5sum");
         if md5 != "*" && md5 != t.md5 {
-            let msg = format!("md5sum mismatch on {}: {} is {}, subscriber wants {md5} ({})", t.topic, t.msg_type, t.md5, get("type"));
+            let msg = format!(
+                "md5sum mismatch on {}: {} is {}, subscriber wants {md5} ({})",
+                t.topic,
+                t.msg_type,
+                t.md5,
+                get("type")
+            );
             stream.write_all(&refuse(msg.clone())).await?;
             anyhow::bail!(msg);
         }
@@ -552,11 +605,25 @@ impl RosNode {
             ("latching", "0"),
         ]);
         stream.write_all(&reply).await?;
-        let info = LinkInfo { peer: get("callerid").into(), addr, nodelay_requested: requested, nodelay_on_socket: stream.nodelay()? };
+        let info = LinkInfo {
+            peer: get("callerid").into(),
+            addr,
+            nodelay_requested: requested,
+            nodelay_on_socket: stream.nodelay()?,
+        };
         let id = self.inner.next_link.fetch_add(1, Ordering::Relaxed);
         let (mut rd, wr) = stream.into_split();
-        let out = Arc::new(LinkOut { wr, pending: Mutex::new((VecDeque::new(), 0)), wake: Notify::new(), closed: AtomicBool::new(false) });
-        lock(&t.links).push(PubLink { id, info, out: out.clone() });
+        let out = Arc::new(LinkOut {
+            wr,
+            pending: Mutex::new((VecDeque::new(), 0)),
+            wake: Notify::new(),
+            closed: AtomicBool::new(false),
+        });
+        lock(&t.links).push(PubLink {
+            id,
+            info,
+            out: out.clone(),
+        });
         let mut shutdown = self.inner.shutdown_tx.subscribe();
         let mut scratch = [0u8; 256];
         let result = loop {
@@ -611,7 +678,10 @@ impl RosNode {
                     stream.write_all(http.as_bytes()).await?;
                     stream.shutdown().await
                 };
-                if let Err(e) = tokio::time::timeout(Duration::from_secs(5), exchange).await.unwrap_or_else(|_| Err(std::io::ErrorKind::TimedOut.into())) {
+                if let Err(e) = tokio::time::timeout(Duration::from_secs(5), exchange)
+                    .await
+                    .unwrap_or_else(|_| Err(std::io::ErrorKind::TimedOut.into()))
+                {
                     debug!(error = %e, "slave API request failed");
                 }
             });
@@ -619,7 +689,12 @@ impl RosNode {
     }
 
     fn topic_list<T>(map: &Mutex<HashMap<String, Arc<T>>>, ty: impl Fn(&T) -> &'static str) -> Value {
-        Value::Array(lock(map).iter().map(|(k, t)| Value::Array(vec![k.as_str().into(), ty(t).into()])).collect())
+        Value::Array(
+            lock(map)
+                .iter()
+                .map(|(k, t)| Value::Array(vec![k.as_str().into(), ty(t).into()]))
+                .collect(),
+        )
     }
 
     fn slave_method(&self, method: &str, params: &[Value]) -> Value {
@@ -631,11 +706,19 @@ impl RosNode {
             "getMasterUri" => ok(self.inner.opts.master_uri.as_str().into()),
             "getPublications" => ok(Self::topic_list(&self.inner.pubs, |t| t.msg_type)),
             "getSubscriptions" => ok(Self::topic_list(&self.inner.subs, |t| t.msg_type)),
-            "getBusStats" => ok(Value::Array(vec![Value::Array(vec![]), Value::Array(vec![]), Value::Array(vec![])])),
+            "getBusStats" => ok(Value::Array(vec![
+                Value::Array(vec![]),
+                Value::Array(vec![]),
+                Value::Array(vec![]),
+            ])),
             "getBusInfo" => ok(self.bus_info()),
             "paramUpdate" => ok(Value::Int(0)),
             "shutdown" => {
-                info!(by = str_param(0), reason = str_param(1), "shutdown requested over the slave API");
+                info!(
+                    by = str_param(0),
+                    reason = str_param(1),
+                    "shutdown requested over the slave API"
+                );
                 self.inner.kill_requested.send_replace(true);
                 ok(Value::Int(0))
             }
@@ -652,9 +735,12 @@ impl RosNode {
             }
             "requestTopic" => {
                 let topic = str_param(1);
-                let tcpros = params.get(2).and_then(Value::as_array).unwrap_or_default().iter().any(|p| {
-                    p.as_array().and_then(|a| a.first()).and_then(Value::as_str) == Some("TCPROS")
-                });
+                let tcpros = params
+                    .get(2)
+                    .and_then(Value::as_array)
+                    .unwrap_or_default()
+                    .iter()
+                    .any(|p| p.as_array().and_then(|a| a.first()).and_then(Value::as_str) == Some("TCPROS"));
                 if !lock(&self.inner.pubs).contains_key(topic) {
                     fail(format!("not a publisher of {topic}"))
                 } else if !tcpros {
@@ -710,10 +796,21 @@ impl RosNode {
         let mut calls = vec![];
         for (method, topics) in [("unregisterPublisher", pubs), ("unregisterSubscriber", subs)] {
             for topic in topics {
-                let (me, uri, master, timeout) =
-                    (me.clone(), uri.clone(), self.inner.opts.master_uri.clone(), self.inner.opts.call_timeout.min(Duration::from_millis(500)));
+                let (me, uri, master, timeout) = (
+                    me.clone(),
+                    uri.clone(),
+                    self.inner.opts.master_uri.clone(),
+                    self.inner.opts.call_timeout.min(Duration::from_millis(500)),
+                );
                 calls.push(tokio::spawn(async move {
-                    if let Err(e) = xmlrpc::ros_call(&master, method, &[me.into(), topic.as_str().into(), uri.into()], timeout).await {
+                    if let Err(e) = xmlrpc::ros_call(
+                        &master,
+                        method,
+                        &[me.into(), topic.as_str().into(), uri.into()],
+                        timeout,
+                    )
+                    .await
+                    {
                         warn!(topic, error = %e, "{method} failed");
                     }
                 }));

@@ -37,7 +37,10 @@ impl Time {
     /// Converts a system time (times before the epoch become zero).
     pub fn from_system(t: SystemTime) -> Self {
         let d = t.duration_since(UNIX_EPOCH).unwrap_or(Duration::ZERO);
-        Self { sec: d.as_secs() as u32, nsec: d.subsec_nanos() }
+        Self {
+            sec: d.as_secs() as u32,
+            nsec: d.subsec_nanos(),
+        }
     }
 
     /// Seconds since the epoch as a float.
@@ -111,7 +114,11 @@ impl<'a> Reader<'a> {
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], DecodeError> {
-        let end = self.pos.checked_add(n).filter(|e| *e <= self.buf.len()).ok_or(DecodeError::Truncated(self.pos))?;
+        let end = self
+            .pos
+            .checked_add(n)
+            .filter(|e| *e <= self.buf.len())
+            .ok_or(DecodeError::Truncated(self.pos))?;
         let s = &self.buf[self.pos..end];
         self.pos = end;
         Ok(s)
@@ -145,10 +152,15 @@ impl<'a> Reader<'a> {
     pub fn string(&mut self) -> Result<String, DecodeError> {
         let n = self.u32()? as usize;
         let bytes = self.take(n)?;
-        std::str::from_utf8(bytes).map(str::to_owned).map_err(|_| DecodeError::Utf8)
+        std::str::from_utf8(bytes)
+            .map(str::to_owned)
+            .map_err(|_| DecodeError::Utf8)
     }
     pub fn time(&mut self) -> Result<Time, DecodeError> {
-        Ok(Time { sec: self.u32()?, nsec: self.u32()? })
+        Ok(Time {
+            sec: self.u32()?,
+            nsec: self.u32()?,
+        })
     }
     /// Reads an array length, refusing one that the rest of the message cannot hold
     /// with at least `min_item_bytes` per item (so a corrupt length cannot allocate much).
@@ -200,7 +212,10 @@ mod tests {
 
     #[test]
     fn time_difference_is_exact() {
-        let a = Time { sec: 10, nsec: 999_999_999 };
+        let a = Time {
+            sec: 10,
+            nsec: 999_999_999,
+        };
         let b = Time { sec: 11, nsec: 1 };
         assert!((b.seconds_since(a) - 2e-9).abs() < 1e-15);
     }

@@ -182,7 +182,13 @@ pub fn method_response(value: &Value) -> String {
 /// Serialises a fault.
 pub fn fault_response(message: &str) -> String {
     let mut out = String::from("<?xml version=\"1.0\"?><methodResponse><fault>");
-    write_value(&Value::Struct(vec![("faultCode".into(), Value::Int(1)), ("faultString".into(), message.into())]), &mut out);
+    write_value(
+        &Value::Struct(vec![
+            ("faultCode".into(), Value::Int(1)),
+            ("faultString".into(), message.into()),
+        ]),
+        &mut out,
+    );
     out.push_str("</fault></methodResponse>");
     out
 }
@@ -226,7 +232,9 @@ impl<'a> Parser<'a> {
             if !rest.starts_with('<') {
                 return self.err("expected a tag");
             }
-            let Some(end) = rest.find('>') else { return self.err("unterminated tag") };
+            let Some(end) = rest.find('>') else {
+                return self.err("unterminated tag");
+            };
             let inner = &rest[1..end];
             self.pos += end + 1;
             let name_of = |s: &'a str| s.split_whitespace().next().unwrap_or("");
@@ -276,8 +284,16 @@ impl<'a> Parser<'a> {
                 match t {
                     "string" => Value::Str(text),
                     "boolean" => Value::Bool(text.trim() == "1"),
-                    "double" => Value::Double(text.trim().parse().map_err(|_| RpcError::Malformed(format!("double {text}")))?),
-                    _ => Value::Int(text.trim().parse().map_err(|_| RpcError::Malformed(format!("int {text}")))?),
+                    "double" => Value::Double(
+                        text.trim()
+                            .parse()
+                            .map_err(|_| RpcError::Malformed(format!("double {text}")))?,
+                    ),
+                    _ => Value::Int(
+                        text.trim()
+                            .parse()
+                            .map_err(|_| RpcError::Malformed(format!("int {text}")))?,
+                    ),
                 }
             }
             Tag::Open("array") => {
@@ -361,18 +377,27 @@ pub fn parse_response(xml: &str) -> Result<Value, RpcError> {
         p.expect(Tag::Open("value"))?;
         let v = p.value_body()?;
         let msg = match &v {
-            Value::Struct(m) => m.iter().find(|(k, _)| k == "faultString").map(|(_, v)| format!("{v:?}")).unwrap_or_default(),
+            Value::Struct(m) => m
+                .iter()
+                .find(|(k, _)| k == "faultString")
+                .map(|(_, v)| format!("{v:?}"))
+                .unwrap_or_default(),
             other => format!("{other:?}"),
         };
         return Err(RpcError::Fault(msg));
     }
     p.pos = start;
-    p.params()?.into_iter().next().ok_or_else(|| RpcError::Malformed("response without a value".into()))
+    p.params()?
+        .into_iter()
+        .next()
+        .ok_or_else(|| RpcError::Malformed("response without a value".into()))
 }
 
 /// Splits `http://host:port/path` into host and port.
 pub fn host_port(uri: &str) -> Result<(String, u16), RpcError> {
-    let rest = uri.strip_prefix("http://").ok_or_else(|| RpcError::BadUri(uri.into()))?;
+    let rest = uri
+        .strip_prefix("http://")
+        .ok_or_else(|| RpcError::BadUri(uri.into()))?;
     let authority = rest.split('/').next().unwrap_or("");
     let (host, port) = match authority.rsplit_once(':') {
         Some((h, p)) => (h, p.parse().map_err(|_| RpcError::BadUri(uri.into()))?),
@@ -386,7 +411,10 @@ pub fn host_port(uri: &str) -> Result<(String, u16), RpcError> {
 
 /// Calls `method` on the XML-RPC server at `uri` (one connection per call).
 pub async fn call(uri: &str, method: &str, params: &[Value], timeout: Duration) -> Result<Value, RpcError> {
-    let io = |source| RpcError::Io { uri: uri.into(), source };
+    let io = |source| RpcError::Io {
+        uri: uri.into(),
+        source,
+    };
     let exchange = async {
         let (host, port) = host_port(uri)?;
         let addr = net::resolve(&host, port).map_err(io)?;
@@ -402,21 +430,34 @@ pub async fn call(uri: &str, method: &str, params: &[Value], timeout: Duration) 
         let text = String::from_utf8(body).map_err(|_| RpcError::Malformed("response is not UTF-8".into()))?;
         parse_response(&text)
     };
-    tokio::time::timeout(timeout, exchange).await.map_err(|_| RpcError::Timeout { uri: uri.into(), timeout })?
+    tokio::time::timeout(timeout, exchange)
+        .await
+        .map_err(|_| RpcError::Timeout {
+            uri: uri.into(),
+            timeout,
+        })?
 }
 
 /// Calls a ROS API method and unpacks its `[code, statusMessage, value]` answer.
 pub async fn ros_call(uri: &str, method: &str, params: &[Value], timeout: Duration) -> Result<Value, RpcError> {
     let v = call(uri, method, params, timeout).await?;
-    let Value::Array(mut parts) = v else { return Err(RpcError::Malformed(format!("{method} answered {v:?}"))) };
+    let Value::Array(mut parts) = v else {
+        return Err(RpcError::Malformed(format!("{method} answered {v:?}")));
+    };
     if parts.len() != 3 {
         return Err(RpcError::Malformed(format!("{method} answered {} items", parts.len())));
     }
     let value = parts.pop().unwrap_or(Value::Int(0));
-    let message = parts.pop().and_then(|m| m.as_str().map(str::to_owned)).unwrap_or_default();
+    let message = parts
+        .pop()
+        .and_then(|m| m.as_str().map(str::to_owned))
+        .unwrap_or_default();
     match parts[0].as_int() {
         Some(1) => Ok(value),
-        _ => Err(RpcError::Ros { method: method.into(), message }),
+        _ => Err(RpcError::Ros {
+            method: method.into(),
+            message,
+        }),
     }
 }
 
@@ -436,7 +477,10 @@ pub async fn read_http(stream: &mut TcpStream) -> std::io::Result<(String, Vec<u
         }
         let n = stream.read(&mut chunk).await?;
         if n == 0 {
-            return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "connection closed in HTTP header"));
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::UnexpectedEof,
+                "connection closed in HTTP header",
+            ));
         }
         buf.extend_from_slice(&chunk[..n]);
     };
@@ -458,7 +502,10 @@ pub async fn read_http(stream: &mut TcpStream) -> std::io::Result<(String, Vec<u
             while body.len() < n {
                 let k = stream.read(&mut chunk).await?;
                 if k == 0 {
-                    return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "connection closed in HTTP body"));
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::UnexpectedEof,
+                        "connection closed in HTTP body",
+                    ));
                 }
                 body.extend_from_slice(&chunk[..k]);
             }
@@ -478,7 +525,11 @@ mod tests {
 
     #[test]
     fn call_round_trips() {
-        let params = vec![Value::from("/node"), Value::Array(vec![Value::Int(1), Value::from("a<b&c")]), Value::Bool(true)];
+        let params = vec![
+            Value::from("/node"),
+            Value::Array(vec![Value::Int(1), Value::from("a<b&c")]),
+            Value::Bool(true),
+        ];
         let xml = method_call("registerSubscriber", &params);
         let (name, parsed) = parse_call(&xml).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(name, "registerSubscriber");
@@ -507,7 +558,10 @@ mod tests {
 
     #[test]
     fn uris_split() {
-        assert_eq!(host_port("http://10.0.0.5:11311/").ok(), Some(("10.0.0.5".to_owned(), 11311)));
+        assert_eq!(
+            host_port("http://10.0.0.5:11311/").ok(),
+            Some(("10.0.0.5".to_owned(), 11311))
+        );
         assert_eq!(host_port("http://localhost:1").ok(), Some(("localhost".to_owned(), 1)));
         assert!(host_port("localhost:1").is_err());
     }
