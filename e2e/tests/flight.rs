@@ -19,15 +19,26 @@ use serde_json::Value;
 const READY_TIMEOUT: Duration = Duration::from_secs(180);
 /// Seconds of each flight: take-off and 5 s of hover, then 20 s along the trajectory.
 const FLIGHT_SECONDS: &str = "25";
-const REPORT_FILES: [&str; 9] =
-    ["path3d.png", "axes.png", "error.png", "delays.png", "cpu.png", "summary.md", "summary.json", "flight.csv", "log.json"];
+const REPORT_FILES: [&str; 9] = [
+    "path3d.png",
+    "axes.png",
+    "error.png",
+    "delays.png",
+    "cpu.png",
+    "summary.md",
+    "summary.json",
+    "flight.csv",
+    "log.json",
+];
 
 fn num(v: &Value, path: &str) -> f64 {
     path.split('.').fold(v, |v, k| &v[k]).as_f64().unwrap_or(f64::NAN)
 }
 
 fn report_dir(name: &str) -> PathBuf {
-    let base = std::env::var_os("EDGE_MPC_FLIGHT_REPORTS").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    let base = std::env::var_os("EDGE_MPC_FLIGHT_REPORTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(std::env::temp_dir);
     base.join(format!("edge-mpc-flight-{name}"))
 }
 
@@ -40,7 +51,11 @@ async fn fly(trajectory: &str, delays: &str) -> anyhow::Result<Option<Value>> {
         eprintln!("SKIPPED: the node's address {node} is not this machine's, so the simulator cannot reach its pods");
         return Ok(None);
     }
-    let label = if delays == "none" { trajectory.to_owned() } else { format!("{trajectory}-delays") };
+    let label = if delays == "none" {
+        trajectory.to_owned()
+    } else {
+        format!("{trajectory}-delays")
+    };
     let ns = TestNamespace::new(&client, &format!("flight-{label}")).await?;
     let _operator = OperatorProcess::start(&ns.name, "flight")?;
     let (master_port, metrics_port) = free_ports();
@@ -58,7 +73,14 @@ async fn fly(trajectory: &str, delays: &str) -> anyhow::Result<Option<Value>> {
         &master_uri,
         SocketAddr::new(node, metrics_port),
         &report,
-        &["--trajectory", trajectory, "--duration", FLIGHT_SECONDS, "--delays", delays],
+        &[
+            "--trajectory",
+            trajectory,
+            "--duration",
+            FLIGHT_SECONDS,
+            "--delays",
+            delays,
+        ],
     )
     .await;
     let summary = match flown {
@@ -88,25 +110,44 @@ fn check_tracking(s: &Value) {
     assert!(num(s, "rms_error_m") < 0.2, "RMS error {} m", s["rms_error_m"]);
     // the loop really went through the controller pod: it measured every delay, and the
     // UAV got its commands
-    assert!(num(s, "commands_received") > 2000.0, "commands received {}", s["commands_received"]);
+    assert!(
+        num(s, "commands_received") > 2000.0,
+        "commands received {}",
+        s["commands_received"]
+    );
     for d in ["uplink", "execution", "downlink"] {
-        assert!(num(s, &format!("{d}.samples")) > 1000.0, "the controller measured too few {d} samples: {s}");
+        assert!(
+            num(s, &format!("{d}.samples")) > 1000.0,
+            "the controller measured too few {d} samples: {s}"
+        );
         assert!(num(s, &format!("{d}.p99_ms")) > 0.0, "{d} p99 missing: {s}");
     }
     assert!(num(s, "controller_cpu.user_avg_pct") > 0.0, "no CPU time recorded: {s}");
 }
 
 async fn fly_without_delays(trajectory: &str) -> anyhow::Result<()> {
-    let Some(s) = fly(trajectory, "none").await? else { return Ok(()) };
+    let Some(s) = fly(trajectory, "none").await? else {
+        return Ok(());
+    };
     check_tracking(&s);
     // nothing injected: the links' medians are well under a control period
-    assert!(num(&s, "uplink.p50_ms") < 5.0, "uplink median {} ms", s["uplink"]["p50_ms"]);
-    assert!(num(&s, "downlink_uav_side.p50_ms") < 5.0, "downlink median {} ms", s["downlink_uav_side"]["p50_ms"]);
+    assert!(
+        num(&s, "uplink.p50_ms") < 5.0,
+        "uplink median {} ms",
+        s["uplink"]["p50_ms"]
+    );
+    assert!(
+        num(&s, "downlink_uav_side.p50_ms") < 5.0,
+        "downlink median {} ms",
+        s["downlink_uav_side"]["p50_ms"]
+    );
     Ok(())
 }
 
 async fn fly_with_papers_delays(trajectory: &str) -> anyhow::Result<()> {
-    let Some(s) = fly(trajectory, "paper").await? else { return Ok(()) };
+    let Some(s) = fly(trajectory, "paper").await? else {
+        return Ok(());
+    };
     check_tracking(&s);
     // the injected delays reached the controller: about the paper's averages (8.9 ms up,
     // 16.1 ms down) plus this machine's own, with a heavy tail
@@ -114,7 +155,10 @@ async fn fly_with_papers_delays(trajectory: &str) -> anyhow::Result<()> {
     let down = num(&s, "downlink_uav_side.mean_ms");
     assert!((6.0..20.0).contains(&up), "uplink mean {up} ms");
     assert!((12.0..30.0).contains(&down), "downlink mean {down} ms");
-    assert!(num(&s, "uplink.max_ms") > 30.0 && num(&s, "downlink.max_ms") > 40.0, "no tail: {s}");
+    assert!(
+        num(&s, "uplink.max_ms") > 30.0 && num(&s, "downlink.max_ms") > 40.0,
+        "no tail: {s}"
+    );
     Ok(())
 }
 

@@ -111,7 +111,10 @@ pub fn parse_duration(s: &str) -> Result<f64, String> {
     } else {
         (s, 1.0)
     };
-    let v: f64 = num.trim().parse().map_err(|_| format!("not a duration: {s:?} (write 20ms, 0.02s or 500us)"))?;
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("not a duration: {s:?} (write 20ms, 0.02s or 500us)"))?;
     if !(v.is_finite() && v >= 0.0) {
         return Err(format!("a delay must be a non-negative duration, got {s:?}"));
     }
@@ -129,7 +132,9 @@ impl FromStr for DelaySpec {
             "paper" => Ok(DelaySpec::Paper),
             "fixed" => Ok(DelaySpec::Fixed(parse_duration(rest)?)),
             "uniform" => {
-                let (a, b) = rest.split_once("..").ok_or_else(|| format!("uniform needs MIN..MAX, got {rest:?}"))?;
+                let (a, b) = rest
+                    .split_once("..")
+                    .ok_or_else(|| format!("uniform needs MIN..MAX, got {rest:?}"))?;
                 let (a, b) = (parse_duration(a)?, parse_duration(b)?);
                 if a > b {
                     return Err(format!("uniform: {a} s is above {b} s"));
@@ -182,7 +187,12 @@ pub struct Link<T> {
 
 impl<T> Link<T> {
     pub fn new(delay: Delay, seed: u64) -> Self {
-        Self { delay, rng: Rng::new(seed), queue: VecDeque::new(), last_release: f64::NEG_INFINITY }
+        Self {
+            delay,
+            rng: Rng::new(seed),
+            queue: VecDeque::new(),
+            last_release: f64::NEG_INFINITY,
+        }
     }
 
     /// Sends `msg` at time `now` (s, any monotonic clock); returns when it will be released.
@@ -195,7 +205,11 @@ impl<T> Link<T> {
 
     /// The next message due at `now`: `(sent, released, msg)`.
     pub fn due(&mut self, now: f64) -> Option<(f64, f64, T)> {
-        if self.queue.front().is_some_and(|m| m.1 <= now) { self.queue.pop_front() } else { None }
+        if self.queue.front().is_some_and(|m| m.1 <= now) {
+            self.queue.pop_front()
+        } else {
+            None
+        }
     }
 
     /// Release time of the next message.
@@ -234,14 +248,24 @@ mod tests {
         assert_eq!("uniform:5ms..30ms".parse(), Ok(DelaySpec::Uniform(0.005, 0.03)));
         assert_eq!("paper".parse(), Ok(DelaySpec::Paper));
         assert!("heavy:6ms,0.4,0.02,30ms,1.2,170ms".parse::<DelaySpec>().is_ok());
-        for bad in ["uniform:30ms..5ms", "fixed:-1ms", "sometimes", "uniform:5ms", "heavy:1,2"] {
+        for bad in [
+            "uniform:30ms..5ms",
+            "fixed:-1ms",
+            "sometimes",
+            "uniform:5ms",
+            "heavy:1,2",
+        ] {
             assert!(bad.parse::<DelaySpec>().is_err(), "{bad} accepted");
         }
     }
 
     #[test]
     fn fixed_and_uniform_have_their_distribution() {
-        assert!(samples("fixed:20ms", Direction::Uplink, 1000).iter().all(|d| *d == 0.02));
+        assert!(
+            samples("fixed:20ms", Direction::Uplink, 1000)
+                .iter()
+                .all(|d| *d == 0.02)
+        );
         let u = samples("uniform:10ms..30ms", Direction::Downlink, 100_000);
         assert!(u.iter().all(|d| (0.01..0.03).contains(d)));
         assert!((mean(&u) - 0.02).abs() < 2e-4, "mean {}", mean(&u));
@@ -267,11 +291,20 @@ mod tests {
                 }
             }
             let top = delivered.iter().copied().fold(0.0, f64::max);
-            assert!((mean(&delivered) - avg).abs() < 0.1 * avg, "{dir:?}: mean {} vs {avg}", mean(&delivered));
+            assert!(
+                (mean(&delivered) - avg).abs() < 0.1 * avg,
+                "{dir:?}: mean {} vs {avg}",
+                mean(&delivered)
+            );
             assert!(top <= max + 1e-12 && top > 0.9 * max, "{dir:?}: max {top} vs {max}");
             // heavy-tailed: some messages take over five times the mean, a few over ten
             let over = |f: f64| delivered.iter().filter(|d| **d > f * avg).count();
-            assert!(over(5.0) > 500 && over(10.0) > 100, "{dir:?}: no tail ({} over 5x, {} over 10x)", over(5.0), over(10.0));
+            assert!(
+                over(5.0) > 500 && over(10.0) > 100,
+                "{dir:?}: no tail ({} over 5x, {} over 10x)",
+                over(5.0),
+                over(10.0)
+            );
             // and the body is near the median of the paper's Wi-Fi, not at zero
             let mut sorted = delivered.clone();
             sorted.sort_by(f64::total_cmp);

@@ -22,7 +22,9 @@ use mpc::sim::Rng;
 
 use crate::delay::{DelaySpec, Direction, Link};
 use crate::plant::{Command, Plant, PlantParams, PlantState, SensorNoise, Wind, measure};
-use crate::recorder::{DownlinkSample, Extras, FlightLog, FlightMeta, HostCpu, Sample, StatusPoll, histogram_delta, parse_histograms};
+use crate::recorder::{
+    DownlinkSample, Extras, FlightLog, FlightMeta, HostCpu, Sample, StatusPoll, histogram_delta, parse_histograms,
+};
 use crate::reference::{TrajectoryParams, window_message};
 
 /// Everything a flight needs.
@@ -99,7 +101,11 @@ impl Default for FlightOptions {
 
 impl FlightOptions {
     fn resolve(&self, topic: &str) -> String {
-        if topic.starts_with('/') { topic.to_owned() } else { format!("{}/{topic}", self.namespace.trim_end_matches('/')) }
+        if topic.starts_with('/') {
+            topic.to_owned()
+        } else {
+            format!("{}/{topic}", self.namespace.trim_end_matches('/'))
+        }
     }
 }
 
@@ -109,21 +115,34 @@ fn wall(t0: SystemTime, t: f64) -> Time {
 
 /// One HTTP GET (HTTP/1.0), the body of a 200 answer.
 pub fn http_get(addr: &str, path: &str) -> anyhow::Result<String> {
-    let sock = addr.to_socket_addrs()?.next().with_context(|| format!("no address for {addr}"))?;
+    let sock = addr
+        .to_socket_addrs()?
+        .next()
+        .with_context(|| format!("no address for {addr}"))?;
     let mut s = TcpStream::connect_timeout(&sock, Duration::from_secs(1))?;
     s.set_read_timeout(Some(Duration::from_secs(2)))?;
     write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
     let mut text = String::new();
     s.read_to_string(&mut text)?;
     let (head, body) = text.split_once("\r\n\r\n").context("no HTTP header")?;
-    anyhow::ensure!(head.split_whitespace().nth(1) == Some("200"), "GET {path}: {}", head.lines().next().unwrap_or(""));
+    anyhow::ensure!(
+        head.split_whitespace().nth(1) == Some("200"),
+        "GET {path}: {}",
+        head.lines().next().unwrap_or("")
+    );
     Ok(body.to_owned())
 }
 
 /// (user, system, total) jiffies of the whole machine, from /proc/stat.
 fn host_jiffies() -> Option<(f64, f64, f64)> {
     let text = std::fs::read_to_string("/proc/stat").ok()?;
-    let v: Vec<f64> = text.lines().next()?.split_whitespace().skip(1).filter_map(|x| x.parse().ok()).collect();
+    let v: Vec<f64> = text
+        .lines()
+        .next()?
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
     // user nice system idle iowait irq softirq steal
     let user = v.first()? + v.get(1)?;
     let system = v.get(2)? + v.get(5).unwrap_or(&0.0) + v.get(6).unwrap_or(&0.0);
@@ -147,7 +166,8 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 /// Flies, and returns the log (empty of samples when the UAV is not simulated).
 pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<FlightLog> {
     let env = |k: &str| std::env::var(k).ok();
-    let host = edge_mpc_controller::app::advertise_host(&opts.master_uri, env).context("cannot tell which address to advertise: set ROS_IP")?;
+    let host = edge_mpc_controller::app::advertise_host(&opts.master_uri, env)
+        .context("cannot tell which address to advertise: set ROS_IP")?;
     let name = opts.resolve(&format!("uav_sim_{}", std::process::id()));
     let node = RosNode::start(NodeOptions {
         name,
@@ -165,8 +185,14 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
     let mut odom_pub = None;
     let mut feedback_pub = None;
     if opts.simulate {
-        odom_pub = Some(node.advertise::<Odometry>(&opts.resolve(&opts.odometry_topic), true).await);
-        feedback_pub = Some(node.advertise::<CommandLatency>(&opts.resolve(&opts.latency_feedback_topic), true).await);
+        odom_pub = Some(
+            node.advertise::<Odometry>(&opts.resolve(&opts.odometry_topic), true)
+                .await,
+        );
+        feedback_pub = Some(
+            node.advertise::<CommandLatency>(&opts.resolve(&opts.latency_feedback_topic), true)
+                .await,
+        );
         node.subscribe::<RollPitchYawrateThrust>(&command_topic, move |m, received| {
             if let Ok(cmd) = m {
                 let _ = cmd_tx.send((cmd, Instant::now(), received));
@@ -174,7 +200,14 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         })
         .await;
     }
-    let reference_pub = if opts.publish_reference { Some(node.advertise::<MultiDofTrajectory>(&opts.resolve(&opts.reference_topic), false).await) } else { None };
+    let reference_pub = if opts.publish_reference {
+        Some(
+            node.advertise::<MultiDofTrajectory>(&opts.resolve(&opts.reference_topic), false)
+                .await,
+        )
+    } else {
+        None
+    };
 
     // wait for the controller on every link
     let waited = Instant::now();
@@ -193,10 +226,17 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         }
         if waited.elapsed().as_secs_f64() > opts.connect_timeout {
             node.shutdown().await;
-            anyhow::bail!("the controller did not connect within {} s (is it registered with {}?)", opts.connect_timeout, opts.master_uri);
+            anyhow::bail!(
+                "the controller did not connect within {} s (is it registered with {}?)",
+                opts.connect_timeout,
+                opts.master_uri
+            );
         }
         if !said && waited.elapsed() > Duration::from_secs(2) {
-            eprintln!("[uav-sim] waiting for the controller to connect through {}", opts.master_uri);
+            eprintln!(
+                "[uav-sim] waiting for the controller to connect through {}",
+                opts.master_uri
+            );
             said = true;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -205,12 +245,19 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
     tokio::time::sleep(Duration::from_millis(200)).await;
     while cmd_rx.try_recv().is_ok() {}
 
-    let metrics_before = opts.controller_http.as_deref().and_then(|a| http_get(a, "/metrics").ok()).map(|t| parse_histograms(&t));
+    let metrics_before = opts
+        .controller_http
+        .as_deref()
+        .and_then(|a| http_get(a, "/metrics").ok())
+        .map(|t| parse_histograms(&t));
     let shared = Arc::new(Mutex::new(Shared::default()));
     let t0 = Instant::now();
     let t0_wall = SystemTime::now();
     let done = Arc::new(AtomicBool::new(false));
-    let started_unix_s = t0_wall.duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+    let started_unix_s = t0_wall
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0);
 
     // the UAV
     let sim = if let (Some(odom_pub), Some(feedback_pub)) = (odom_pub, feedback_pub) {
@@ -226,7 +273,8 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             let mut wind = Wind::new(opts.wind_mean, opts.gust_sigma, opts.gust_tau);
             let mut rng = Rng::new(opts.seed.wrapping_mul(3).wrapping_add(1));
             let mut up: Link<(usize, Odometry)> = Link::new(opts.uplink.model(Direction::Uplink), opts.seed);
-            let mut down: Link<RollPitchYawrateThrust> = Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17));
+            let mut down: Link<RollPitchYawrateThrust> =
+                Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17));
             let mut sim_t = 0.0f64;
             let mut steps = 0u64;
             let mut next_odom = 0.0f64;
@@ -241,16 +289,28 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                     let t_next = (steps + 1) as f64 * dt;
                     while let Some((_, _, cmd)) = down.due(t_next) {
                         let received = Time::now();
-                        plant.command = Command { roll: cmd.roll, pitch: cmd.pitch, yaw_rate: cmd.yaw_rate, thrust_n: cmd.thrust[2] };
+                        plant.command = Command {
+                            roll: cmd.roll,
+                            pitch: cmd.pitch,
+                            yaw_rate: cmd.yaw_rate,
+                            thrust_n: cmd.thrust[2],
+                        };
                         feedback_pub.publish(&CommandLatency {
-                            header: Header { seq: feedback_pub.next_seq(), stamp: received, frame_id: String::new() },
+                            header: Header {
+                                seq: feedback_pub.next_seq(),
+                                stamp: received,
+                                frame_id: String::new(),
+                            },
                             command_seq: cmd.header.seq,
                             command_stamp: cmd.header.stamp,
                             received,
                         });
                         let mut s = lock(&shared);
                         s.commands_received += 1;
-                        s.downlink.push(DownlinkSample { t: t_next, delay: received.seconds_since(cmd.header.stamp) });
+                        s.downlink.push(DownlinkSample {
+                            t: t_next,
+                            delay: received.seconds_since(cmd.header.stamp),
+                        });
                     }
                     w = wind.step(dt, &mut rng);
                     plant.step(dt, w);
@@ -261,7 +321,11 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                         let m = measure(&plant, &opts.noise, &mut rng);
                         let stamp = wall(t0_wall, sim_t);
                         let odom = Odometry {
-                            header: Header { seq: odom_pub.next_seq(), stamp, frame_id: "world".into() },
+                            header: Header {
+                                seq: odom_pub.next_seq(),
+                                stamp,
+                                frame_id: "world".into(),
+                            },
                             child_frame_id: "hummingbird/base_link".into(),
                             position: m.position,
                             orientation: m.orientation,
@@ -332,14 +396,20 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             while !done.load(Ordering::Relaxed) {
                 let t = t0.elapsed().as_secs_f64();
                 if let Some(a) = addr.as_deref() {
-                    if let Ok(status) = http_get(a, "/status").and_then(|b| Ok(serde_json::from_str::<StatusReport>(&b)?)) {
+                    if let Ok(status) =
+                        http_get(a, "/status").and_then(|b| Ok(serde_json::from_str::<StatusReport>(&b)?))
+                    {
                         lock(&shared).polls.push(StatusPoll { t, status });
                     }
                 }
                 let now = host_jiffies();
                 if let (Some(a), Some(b)) = (last, now) {
                     let total = (b.2 - a.2).max(1.0);
-                    lock(&shared).host.push(HostCpu { t, user_pct: (b.0 - a.0) / total * 100.0, system_pct: (b.1 - a.1) / total * 100.0 });
+                    lock(&shared).host.push(HostCpu {
+                        t,
+                        user_pct: (b.0 - a.0) / total * 100.0,
+                        system_pct: (b.1 - a.1) / total * 100.0,
+                    });
                 }
                 last = now;
                 let next = t0 + Duration::from_secs_f64((t / 0.5).floor() * 0.5 + 0.5);
@@ -373,7 +443,12 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             }
             if let Some(p) = s.polls.last() {
                 let f = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-                line += &format!("  p99 d1 {} d2 {} d3 {} ms", f(p.status.uplink.p99_ms), f(p.status.execution.p99_ms), f(p.status.downlink.p99_ms));
+                line += &format!(
+                    "  p99 d1 {} d2 {} d3 {} ms",
+                    f(p.status.uplink.p99_ms),
+                    f(p.status.execution.p99_ms),
+                    f(p.status.downlink.p99_ms)
+                );
             }
             if tty {
                 eprint!("\r{line}   ");
@@ -389,7 +464,11 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         eprintln!();
     }
     let duration = t0.elapsed().as_secs_f64();
-    let metrics_after = opts.controller_http.as_deref().and_then(|a| http_get(a, "/metrics").ok()).map(|t| parse_histograms(&t));
+    let metrics_after = opts
+        .controller_http
+        .as_deref()
+        .and_then(|a| http_get(a, "/metrics").ok())
+        .map(|t| parse_histograms(&t));
     done.store(true, Ordering::Relaxed);
     if let Some(s) = sim {
         let _ = s.join();
@@ -408,7 +487,10 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             ("downlink", "edge_mpc_downlink_delay_seconds"),
         ] {
             if let Some(end) = after.get(metric) {
-                histograms.insert(key.to_owned(), histogram_delta(metrics_before.as_ref().and_then(|b| b.get(metric)), end));
+                histograms.insert(
+                    key.to_owned(),
+                    histogram_delta(metrics_before.as_ref().and_then(|b| b.get(metric)), end),
+                );
             }
         }
     }
@@ -428,8 +510,14 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                 downlink_delay: opts.downlink.to_string(),
                 controller: opts.controller_http.clone().unwrap_or_default(),
                 master_uri: opts.master_uri.clone(),
-                wind: format!("mean {:?} m/s, gusts {} m/s over {} s", opts.wind_mean, opts.gust_sigma, opts.gust_tau),
-                noise: format!("position {} m, velocity {} m/s, attitude {} rad", noise.position, noise.velocity, noise.attitude),
+                wind: format!(
+                    "mean {:?} m/s, gusts {} m/s over {} s",
+                    opts.wind_mean, opts.gust_sigma, opts.gust_tau
+                ),
+                noise: format!(
+                    "position {} m, velocity {} m/s, attitude {} rad",
+                    noise.position, noise.velocity, noise.attitude
+                ),
                 started_unix_s,
                 odometry_sent: s.odometry_sent,
                 commands_received: s.commands_received,

@@ -14,7 +14,11 @@ use uav_sim::reference::{Kind, TrajectoryParams};
 use uav_sim::report::{draw_all, write_report};
 
 #[derive(Parser, Debug)]
-#[command(name = "edge-mpc-uav-sim", version, about = "A simulated RotorS hummingbird for edge-mpc: the UAV's side of the loop, its reference, and a flight report")]
+#[command(
+    name = "edge-mpc-uav-sim",
+    version,
+    about = "A simulated RotorS hummingbird for edge-mpc: the UAV's side of the loop, its reference, and a flight report"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -36,12 +40,18 @@ enum Cmd {
 }
 
 fn vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>().map_err(|_| format!("not a number: {x:?}"))).collect::<Result<_, _>>()?;
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("not a number: {x:?}")))
+        .collect::<Result<_, _>>()?;
     <[f64; 3]>::try_from(v).map_err(|_| format!("want X,Y,Z, got {s:?}"))
 }
 
 fn vec2(s: &str) -> Result<[f64; 2], String> {
-    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>().map_err(|_| format!("not a number: {x:?}"))).collect::<Result<_, _>>()?;
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|_| format!("not a number: {x:?}")))
+        .collect::<Result<_, _>>()?;
     <[f64; 2]>::try_from(v).map_err(|_| format!("want X,Y, got {s:?}"))
 }
 
@@ -144,8 +154,14 @@ struct FlyArgs {
 
 impl FlyArgs {
     fn options(&self) -> anyhow::Result<FlightOptions> {
-        anyhow::ensure!(self.rate > 0.0 && self.plant_step > 0.0 && self.plant_step <= 1.0 / self.rate, "need 0 < --plant-step <= 1/--rate");
-        anyhow::ensure!(self.mass > 0.0 && self.max_thrust > 0.0, "--mass and --max-thrust must be positive");
+        anyhow::ensure!(
+            self.rate > 0.0 && self.plant_step > 0.0 && self.plant_step <= 1.0 / self.rate,
+            "need 0 < --plant-step <= 1/--rate"
+        );
+        anyhow::ensure!(
+            self.mass > 0.0 && self.max_thrust > 0.0,
+            "--mass and --max-thrust must be positive"
+        );
         Ok(FlightOptions {
             master_uri: self.master_uri.clone(),
             namespace: self.namespace.clone(),
@@ -162,13 +178,30 @@ impl FlyArgs {
             duration: (self.duration > 0.0).then_some(self.duration),
             takeoff: self.takeoff,
             tolerance: self.tolerance,
-            uplink: self.uplink_delay.clone().or(self.delays.clone()).unwrap_or(DelaySpec::None),
-            downlink: self.downlink_delay.clone().or(self.delays.clone()).unwrap_or(DelaySpec::None),
+            uplink: self
+                .uplink_delay
+                .clone()
+                .or(self.delays.clone())
+                .unwrap_or(DelaySpec::None),
+            downlink: self
+                .downlink_delay
+                .clone()
+                .or(self.delays.clone())
+                .unwrap_or(DelaySpec::None),
             seed: self.seed,
-            plant: PlantParams { mass_kg: self.mass, max_thrust_n: self.max_thrust, motor_tau: self.motor_tau, ..PlantParams::default() },
+            plant: PlantParams {
+                mass_kg: self.mass,
+                max_thrust_n: self.max_thrust,
+                motor_tau: self.motor_tau,
+                ..PlantParams::default()
+            },
             wind_mean: self.wind,
             gust_sigma: self.gust,
-            noise: SensorNoise { position: self.noise_position, velocity: self.noise_velocity, attitude: self.noise_attitude },
+            noise: SensorNoise {
+                position: self.noise_position,
+                velocity: self.noise_velocity,
+                attitude: self.noise_attitude,
+            },
             odometry_rate: self.rate,
             plant_step: self.plant_step,
             start_xy: self.start,
@@ -186,7 +219,9 @@ async fn run(cmd: Cmd) -> anyhow::Result<()> {
         let stop = stop.clone();
         tokio::spawn(async move {
             use tokio::signal::unix::{SignalKind, signal};
-            let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else { return };
+            let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else {
+                return;
+            };
             tokio::select! { _ = term.recv() => {}, _ = int.recv() => {} }
             stop.store(true, Ordering::Relaxed);
         });
@@ -205,7 +240,11 @@ async fn run(cmd: Cmd) -> anyhow::Result<()> {
             return Ok(());
         }
     };
-    let opts = FlightOptions { simulate, publish_reference: reference, ..args.options()? };
+    let opts = FlightOptions {
+        simulate,
+        publish_reference: reference,
+        ..args.options()?
+    };
     if let Some(dir) = &args.report {
         // fail now, not after the flight, when the pictures cannot be drawn
         uav_sim::report::init_font()?;
@@ -230,7 +269,11 @@ fn main() {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let rt = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("edge-mpc-uav-sim: {e}");

@@ -84,7 +84,10 @@ pub struct PlantState {
 impl PlantState {
     /// Resting on the ground at `(x, y)`.
     pub fn on_ground(x: f64, y: f64) -> Self {
-        Self { position: [x, y, 0.0], ..Self::default() }
+        Self {
+            position: [x, y, 0.0],
+            ..Self::default()
+        }
     }
 
     fn add(&self, k: &PlantState, h: f64) -> PlantState {
@@ -176,7 +179,11 @@ impl Plant {
                 (p.gain[1] * tilt(c.pitch) - x.rpy[1]) / p.tau[1],
                 c.yaw_rate,
             ],
-            thrust_n: if p.motor_tau > 0.0 { (wanted - x.thrust_n) / p.motor_tau } else { 0.0 },
+            thrust_n: if p.motor_tau > 0.0 {
+                (wanted - x.thrust_n) / p.motor_tau
+            } else {
+                0.0
+            },
         }
     }
 
@@ -222,7 +229,12 @@ pub struct Wind {
 
 impl Wind {
     pub fn new(mean: [f64; 3], gust_sigma: f64, gust_tau: f64) -> Self {
-        Self { mean, gust_sigma, gust_tau, gust: [0.0; 3] }
+        Self {
+            mean,
+            gust_sigma,
+            gust_tau,
+            gust: [0.0; 3],
+        }
     }
 
     /// Advances the gusts by `dt` and returns the wind now.
@@ -285,7 +297,10 @@ mod tests {
     }
 
     fn airborne(z: f64) -> PlantState {
-        PlantState { position: [0.0, 0.0, z], ..PlantState::default() }
+        PlantState {
+            position: [0.0, 0.0, z],
+            ..PlantState::default()
+        }
     }
 
     #[test]
@@ -294,26 +309,47 @@ mod tests {
         let hover = params.mass_kg * params.gravity;
         let mut state = airborne(1.5);
         state.thrust_n = hover;
-        let mut plant = Plant::new(params, state, Command { thrust_n: hover, ..Command::default() });
+        let mut plant = Plant::new(
+            params,
+            state,
+            Command {
+                thrust_n: hover,
+                ..Command::default()
+            },
+        );
         fly(&mut plant, 10.0, 0.001);
         let s = plant.state;
         assert!((s.position[2] - 1.5).abs() < 1e-9, "z = {}", s.position[2]);
-        assert!(s.position[..2].iter().chain(&s.velocity).all(|v| v.abs() < 1e-9), "{s:?}");
+        assert!(
+            s.position[..2].iter().chain(&s.velocity).all(|v| v.abs() < 1e-9),
+            "{s:?}"
+        );
     }
 
     #[test]
     fn free_fall_matches_the_drag_solution() {
         // Zero thrust: vz' = -g - Az vz, so vz(t) = -g/Az (1 - e^(-Az t)) and
         // z(t) = z0 - g/Az t + g/Az^2 (1 - e^(-Az t)).
-        let params = PlantParams { motor_tau: 0.0, ..PlantParams::default() };
+        let params = PlantParams {
+            motor_tau: 0.0,
+            ..PlantParams::default()
+        };
         let (g, az) = (params.gravity, params.drag[2]);
         let mut plant = Plant::new(params, airborne(100.0), Command::default());
         let t = 2.0;
         fly(&mut plant, t, 0.001);
         let vz = -g / az * (1.0 - (-az * t).exp());
         let z = 100.0 - g / az * t + g / (az * az) * (1.0 - (-az * t).exp());
-        assert!((plant.state.velocity[2] - vz).abs() < 1e-9, "vz {} vs {vz}", plant.state.velocity[2]);
-        assert!((plant.state.position[2] - z).abs() < 1e-9, "z {} vs {z}", plant.state.position[2]);
+        assert!(
+            (plant.state.velocity[2] - vz).abs() < 1e-9,
+            "vz {} vs {vz}",
+            plant.state.velocity[2]
+        );
+        assert!(
+            (plant.state.position[2] - z).abs() < 1e-9,
+            "z {} vs {z}",
+            plant.state.position[2]
+        );
         // and the ground stops it
         fly(&mut plant, 10.0, 0.001);
         assert_eq!(plant.state.position[2], 0.0);
@@ -324,12 +360,19 @@ mod tests {
     fn constant_tilt_accelerates_as_the_thrust_vector_says() {
         // Pitch held at theta with thrust m g / cos(theta): no vertical acceleration, and
         // vx' = g tan(theta) - Ax vx, so vx(t) = g tan(theta) / Ax (1 - e^(-Ax t)).
-        let params = PlantParams { motor_tau: 0.0, ..PlantParams::default() };
+        let params = PlantParams {
+            motor_tau: 0.0,
+            ..PlantParams::default()
+        };
         let theta: f64 = 0.2;
         let (g, ax, m) = (params.gravity, params.drag[0], params.mass_kg);
         let mut state = airborne(2.0);
         state.rpy[1] = theta;
-        let cmd = Command { pitch: theta, thrust_n: m * g / theta.cos(), ..Command::default() };
+        let cmd = Command {
+            pitch: theta,
+            thrust_n: m * g / theta.cos(),
+            ..Command::default()
+        };
         let mut plant = Plant::new(params, state, cmd);
         let t = 3.0;
         fly(&mut plant, t, 0.001);
@@ -339,7 +382,15 @@ mod tests {
         assert!(s.velocity[2].abs() < 1e-9 && (s.position[2] - 2.0).abs() < 1e-9);
         assert!((s.rpy[1] - theta).abs() < 1e-12 && s.velocity[1].abs() < 1e-12);
         // a positive roll accelerates towards -y (ROS / RotorS convention)
-        let mut plant = Plant::new(PlantParams::default(), airborne(2.0), Command { roll: 0.2, thrust_n: 8.0, ..Command::default() });
+        let mut plant = Plant::new(
+            PlantParams::default(),
+            airborne(2.0),
+            Command {
+                roll: 0.2,
+                thrust_n: 8.0,
+                ..Command::default()
+            },
+        );
         fly(&mut plant, 1.0, 0.001);
         assert!(plant.state.velocity[1] < -0.1, "{:?}", plant.state.velocity);
     }
@@ -347,11 +398,22 @@ mod tests {
     #[test]
     fn thrust_is_limited_and_lags() {
         let params = PlantParams::default();
-        let mut plant = Plant::new(params.clone(), airborne(1.0), Command { thrust_n: 100.0, ..Command::default() });
+        let mut plant = Plant::new(
+            params.clone(),
+            airborne(1.0),
+            Command {
+                thrust_n: 100.0,
+                ..Command::default()
+            },
+        );
         fly(&mut plant, params.motor_tau, 0.0001);
         // one time constant: 1 - 1/e of the way to the limit
         let expect = params.max_thrust_n * (1.0 - (-1.0f64).exp());
-        assert!((plant.state.thrust_n - expect).abs() < 1e-3, "{} vs {expect}", plant.state.thrust_n);
+        assert!(
+            (plant.state.thrust_n - expect).abs() < 1e-3,
+            "{} vs {expect}",
+            plant.state.thrust_n
+        );
         fly(&mut plant, 0.5, 0.001);
         assert!((plant.state.thrust_n - params.max_thrust_n).abs() < 1e-6);
         // the climb is limited by 24 N: a' = 24 / m - g at most
@@ -363,7 +425,12 @@ mod tests {
         // the controller rotates the body-frame twist back with the orientation and reads
         // the Euler angles from the quaternion: both must give the plant's own values
         let rpy = [0.1, -0.2, 1.3];
-        let state = PlantState { position: [1.0, 2.0, 3.0], velocity: [0.4, -0.5, 0.6], rpy, thrust_n: 7.0 };
+        let state = PlantState {
+            position: [1.0, 2.0, 3.0],
+            velocity: [0.4, -0.5, 0.6],
+            rpy,
+            thrust_n: 7.0,
+        };
         let plant = Plant::new(PlantParams::default(), state, Command::default());
         let m = measure(&plant, &SensorNoise::default(), &mut Rng::new(1));
         let back = rotate(m.orientation, m.linear_body);

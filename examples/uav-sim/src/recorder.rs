@@ -161,7 +161,10 @@ fn parse_csv(text: &str) -> anyhow::Result<Vec<Vec<f64>>> {
         .filter(|l| !l.trim().is_empty())
         .enumerate()
         .map(|(i, l)| {
-            l.split(',').map(|v| v.trim().parse::<f64>()).collect::<Result<Vec<_>, _>>().with_context(|| format!("row {}", i + 2))
+            l.split(',')
+                .map(|v| v.trim().parse::<f64>())
+                .collect::<Result<Vec<_>, _>>()
+                .with_context(|| format!("row {}", i + 2))
         })
         .collect()
 }
@@ -170,15 +173,23 @@ impl FlightLog {
     /// Writes `flight.csv`, `downlink.csv` and `log.json` into `dir`.
     pub fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
-        std::fs::write(dir.join("flight.csv"), csv(SAMPLE_COLUMNS, self.samples.iter().map(Sample::values)))?;
-        std::fs::write(dir.join("downlink.csv"), csv("t,downlink_s", self.downlink.iter().map(|d| vec![d.t, d.delay])))?;
+        std::fs::write(
+            dir.join("flight.csv"),
+            csv(SAMPLE_COLUMNS, self.samples.iter().map(Sample::values)),
+        )?;
+        std::fs::write(
+            dir.join("downlink.csv"),
+            csv("t,downlink_s", self.downlink.iter().map(|d| vec![d.t, d.delay])),
+        )?;
         std::fs::write(dir.join("log.json"), serde_json::to_string_pretty(&self.extras)?)?;
         Ok(())
     }
 
     /// Reads what [`FlightLog::save`] wrote.
     pub fn load(dir: &Path) -> anyhow::Result<Self> {
-        let read = |f: &str| std::fs::read_to_string(dir.join(f)).with_context(|| format!("reading {}", dir.join(f).display()));
+        let read = |f: &str| {
+            std::fs::read_to_string(dir.join(f)).with_context(|| format!("reading {}", dir.join(f).display()))
+        };
         let samples = parse_csv(&read("flight.csv")?)
             .context("flight.csv")?
             .iter()
@@ -193,7 +204,11 @@ impl FlightLog {
             })
             .collect::<anyhow::Result<_>>()?;
         let extras = serde_json::from_str(&read("log.json")?).context("log.json")?;
-        Ok(Self { samples, downlink, extras })
+        Ok(Self {
+            samples,
+            downlink,
+            extras,
+        })
     }
 }
 
@@ -293,12 +308,19 @@ pub struct Summary {
 /// The controller's view of one delay over the flight: the mean from its Prometheus
 /// histogram (exact: sum over count), the median of its windowed medians, the largest
 /// of its windowed p99s and maxima.
-fn controller_delay(log: &FlightLog, name: &str, pick: impl Fn(&StatusReport) -> &edge_mpc_controller::status::DelaySummary) -> DelayStats {
+fn controller_delay(
+    log: &FlightLog,
+    name: &str,
+    pick: impl Fn(&StatusReport) -> &edge_mpc_controller::status::DelaySummary,
+) -> DelayStats {
     let polls = &log.extras.polls;
     let mut p50: Vec<f64> = polls.iter().filter_map(|p| pick(&p.status).p50_ms).collect();
     p50.sort_by(f64::total_cmp);
     let top = |f: &dyn Fn(&edge_mpc_controller::status::DelaySummary) -> Option<f64>| {
-        polls.iter().filter_map(|p| f(pick(&p.status))).fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+        polls
+            .iter()
+            .filter_map(|p| f(pick(&p.status)))
+            .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
     };
     let h = log.extras.histograms.get(name);
     DelayStats {
@@ -326,7 +348,11 @@ pub fn controller_cpu_series(polls: &[StatusPoll]) -> Vec<(f64, f64, f64)> {
         .map(|w| {
             let dt = w[1].t - w[0].t;
             let (a, b) = (&w[0].status.cpu, &w[1].status.cpu);
-            (w[1].t, ((b.user_seconds - a.user_seconds) / dt * 100.0).max(0.0), ((b.system_seconds - a.system_seconds) / dt * 100.0).max(0.0))
+            (
+                w[1].t,
+                ((b.user_seconds - a.user_seconds) / dt * 100.0).max(0.0),
+                ((b.system_seconds - a.system_seconds) / dt * 100.0).max(0.0),
+            )
         })
         .collect()
 }
@@ -335,7 +361,12 @@ pub fn controller_cpu_series(polls: &[StatusPoll]) -> Vec<(f64, f64, f64)> {
 pub fn summarize(log: &FlightLog) -> Summary {
     let meta = &log.extras.meta;
     let tol = meta.tolerance_m;
-    let after: Vec<[f64; 3]> = log.samples.iter().filter(|s| s.t >= meta.takeoff_s).map(Sample::error).collect();
+    let after: Vec<[f64; 3]> = log
+        .samples
+        .iter()
+        .filter(|s| s.t >= meta.takeoff_s)
+        .map(Sample::error)
+        .collect();
     let n = after.len().max(1) as f64;
     let dist = |e: &[f64; 3]| (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
     let rms_axis = [0, 1, 2].map(|i| (after.iter().map(|e| e[i] * e[i]).sum::<f64>() / n).sqrt());
@@ -366,7 +397,10 @@ pub fn summarize(log: &FlightLog) -> Summary {
         uplink: controller_delay(log, "uplink", |s| &s.uplink),
         execution: controller_delay(log, "execution", |s| &s.execution),
         downlink: controller_delay(log, "downlink", |s| &s.downlink),
-        uplink_uav_side: DelayStats::of_samples("UAV side: odometry held before sending (injected + scheduling)", &holds),
+        uplink_uav_side: DelayStats::of_samples(
+            "UAV side: odometry held before sending (injected + scheduling)",
+            &holds,
+        ),
         downlink_uav_side: DelayStats::of_samples("UAV side: command arrival (after injection) minus its stamp", &d3),
         controller_cpu: CpuStats::of("controller process, % of one core (/status cpu)", &cpu),
         host_cpu: CpuStats::of("edge machine, % of all cores (/proc/stat)", &host),
@@ -398,9 +432,17 @@ pub fn markdown(s: &Summary) -> String {
     let b = s.max_error_axis_m;
     let _ = writeln!(m, "| RMS error x / y / z | {:.3} / {:.3} / {:.3} m |", a[0], a[1], a[2]);
     let _ = writeln!(m, "| max error x / y / z | {:.3} / {:.3} / {:.3} m |", b[0], b[1], b[2]);
-    let _ = writeln!(m, "| time within {} m on every axis | {:.1} % |", s.tolerance_m, s.within_tolerance * 100.0);
+    let _ = writeln!(
+        m,
+        "| time within {} m on every axis | {:.1} % |",
+        s.tolerance_m,
+        s.within_tolerance * 100.0
+    );
     let _ = writeln!(m, "| samples after take-off | {} |\n", s.samples);
-    let _ = writeln!(m, "## Delays (ms)\n\n| delay | source | samples | mean | p50 | p99 | max |\n|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        m,
+        "## Delays (ms)\n\n| delay | source | samples | mean | p50 | p99 | max |\n|---|---|---|---|---|---|---|"
+    );
     for (name, d) in [
         ("d1 uplink", &s.uplink),
         ("d2 execution", &s.execution),
@@ -408,9 +450,21 @@ pub fn markdown(s: &Summary) -> String {
         ("d1 uplink", &s.uplink_uav_side),
         ("d3 downlink", &s.downlink_uav_side),
     ] {
-        let _ = writeln!(m, "| {name} | {} | {} | {} | {} | {} | {} |", d.source, d.samples, ms(d.mean_ms), ms(d.p50_ms), ms(d.p99_ms), ms(d.max_ms));
+        let _ = writeln!(
+            m,
+            "| {name} | {} | {} | {} | {} | {} | {} |",
+            d.source,
+            d.samples,
+            ms(d.mean_ms),
+            ms(d.p50_ms),
+            ms(d.p99_ms),
+            ms(d.max_ms)
+        );
     }
-    let _ = writeln!(m, "\n## CPU\n\n| | user avg | system avg | user max | system max | total max |\n|---|---|---|---|---|---|");
+    let _ = writeln!(
+        m,
+        "\n## CPU\n\n| | user avg | system avg | user max | system max | total max |\n|---|---|---|---|---|---|"
+    );
     for c in [&s.controller_cpu, &s.host_cpu] {
         let _ = writeln!(
             m,
@@ -446,11 +500,21 @@ pub fn one_line(s: &Summary) -> String {
 pub fn parse_histograms(text: &str) -> BTreeMap<String, Histogram> {
     let mut out: BTreeMap<String, Histogram> = BTreeMap::new();
     for line in text.lines().filter(|l| !l.starts_with('#')) {
-        let Some((key, value)) = line.rsplit_once(' ') else { continue };
-        let Ok(value) = value.trim().parse::<f64>() else { continue };
-        let (name, labels) = key.split_once('{').map(|(n, l)| (n, l.trim_end_matches('}'))).unwrap_or((key, ""));
+        let Some((key, value)) = line.rsplit_once(' ') else {
+            continue;
+        };
+        let Ok(value) = value.trim().parse::<f64>() else {
+            continue;
+        };
+        let (name, labels) = key
+            .split_once('{')
+            .map(|(n, l)| (n, l.trim_end_matches('}')))
+            .unwrap_or((key, ""));
         if let Some(base) = name.strip_suffix("_bucket") {
-            let le = labels.split(',').find_map(|l| l.trim().strip_prefix("le=")).map(|v| v.trim_matches('"'));
+            let le = labels
+                .split(',')
+                .find_map(|l| l.trim().strip_prefix("le="))
+                .map(|v| v.trim_matches('"'));
             // +Inf is kept as f64::MAX: JSON has no infinity
             let le = match le {
                 Some("+Inf") => f64::MAX,
@@ -475,8 +539,17 @@ pub fn parse_histograms(text: &str) -> BTreeMap<String, Histogram> {
 /// `end - start` of a cumulative histogram, as per-bucket counts.
 pub fn histogram_delta(start: Option<&Histogram>, end: &Histogram) -> Histogram {
     let base = |i: usize| start.and_then(|s| s.counts.get(i)).copied().unwrap_or(0.0);
-    let cumulative: Vec<f64> = end.counts.iter().enumerate().map(|(i, c)| (c - base(i)).max(0.0)).collect();
-    let counts = cumulative.iter().enumerate().map(|(i, c)| if i == 0 { *c } else { (c - cumulative[i - 1]).max(0.0) }).collect();
+    let cumulative: Vec<f64> = end
+        .counts
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (c - base(i)).max(0.0))
+        .collect();
+    let counts = cumulative
+        .iter()
+        .enumerate()
+        .map(|(i, c)| if i == 0 { *c } else { (c - cumulative[i - 1]).max(0.0) })
+        .collect();
     Histogram {
         le: end.le.clone(),
         counts,
@@ -495,7 +568,13 @@ mod tests {
         let samples = (0..1000)
             .map(|k| {
                 let t = k as f64 * 0.01;
-                let ex = if t < 5.0 { 3.0 } else if t < 7.5 { 0.1 } else { 0.5 };
+                let ex = if t < 5.0 {
+                    3.0
+                } else if t < 7.5 {
+                    0.1
+                } else {
+                    0.5
+                };
                 let r = [t, 2.0, 1.5, 0.1, 0.0, 0.0];
                 Sample {
                     t,
@@ -506,7 +585,12 @@ mod tests {
                 }
             })
             .collect();
-        let downlink = (1..=100).map(|k| DownlinkSample { t: k as f64 * 0.1, delay: k as f64 * 0.001 }).collect();
+        let downlink = (1..=100)
+            .map(|k| DownlinkSample {
+                t: k as f64 * 0.1,
+                delay: k as f64 * 0.001,
+            })
+            .collect();
         let mut s0 = StatusReport::default();
         s0.cpu.user_seconds = 1.0;
         s0.counters.deadline_misses_total = 3;
@@ -519,14 +603,39 @@ mod tests {
         s1.execution.p99_ms = Some(0.9);
         s1.execution.max_ms = Some(2.0);
         let mut histograms = BTreeMap::new();
-        histograms.insert("execution".into(), Histogram { le: vec![0.001, f64::MAX], counts: vec![900.0, 100.0], sum: 0.5, count: 1000.0 });
+        histograms.insert(
+            "execution".into(),
+            Histogram {
+                le: vec![0.001, f64::MAX],
+                counts: vec![900.0, 100.0],
+                sum: 0.5,
+                count: 1000.0,
+            },
+        );
         FlightLog {
             samples,
             downlink,
             extras: Extras {
-                meta: FlightMeta { trajectory: "circle".into(), duration_s: 10.0, takeoff_s: 5.0, tolerance_m: 0.4, ..FlightMeta::default() },
+                meta: FlightMeta {
+                    trajectory: "circle".into(),
+                    duration_s: 10.0,
+                    takeoff_s: 5.0,
+                    tolerance_m: 0.4,
+                    ..FlightMeta::default()
+                },
                 polls: vec![StatusPoll { t: 1.0, status: s0 }, StatusPoll { t: 2.0, status: s1 }],
-                host_cpu: vec![HostCpu { t: 1.0, user_pct: 20.0, system_pct: 5.0 }, HostCpu { t: 2.0, user_pct: 40.0, system_pct: 15.0 }],
+                host_cpu: vec![
+                    HostCpu {
+                        t: 1.0,
+                        user_pct: 20.0,
+                        system_pct: 5.0,
+                    },
+                    HostCpu {
+                        t: 2.0,
+                        user_pct: 40.0,
+                        system_pct: 15.0,
+                    },
+                ],
                 histograms,
             },
         }
@@ -543,7 +652,11 @@ mod tests {
         let errors: Vec<f64> = text
             .lines()
             .skip(1)
-            .map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap_or(f64::NAN)).collect::<Vec<_>>())
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
+                    .collect::<Vec<_>>()
+            })
             .filter(|r| r[0] >= 5.0)
             .map(|r| ((r[7] - r[1]).powi(2) + (r[8] - r[2]).powi(2) + (r[9] - r[3]).powi(2)).sqrt())
             .collect();
@@ -568,7 +681,10 @@ mod tests {
         assert_eq!(s.execution.max_ms, Some(2.0));
         assert_eq!(s.execution.samples, 1000);
         assert_eq!(s.deadline_misses, 2);
-        assert!((s.controller_cpu.user_avg_pct - 50.0).abs() < 1e-9 && (s.controller_cpu.system_avg_pct - 10.0).abs() < 1e-9);
+        assert!(
+            (s.controller_cpu.user_avg_pct - 50.0).abs() < 1e-9
+                && (s.controller_cpu.system_avg_pct - 10.0).abs() < 1e-9
+        );
         assert!((s.host_cpu.user_avg_pct - 30.0).abs() < 1e-9 && (s.host_cpu.total_max_pct - 55.0).abs() < 1e-9);
         let md = markdown(&s);
         assert!(md.contains("| RMS error (Euclidean) | 0.361 m |"), "{md}");
@@ -581,7 +697,11 @@ mod tests {
             edge_mpc_execution_time_seconds_sum 0.5\nedge_mpc_execution_time_seconds_count 10\n\
             edge_mpc_execution_time_seconds_bucket{le=\"0.001\"} 8\nedge_mpc_execution_time_seconds_bucket{le=\"+Inf\"} 10\n\
             edge_mpc_steps_total 10\n";
-        let after = before.replace("_sum 0.5", "_sum 1.5").replace("_count 10", "_count 30").replace("} 8", "} 20").replace("} 10", "} 30");
+        let after = before
+            .replace("_sum 0.5", "_sum 1.5")
+            .replace("_count 10", "_count 30")
+            .replace("} 8", "} 20")
+            .replace("} 10", "} 30");
         let (a, b) = (parse_histograms(before), parse_histograms(&after));
         let h = &b["edge_mpc_execution_time_seconds"];
         assert_eq!(h.le, vec![0.001, f64::MAX]);

@@ -118,7 +118,12 @@ impl Trajectory for FigureEight {
         let v = [r * c1 * w, r * c2 * w];
         let a = [r * (c1 * dw - s1 * w * w), r * (c2 * dw - 2.0 * s2 * w * w)];
         let c = self.center;
-        reference_state(&self.model, [c[0] + p[0], c[1] + p[1], c[2]], [v[0], v[1], 0.0], [a[0], a[1], 0.0])
+        reference_state(
+            &self.model,
+            [c[0] + p[0], c[1] + p[1], c[2]],
+            [v[0], v[1], 0.0],
+            [a[0], a[1], 0.0],
+        )
     }
 }
 
@@ -137,7 +142,10 @@ impl TrajectoryParams {
         };
         match self.kind {
             Kind::Circle => Box::new(circle),
-            Kind::Helix => Box::new(Helix { circle, climb_rate: self.climb }),
+            Kind::Helix => Box::new(Helix {
+                circle,
+                climb_rate: self.climb,
+            }),
             Kind::Spiral => Box::new(Spiral {
                 center: self.center,
                 start_radius: self.start_radius,
@@ -179,7 +187,15 @@ pub fn window_message(traj: &dyn Trajectory, t0: Time, now: f64, ahead: f64, spa
             }
         })
         .collect();
-    MultiDofTrajectory { header: Header { seq: 0, stamp: t0, frame_id: "world".into() }, joint_names: vec!["base_link".into()], points }
+    MultiDofTrajectory {
+        header: Header {
+            seq: 0,
+            stamp: t0,
+            frame_id: "world".into(),
+        },
+        joint_names: vec!["base_link".into()],
+        points,
+    }
 }
 
 #[cfg(test)]
@@ -189,9 +205,15 @@ mod tests {
 
     #[test]
     fn the_controller_reads_the_window_as_the_trajectory() {
-        let params = TrajectoryParams { kind: Kind::Helix, ..TrajectoryParams::default() };
+        let params = TrajectoryParams {
+            kind: Kind::Helix,
+            ..TrajectoryParams::default()
+        };
         let traj = params.build();
-        let t0 = Time { sec: 1_700_000_000, nsec: 0 };
+        let t0 = Time {
+            sec: 1_700_000_000,
+            nsec: 0,
+        };
         let msg = window_message(traj.as_ref(), t0, 10.0, 2.0, 0.02);
         let r = Reference::from_trajectory(&msg, Time::now()).unwrap_or_else(|| panic!("no reference"));
         for t in [9.9, 10.0, 10.37, 11.0, 11.99] {
@@ -209,23 +231,44 @@ mod tests {
     #[test]
     fn trajectories_have_their_speed_and_shape() {
         let speed = |k: Kind, t: f64| {
-            let x = TrajectoryParams { kind: k, ..TrajectoryParams::default() }.build().state_at(t);
+            let x = TrajectoryParams {
+                kind: k,
+                ..TrajectoryParams::default()
+            }
+            .build()
+            .state_at(t);
             (x[3] * x[3] + x[4] * x[4]).sqrt()
         };
         assert!((speed(Kind::Circle, 20.0) - TAU * 2.0 / 20.0).abs() < 1e-9);
         assert_eq!(speed(Kind::Figure8, 1.0), 0.0, "hovers before the start");
         assert!(speed(Kind::Figure8, 12.0) > 0.2);
-        let f8 = TrajectoryParams { kind: Kind::Figure8, ..TrajectoryParams::default() }.build();
-        let far = (0..400).map(|k| f8.state_at(k as f64 * 0.1)).map(|x| x[0].abs()).fold(0.0, f64::max);
+        let f8 = TrajectoryParams {
+            kind: Kind::Figure8,
+            ..TrajectoryParams::default()
+        }
+        .build();
+        let far = (0..400)
+            .map(|k| f8.state_at(k as f64 * 0.1))
+            .map(|x| x[0].abs())
+            .fold(0.0, f64::max);
         assert!((far - 2.0).abs() < 0.01, "half width {far}");
-        let helix = TrajectoryParams { kind: Kind::Helix, climb: 0.2, ..TrajectoryParams::default() }.build();
+        let helix = TrajectoryParams {
+            kind: Kind::Helix,
+            climb: 0.2,
+            ..TrajectoryParams::default()
+        }
+        .build();
         assert!((helix.state_at(20.0)[2] - helix.state_at(10.0)[2] - 2.0).abs() < 1e-9);
         assert_eq!("figure8".parse::<Kind>(), Ok(Kind::Figure8));
     }
 
     #[test]
     fn figure_eight_velocity_is_the_derivative_of_its_position() {
-        let f8 = TrajectoryParams { kind: Kind::Figure8, ..TrajectoryParams::default() }.build();
+        let f8 = TrajectoryParams {
+            kind: Kind::Figure8,
+            ..TrajectoryParams::default()
+        }
+        .build();
         let h = 1e-5;
         for t in [3.5, 4.2, 7.0, 13.3] {
             let (a, b, x) = (f8.state_at(t - h), f8.state_at(t + h), f8.state_at(t));

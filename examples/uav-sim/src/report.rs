@@ -31,7 +31,10 @@ type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 type Res = anyhow::Result<()>;
 
 fn font_candidates() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::env::var_os("EDGE_MPC_FONT").map(PathBuf::from).into_iter().collect();
+    let mut v: Vec<PathBuf> = std::env::var_os("EDGE_MPC_FONT")
+        .map(PathBuf::from)
+        .into_iter()
+        .collect();
     v.extend(
         [
             "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -64,7 +67,9 @@ fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
 }
 
 fn range(values: impl Iterator<Item = f64>, min_span: f64) -> (f64, f64) {
-    let (lo, hi) = values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if !lo.is_finite() {
         return (0.0, min_span);
     }
@@ -89,7 +94,10 @@ pub fn draw_all(log: &FlightLog, summary: &Summary, dir: &Path) -> Res {
     if log.samples.is_empty() {
         bail!("the flight log has no samples: nothing to draw");
     }
-    let title = format!("{} ({} / {})", summary.trajectory, summary.uplink_delay, summary.downlink_delay);
+    let title = format!(
+        "{} ({} / {})",
+        summary.trajectory, summary.uplink_delay, summary.downlink_delay
+    );
     let png = |name: &str| dir.join(name);
     {
         let p = png("path3d.png");
@@ -124,7 +132,9 @@ pub fn draw_all(log: &FlightLog, summary: &Summary, dir: &Path) -> Res {
     Ok(())
 }
 
-fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, DB, CT>) -> Res {
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> Res {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
@@ -140,7 +150,10 @@ fn path3d(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
     let s = &log.samples;
     let xs = range(s.iter().flat_map(|v| [v.position[0], v.reference[0]]), 1.0);
     let ys = range(s.iter().flat_map(|v| [v.position[1], v.reference[1]]), 1.0);
-    let zs = (0.0, range(s.iter().flat_map(|v| [v.position[2], v.reference[2]]), 1.0).1);
+    let zs = (
+        0.0,
+        range(s.iter().flat_map(|v| [v.position[2], v.reference[2]]), 1.0).1,
+    );
     let mut chart = ChartBuilder::on(root)
         .caption(format!("3D path: {title}"), (FONT, 24))
         .margin(20)
@@ -160,34 +173,59 @@ fn path3d(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
         .draw()
         .map_err(err)?;
     chart
-        .draw_series(LineSeries::new(s.iter().map(|v| (v.reference[0], v.reference[2], v.reference[1])), REF.stroke_width(5)))
+        .draw_series(LineSeries::new(
+            s.iter().map(|v| (v.reference[0], v.reference[2], v.reference[1])),
+            REF.stroke_width(5),
+        ))
         .map_err(err)?
         .label("reference")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(5)));
     chart
-        .draw_series(LineSeries::new(s.iter().map(|v| (v.position[0], v.position[2], v.position[1])), REAL.stroke_width(1)))
+        .draw_series(LineSeries::new(
+            s.iter().map(|v| (v.position[0], v.position[2], v.position[1])),
+            REAL.stroke_width(1),
+        ))
         .map_err(err)?
         .label("UAV")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REAL.stroke_width(2)));
     legend(&mut chart)?;
-    root.draw(&Text::new("x, y: horizontal; vertical axis: z (m)", (20, 770), (FONT, 14).into_font())).map_err(err)?;
+    root.draw(&Text::new(
+        "x, y: horizontal; vertical axis: z (m)",
+        (20, 770),
+        (FONT, 14).into_font(),
+    ))
+    .map_err(err)?;
     Ok(())
 }
 
 fn takeoff_band<DB: DrawingBackend>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>,
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
     takeoff: f64,
     lo: f64,
     hi: f64,
 ) -> Res {
-    chart.draw_series(std::iter::once(Rectangle::new([(0.0, lo), (takeoff, hi)], GREY.mix(0.15).filled()))).map_err(err)?;
+    chart
+        .draw_series(std::iter::once(Rectangle::new(
+            [(0.0, lo), (takeoff, hi)],
+            GREY.mix(0.15).filled(),
+        )))
+        .map_err(err)?;
     Ok(())
 }
 
 fn axes(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
     root.fill(&WHITE).map_err(err)?;
     let (top, rest) = root.split_vertically(40);
-    top.draw(&Text::new(format!("Position against time: {title}"), (20, 10), (FONT, 22).into_font())).map_err(err)?;
+    top.draw(&Text::new(
+        format!("Position against time: {title}"),
+        (20, 10),
+        (FONT, 22).into_font(),
+    ))
+    .map_err(err)?;
     let s = &log.samples;
     let t_end = s.last().map_or(1.0, |v| v.t);
     let takeoff = log.extras.meta.takeoff_s;
@@ -211,12 +249,18 @@ fn axes(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
             .map_err(err)?;
         takeoff_band(&mut chart, takeoff, lo, hi)?;
         chart
-            .draw_series(LineSeries::new(s.iter().map(|v| (v.t, v.reference[i])), REF.stroke_width(5)))
+            .draw_series(LineSeries::new(
+                s.iter().map(|v| (v.t, v.reference[i])),
+                REF.stroke_width(5),
+            ))
             .map_err(err)?
             .label("reference")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(5)));
         chart
-            .draw_series(LineSeries::new(s.iter().map(|v| (v.t, v.position[i])), REAL.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                s.iter().map(|v| (v.t, v.position[i])),
+                REAL.stroke_width(2),
+            ))
             .map_err(err)?
             .label("UAV")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REAL.stroke_width(2)));
@@ -231,7 +275,11 @@ fn error(root: &Area<'_>, log: &FlightLog, summary: &Summary, title: &str) -> Re
     let t_end = s.last().map_or(1.0, |v| v.t);
     let tol = summary.tolerance_m;
     let euclid_tol = tol * 3f64.sqrt();
-    let after_max = s.iter().filter(|v| v.t >= summary.takeoff_s).map(|v| norm(v.error())).fold(0.0, f64::max);
+    let after_max = s
+        .iter()
+        .filter(|v| v.t >= summary.takeoff_s)
+        .map(|v| norm(v.error()))
+        .fold(0.0, f64::max);
     let hi = (euclid_tol * 1.3).max(after_max * 1.15);
     let mut chart = ChartBuilder::on(root)
         .caption(format!("Euclidean error: {title}"), (FONT, 22))
@@ -251,17 +299,27 @@ fn error(root: &Area<'_>, log: &FlightLog, summary: &Summary, title: &str) -> Re
         .map_err(err)?;
     takeoff_band(&mut chart, summary.takeoff_s, 0.0, hi)?;
     chart
-        .draw_series(LineSeries::new(s.iter().map(|v| (v.t, norm(v.error()).min(hi))), REAL.stroke_width(2)))
+        .draw_series(LineSeries::new(
+            s.iter().map(|v| (v.t, norm(v.error()).min(hi))),
+            REAL.stroke_width(2),
+        ))
         .map_err(err)?
         .label("Euclidean error")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REAL.stroke_width(2)));
     chart
-        .draw_series(LineSeries::new(s.iter().map(|v| (v.t, v.error().iter().map(|e| e.abs()).fold(0.0, f64::max).min(hi))), GREEN.mix(0.7)))
+        .draw_series(LineSeries::new(
+            s.iter()
+                .map(|v| (v.t, v.error().iter().map(|e| e.abs()).fold(0.0, f64::max).min(hi))),
+            GREEN.mix(0.7),
+        ))
         .map_err(err)?
         .label("largest per-axis error")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GREEN));
     chart
-        .draw_series(LineSeries::new([(0.0, euclid_tol), (t_end, euclid_tol)], REF.stroke_width(2)))
+        .draw_series(LineSeries::new(
+            [(0.0, euclid_tol), (t_end, euclid_tol)],
+            REF.stroke_width(2),
+        ))
         .map_err(err)?
         .label(format!("tolerance {tol} m per axis = {euclid_tol:.2} m Euclidean"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(2)));
@@ -272,7 +330,10 @@ fn error(root: &Area<'_>, log: &FlightLog, summary: &Summary, title: &str) -> Re
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ORANGE));
     legend(&mut chart)?;
     root.draw(&Text::new(
-        format!("grey: take-off (before {:.0} s), not counted. RMS {:.3} m, max {:.3} m after it", summary.takeoff_s, summary.rms_error_m, summary.max_error_m),
+        format!(
+            "grey: take-off (before {:.0} s), not counted. RMS {:.3} m, max {:.3} m after it",
+            summary.takeoff_s, summary.rms_error_m, summary.max_error_m
+        ),
         (80, 478),
         (FONT, 14).into_font(),
     ))
@@ -285,8 +346,20 @@ fn norm(e: [f64; 3]) -> f64 {
 }
 
 /// A time series panel: point series (per message) and line series (windowed quantiles), in ms.
-fn series_panel(area: &Area<'_>, caption: &str, t_end: f64, points: &[(f64, f64)], lines: &[(&str, RGBColor, Vec<(f64, f64)>)]) -> Res {
-    let hi = points.iter().map(|p| p.1).chain(lines.iter().flat_map(|l| l.2.iter().map(|p| p.1))).fold(0.0, f64::max).max(0.1) * 1.1;
+fn series_panel(
+    area: &Area<'_>,
+    caption: &str,
+    t_end: f64,
+    points: &[(f64, f64)],
+    lines: &[(&str, RGBColor, Vec<(f64, f64)>)],
+) -> Res {
+    let hi = points
+        .iter()
+        .map(|p| p.1)
+        .chain(lines.iter().flat_map(|l| l.2.iter().map(|p| p.1)))
+        .fold(0.0, f64::max)
+        .max(0.1)
+        * 1.1;
     let mut chart = ChartBuilder::on(area)
         .caption(caption, (FONT, 17))
         .margin(10)
@@ -323,7 +396,11 @@ fn series_panel(area: &Area<'_>, caption: &str, t_end: f64, points: &[(f64, f64)
 }
 
 fn bucket_label(le: f64) -> String {
-    if le >= f64::MAX / 2.0 { "Inf".into() } else { format!("{}", (le * 1e3 * 1000.0).round() / 1000.0) }
+    if le >= f64::MAX / 2.0 {
+        "Inf".into()
+    } else {
+        format!("{}", (le * 1e3 * 1000.0).round() / 1000.0)
+    }
 }
 
 /// A histogram panel over the controller's Prometheus buckets (or, without them, over the samples).
@@ -338,7 +415,12 @@ fn histogram_panel(area: &Area<'_>, caption: &str, h: Option<&Histogram>, fallba
                 let i = le.iter().position(|b| s <= b).unwrap_or(le.len() - 1);
                 counts[i] += 1.0;
             }
-            fallback = Histogram { le, counts, sum: fallback_seconds.iter().sum(), count: fallback_seconds.len() as f64 };
+            fallback = Histogram {
+                le,
+                counts,
+                sum: fallback_seconds.iter().sum(),
+                count: fallback_seconds.len() as f64,
+            };
             &fallback
         }
     };
@@ -362,7 +444,11 @@ fn histogram_panel(area: &Area<'_>, caption: &str, h: Option<&Histogram>, fallba
         .x_label_formatter(&|x| {
             let i = x.floor() as usize;
             let every = if labels.len() > 10 { 2 } else { 1 };
-            if (x - x.floor() - 0.5).abs() < 0.26 && i % every == 0 { labels.get(i).cloned().unwrap_or_default() } else { String::new() }
+            if (x - x.floor() - 0.5).abs() < 0.26 && i % every == 0 {
+                labels.get(i).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
         })
         .x_desc("bucket upper bound (ms)")
         .y_desc("messages")
@@ -371,9 +457,12 @@ fn histogram_panel(area: &Area<'_>, caption: &str, h: Option<&Histogram>, fallba
         .draw()
         .map_err(err)?;
     chart
-        .draw_series(h.counts[first..=last].iter().enumerate().map(|(i, c)| {
-            Rectangle::new([(i as f64 + 0.1, 0.0), (i as f64 + 0.9, *c)], REAL.mix(0.75).filled())
-        }))
+        .draw_series(
+            h.counts[first..=last]
+                .iter()
+                .enumerate()
+                .map(|(i, c)| Rectangle::new([(i as f64 + 0.1, 0.0), (i as f64 + 0.9, *c)], REAL.mix(0.75).filled())),
+        )
         .map_err(err)?;
     Ok(())
 }
@@ -381,21 +470,30 @@ fn histogram_panel(area: &Area<'_>, caption: &str, h: Option<&Histogram>, fallba
 fn delays(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
     root.fill(&WHITE).map_err(err)?;
     let (top, rest) = root.split_vertically(40);
-    top.draw(&Text::new(format!("Delays: {title}"), (20, 10), (FONT, 22).into_font())).map_err(err)?;
+    top.draw(&Text::new(format!("Delays: {title}"), (20, 10), (FONT, 22).into_font()))
+        .map_err(err)?;
     let panels = rest.split_evenly((2, 3));
     let t_end = log.samples.last().map_or(1.0, |v| v.t);
     let polls = &log.extras.polls;
     let windowed = |f: fn(&edge_mpc_controller::status::StatusReport) -> Option<f64>| -> Vec<(f64, f64)> {
         polls.iter().filter_map(|p| f(&p.status).map(|v| (p.t, v))).collect()
     };
-    let d1: Vec<(f64, f64)> = log.samples.iter().filter(|s| s.uplink_hold.is_finite()).map(|s| (s.t, s.uplink_hold * 1e3)).collect();
+    let d1: Vec<(f64, f64)> = log
+        .samples
+        .iter()
+        .filter(|s| s.uplink_hold.is_finite())
+        .map(|s| (s.t, s.uplink_hold * 1e3))
+        .collect();
     let d3: Vec<(f64, f64)> = log.downlink.iter().map(|d| (d.t, d.delay * 1e3)).collect();
     series_panel(
         &panels[0],
         "d1 uplink (UAV to edge)",
         t_end,
         &d1,
-        &[("controller: windowed p99", REF, windowed(|s| s.uplink.p99_ms)), ("controller: windowed max", ORANGE, windowed(|s| s.uplink.max_ms))],
+        &[
+            ("controller: windowed p99", REF, windowed(|s| s.uplink.p99_ms)),
+            ("controller: windowed max", ORANGE, windowed(|s| s.uplink.max_ms)),
+        ],
     )?;
     series_panel(
         &panels[1],
@@ -413,7 +511,10 @@ fn delays(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
         "d3 downlink (edge to UAV)",
         t_end,
         &d3,
-        &[("controller: windowed p99", REF, windowed(|s| s.downlink.p99_ms)), ("controller: windowed max", ORANGE, windowed(|s| s.downlink.max_ms))],
+        &[
+            ("controller: windowed p99", REF, windowed(|s| s.downlink.p99_ms)),
+            ("controller: windowed max", ORANGE, windowed(|s| s.downlink.max_ms)),
+        ],
     )?;
     let hist = &log.extras.histograms;
     let holds: Vec<f64> = log.samples.iter().map(|s| s.uplink_hold).collect();
@@ -445,12 +546,18 @@ fn stacked_bars(area: &Area<'_>, caption: &str, t_end: f64, data: &[(f64, f64, f
     let width = data.windows(2).map(|w| w[1].0 - w[0].0).fold(f64::INFINITY, f64::min);
     let width = if width.is_finite() { width * 0.8 } else { 0.4 };
     chart
-        .draw_series(data.iter().map(|(t, u, _)| Rectangle::new([(t - width, 0.0), (*t, *u)], REF.mix(0.85).filled())))
+        .draw_series(
+            data.iter()
+                .map(|(t, u, _)| Rectangle::new([(t - width, 0.0), (*t, *u)], REF.mix(0.85).filled())),
+        )
         .map_err(err)?
         .label("user (us)")
         .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], REF.filled()));
     chart
-        .draw_series(data.iter().map(|(t, u, s)| Rectangle::new([(t - width, *u), (*t, u + s)], REAL.mix(0.85).filled())))
+        .draw_series(
+            data.iter()
+                .map(|(t, u, s)| Rectangle::new([(t - width, *u), (*t, u + s)], REAL.mix(0.85).filled())),
+        )
         .map_err(err)?
         .label("system (sy)")
         .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], REAL.filled()));
@@ -461,12 +568,30 @@ fn stacked_bars(area: &Area<'_>, caption: &str, t_end: f64, data: &[(f64, f64, f
 fn cpu(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
     root.fill(&WHITE).map_err(err)?;
     let (top, rest) = root.split_vertically(40);
-    top.draw(&Text::new(format!("CPU: {title}"), (20, 10), (FONT, 22).into_font())).map_err(err)?;
+    top.draw(&Text::new(format!("CPU: {title}"), (20, 10), (FONT, 22).into_font()))
+        .map_err(err)?;
     let panels = rest.split_evenly((2, 1));
     let t_end = log.samples.last().map_or(1.0, |v| v.t);
-    stacked_bars(&panels[0], "controller process (its /status cpu times)", t_end, &controller_cpu_series(&log.extras.polls), "% of one core")?;
-    let host: Vec<(f64, f64, f64)> = log.extras.host_cpu.iter().map(|c| (c.t, c.user_pct, c.system_pct)).collect();
-    stacked_bars(&panels[1], "edge machine, all processes (/proc/stat)", t_end, &host, "% of all cores")?;
+    stacked_bars(
+        &panels[0],
+        "controller process (its /status cpu times)",
+        t_end,
+        &controller_cpu_series(&log.extras.polls),
+        "% of one core",
+    )?;
+    let host: Vec<(f64, f64, f64)> = log
+        .extras
+        .host_cpu
+        .iter()
+        .map(|c| (c.t, c.user_pct, c.system_pct))
+        .collect();
+    stacked_bars(
+        &panels[1],
+        "edge machine, all processes (/proc/stat)",
+        t_end,
+        &host,
+        "% of all cores",
+    )?;
     Ok(())
 }
 
@@ -485,7 +610,13 @@ mod tests {
             .map(|k| {
                 let t = k as f64 * 0.02;
                 let r = [2.0 * (t / 3.0).cos(), 2.0 * (t / 3.0).sin(), 1.5, 0.0, 0.0, 0.0];
-                Sample { t, reference: r, position: [r[0] + 0.05, r[1], (t / 2.0).min(1.5)], uplink_hold: 0.001 * (k % 7) as f64, ..Sample::default() }
+                Sample {
+                    t,
+                    reference: r,
+                    position: [r[0] + 0.05, r[1], (t / 2.0).min(1.5)],
+                    uplink_hold: 0.001 * (k % 7) as f64,
+                    ..Sample::default()
+                }
             })
             .collect();
         let mut status = edge_mpc_controller::status::StatusReport::default();
@@ -493,23 +624,52 @@ mod tests {
             .map(|k| {
                 status.cpu.user_seconds += 0.2;
                 status.execution.p99_ms = Some(0.5 + k as f64 * 0.01);
-                StatusPoll { t: k as f64, status: status.clone() }
+                StatusPoll {
+                    t: k as f64,
+                    status: status.clone(),
+                }
             })
             .collect();
         let log = FlightLog {
             samples,
-            downlink: (0..300).map(|k| DownlinkSample { t: k as f64 * 0.03, delay: 0.0002 * (k % 5) as f64 }).collect(),
+            downlink: (0..300)
+                .map(|k| DownlinkSample {
+                    t: k as f64 * 0.03,
+                    delay: 0.0002 * (k % 5) as f64,
+                })
+                .collect(),
             extras: Extras {
-                meta: FlightMeta { trajectory: "circle".into(), duration_s: 10.0, takeoff_s: 3.0, tolerance_m: 0.4, ..FlightMeta::default() },
+                meta: FlightMeta {
+                    trajectory: "circle".into(),
+                    duration_s: 10.0,
+                    takeoff_s: 3.0,
+                    tolerance_m: 0.4,
+                    ..FlightMeta::default()
+                },
                 polls,
-                host_cpu: (1..10).map(|k| HostCpu { t: k as f64, user_pct: 20.0, system_pct: 5.0 }).collect(),
+                host_cpu: (1..10)
+                    .map(|k| HostCpu {
+                        t: k as f64,
+                        user_pct: 20.0,
+                        system_pct: 5.0,
+                    })
+                    .collect(),
                 histograms: Default::default(),
             },
         };
         let dir = std::env::temp_dir().join(format!("uav-sim-report-{}", std::process::id()));
         let summary = write_report(&log, &dir).unwrap_or_else(|e| panic!("{e:#}"));
         assert_eq!(summary.trajectory, "circle");
-        for f in ["path3d.png", "axes.png", "error.png", "delays.png", "cpu.png", "summary.md", "summary.json", "flight.csv"] {
+        for f in [
+            "path3d.png",
+            "axes.png",
+            "error.png",
+            "delays.png",
+            "cpu.png",
+            "summary.md",
+            "summary.json",
+            "flight.csv",
+        ] {
             let bytes = std::fs::read(dir.join(f)).unwrap_or_default();
             assert!(bytes.len() > 100, "{f} is empty");
             if f.ends_with(".png") {
