@@ -40,6 +40,8 @@ KUBELET_PORT="${EDGE_MPC_KUBELET_PORT:-10250}"
 KUBELET_HEALTHZ_PORT="${EDGE_MPC_KUBELET_HEALTHZ_PORT:-10248}"
 KCM_PORT="${EDGE_MPC_KCM_PORT:-10257}"
 SCHED_PORT="${EDGE_MPC_SCHEDULER_PORT:-10259}"
+KUBE_PROXY_METRICS_PORT="${EDGE_MPC_KUBE_PROXY_METRICS_PORT:-10249}"
+KUBE_PROXY_HEALTHZ_PORT="${EDGE_MPC_KUBE_PROXY_HEALTHZ_PORT:-10256}"
 UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
 PAUSE_IMAGE="localhost/edge-mpc/pause:$PAUSE_VERSION"
 BUILDAH_ROOT="$EDGE_MPC_CACHE/buildah"
@@ -51,7 +53,7 @@ SAVED_SYSCTLS=(vm.overcommit_memory vm.panic_on_oom kernel.panic kernel.panic_on
                kernel.keys.root_maxkeys kernel.keys.root_maxbytes net.ipv4.ip_forward)
 
 # Order matters: started left to right, stopped right to left.
-COMPONENTS=(containerd etcd kube-apiserver kube-controller-manager kube-scheduler kubelet)
+COMPONENTS=(containerd etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy)
 
 log() { printf '[cluster %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 die() { log "ERROR: $*"; exit 1; }
@@ -151,7 +153,8 @@ wait_for() { # COMPONENT DESCRIPTION TIMEOUT COMMAND...
 ensure_packages() {
   local missing=() p
   local -A need=([containerd]=containerd [ctr]=containerd [runc]=runc [openssl]=openssl
-                 [buildah]=buildah [curl]=curl [ip]=iproute2 [findmnt]=util-linux [iptables]=iptables)
+                 [buildah]=buildah [curl]=curl [ip]=iproute2 [findmnt]=util-linux [iptables]=iptables
+                 [conntrack]=conntrack)
   for p in "${!need[@]}"; do command -v "$p" >/dev/null || missing+=("${need[$p]}"); done
   [[ -x /usr/lib/cni/bridge && -x /usr/lib/cni/host-local && -x /usr/lib/cni/loopback ]] \
     || missing+=(containernetworking-plugins)
@@ -289,6 +292,7 @@ ensure_pki() {
   gen_cert admin edge-mpc-admin system:masters - client
   gen_cert controller-manager system:kube-controller-manager - - client
   gen_cert scheduler system:kube-scheduler - - client
+  gen_cert kube-proxy system:kube-proxy - - client
   gen_cert kubelet "system:node:$NODE_NAME" system:nodes - client
   local ksans="DNS:$NODE_NAME,DNS:localhost,IP:127.0.0.1"
   for ip in $(host_ips); do ksans+=",IP:$ip"; done
@@ -299,6 +303,7 @@ ensure_pki() {
   fi
   write_kubeconfig "$S/controller-manager.kubeconfig" system:kube-controller-manager controller-manager
   write_kubeconfig "$S/scheduler.kubeconfig" system:kube-scheduler scheduler
+  write_kubeconfig "$S/kube-proxy.kubeconfig" system:kube-proxy kube-proxy
   write_kubeconfig "$S/kubelet.kubeconfig" "system:node:$NODE_NAME" kubelet
   write_kubeconfig "$KUBECONFIG_PATH.tmp" edge-mpc-admin admin
 }
@@ -413,6 +418,7 @@ api_ready() { curl -fsS --cacert "$PKI/ca.crt" --cert "$PKI/admin.crt" --key "$P
 node_ready() {
   [[ "$(KUBECTL get node "$NODE_NAME" -o 'jsonpath={.status.conditions[?(@.type=="Ready")].status}' 2>/dev/null)" == True ]]
 }
+kube_proxy_healthy() { curl -fsS "http://127.0.0.1:$KUBE_PROXY_HEALTHZ_PORT/healthz" >/dev/null; }
 default_sa() { KUBECTL -n default get serviceaccount default >/dev/null 2>&1; }
 
 wait_node_ready() {
@@ -553,7 +559,26 @@ EOF
     --hostname-override "$NODE_NAME" \
     --v 1
 
+  # kube-proxy: ClusterIP services (kubernetes.default for in-cluster clients).
+  cat >"$S/kube-proxy-config.yaml" <<EOF
+apiVersion: kubeproxy.config.k8s.io/v1alpha1
+kind: KubeProxyConfiguration
+clientConnection:
+  kubeconfig: $S/kube-proxy.kubeconfig
+mode: iptables
+clusterCIDR: $POD_CIDR
+hostnameOverride: $NODE_NAME
+oomScoreAdj: 0
+# Leave the host's conntrack table size alone (root here may not change it).
+conntrack:
+  maxPerCore: 0
+metricsBindAddress: 127.0.0.1:$KUBE_PROXY_METRICS_PORT
+healthzBindAddress: 127.0.0.1:$KUBE_PROXY_HEALTHZ_PORT
+EOF
+  start_comp kube-proxy --config "$S/kube-proxy-config.yaml" --v 1
+
   wait_node_ready
+  wait_for kube-proxy "kube-proxy /healthz" 60 kube_proxy_healthy
   wait_for kube-controller-manager "default ServiceAccount in namespace default" 120 default_sa
   log "cluster up in $(( SECONDS - t0 ))s: Kubernetes $K8S_VERSION, etcd $ETCD_VERSION, node $NODE_NAME"
   log "kubeconfig: $KUBECONFIG_PATH"
@@ -589,16 +614,28 @@ our_mounts() { # mount points under the state dir, deepest first
   findmnt -rn -o TARGET | grep -F "$S/" | sort -r || true
 }
 
+# kube-proxy leaves its KUBE-* rules in the host's iptables; --cleanup removes them.
+remove_kube_proxy_rules() {
+  iptables-save 2>/dev/null | grep -q '^:KUBE-' || return 0
+  local kp; kp="$(comp_bin kube-proxy)"
+  if [[ -x "$kp" ]]; then
+    "$kp" --cleanup >/dev/null 2>&1 || true
+    log "removed kube-proxy's iptables rules"
+  fi
+}
+
 cmd_down() {
   need_root
   local c pid name
   if [[ ! -d "$S" ]] && [[ -z "$(stray_pids)" ]]; then
     restore_sysctls; remove_cgroups
     ip link show "$CNI_BRIDGE" >/dev/null 2>&1 && ip link delete "$CNI_BRIDGE"
+    remove_kube_proxy_rules
     log "nothing to stop (no state at $S)"
     return 0
   fi
   log "stopping the cluster (state: $S)"
+  stop_comp kube-proxy
   stop_comp kubelet
   # Remove pods while containerd still runs, so containers stop cleanly.
   if pid_of containerd >/dev/null && [[ -x "$(comp_bin crictl)" ]]; then
@@ -637,6 +674,7 @@ cmd_down() {
   if ip link show "$CNI_BRIDGE" >/dev/null 2>&1; then
     ip link delete "$CNI_BRIDGE" && log "removed CNI bridge $CNI_BRIDGE"
   fi
+  remove_kube_proxy_rules
   remove_cgroups
   restore_sysctls
   # libcni's result cache and the shim socket dir have fixed paths in containerd 1.6.
@@ -671,7 +709,7 @@ cmd_verify_clean() {
   if [[ -f "$SYSCTL_SAVE" ]]; then log "LEFT: sysctls not restored ($SYSCTL_SAVE)"; problems=1; fi
   if compgen -G '/var/lib/cni/results/edge-mpc-*' >/dev/null; then log "LEFT: CNI results in /var/lib/cni/results"; problems=1; fi
   if iptables-save 2>/dev/null | grep -q '^:KUBE-'; then
-    log "NOTE: KUBE-* iptables chains exist (not created by this cluster's kubelet, which runs with makeIPTablesUtilChains: false)"
+    log "LEFT: KUBE-* iptables chains ($(iptables-save | grep -c '^:KUBE-') of them)"; problems=1
   fi
   if (( problems )); then log "verify-clean: FAILED"; return 1; fi
   log "verify-clean: ok (no process, mount, bridge, cgroup or state of the cluster left)"

@@ -9,12 +9,10 @@ PAUSE_VERSION="${PAUSE_VERSION:-0.1.0}"
 EDGE_MPC_CACHE="${EDGE_MPC_CACHE:-/var/cache/edge-mpc}"
 EDGE_MPC_CLUSTER_STATE="${EDGE_MPC_CLUSTER_STATE:-/var/lib/edge-mpc/cluster}"
 
-# Kubernetes components built by build.sh. kube-proxy is optional (hostNetwork
-# pods do not need it); set EDGE_MPC_WITH_KUBE_PROXY=1 to build it too.
-K8S_COMPONENTS=(kube-apiserver kube-controller-manager kube-scheduler kubelet kubectl)
-if [[ "${EDGE_MPC_WITH_KUBE_PROXY:-0}" == 1 ]]; then
-  K8S_COMPONENTS+=(kube-proxy)
-fi
+# Kubernetes components built by build.sh. kube-proxy routes ClusterIP services,
+# among them kubernetes.default, which in-cluster clients such as the operator's
+# Deployment use to reach the API server.
+K8S_COMPONENTS=(kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy kubectl)
 
 # bin_path COMPONENT VERSION -> path of the cached binary
 bin_path() {
