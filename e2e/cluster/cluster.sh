@@ -101,7 +101,8 @@ start_comp() { # COMPONENT ARGS...
     printf '\n===== %s start %s\n' "$c" "$(date -u +%FT%TZ)"
   } >>"$LOGS/$c.log"
   # setsid: own session, so the caller's terminal or job control never signals it.
-  setsid "$bin" "$@" >>"$LOGS/$c.log" 2>&1 </dev/null &
+  # 9>&-: the component must not inherit the up/down lock, or it would hold it for its lifetime.
+  setsid "$bin" "$@" >>"$LOGS/$c.log" 2>&1 </dev/null 9>&- &
   echo $! >"$RUN/$c.pid"
   sleep 0.3
   pid_of "$c" >/dev/null || fail_with "$c" "exited right after start"
