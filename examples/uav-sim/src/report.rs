@@ -173,17 +173,16 @@ fn path3d(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
         .draw()
         .map_err(err)?;
     chart
-        .draw_series(LineSeries::new(
-            s.iter().map(|v| (v.reference[0], v.reference[2], v.reference[1])),
-            REF.stroke_width(5),
-        ))
+        .draw_series(
+            s.iter().step_by(10).map(|v| Circle::new((v.reference[0], v.reference[2], v.reference[1]), 3, REF.filled())),
+        )
         .map_err(err)?
-        .label("reference")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], REF.stroke_width(5)));
+        .label("reference (every 0.1 s)")
+        .legend(|(x, y)| Circle::new((x + 10, y), 3, REF.filled()));
     chart
         .draw_series(LineSeries::new(
             s.iter().map(|v| (v.position[0], v.position[2], v.position[1])),
-            REAL.stroke_width(1),
+            REAL.stroke_width(2),
         ))
         .map_err(err)?
         .label("UAV")
