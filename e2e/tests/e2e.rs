@@ -425,9 +425,28 @@ async fn only_the_leader_reconciles_and_a_standby_takes_over() -> anyhow::Result
     )
     .await?;
     // ... and reconciles: a deleted child comes back.
-    ns.api::<Pod>()
-        .delete(&format!("{}-rosmaster", mpc.name_any()), &DeleteParams::default())
-        .await?;
+    let pods = ns.api::<Pod>();
+    let master = format!("{}-rosmaster", mpc.name_any());
+    let old_uid = pods.get(&master).await?.uid();
+    pods.delete(&master, &DeleteParams::default()).await?;
+    wait_for(
+        READY_TIMEOUT,
+        || async {
+            let p = pods.get_opt(&master).await?;
+            Ok(
+                p.filter(|p| p.uid() != old_uid && edge_mpc_operator::status::is_ready(p))
+                    .map(|_| ()),
+            )
+        },
+        || async {
+            format!(
+                "the new leader to recreate the ROS master pod\n{}\n{}",
+                ns.describe().await,
+                second.log_text()
+            )
+        },
+    )
+    .await?;
     wait_condition(&ns, &mpc.name_any(), "Ready", "True", READY_TIMEOUT).await?;
     assert!(reconcile_count(&second).await > 0, "the new leader did not reconcile");
     assert!(second.running());
