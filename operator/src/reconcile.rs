@@ -107,7 +107,8 @@ pub async fn reconcile(mpc: Arc<MpcController>, ctx: Arc<Context>) -> Result<Act
     ctx.metrics
         .observe_reconcile(started.elapsed(), result.as_ref().err().map(Error::metric_label));
     if let Err(e) = &result {
-        ctx.event(&mpc, EventType::Warning, "ReconcileFailed", "Reconcile", e.to_string()).await;
+        ctx.event(&mpc, EventType::Warning, "ReconcileFailed", "Reconcile", e.to_string())
+            .await;
     }
     result
 }
