@@ -395,12 +395,11 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             let mut last = host_jiffies();
             while !done.load(Ordering::Relaxed) {
                 let t = t0.elapsed().as_secs_f64();
-                if let Some(a) = addr.as_deref() {
-                    if let Ok(status) =
+                if let Some(a) = addr.as_deref()
+                    && let Ok(status) =
                         http_get(a, "/status").and_then(|b| Ok(serde_json::from_str::<StatusReport>(&b)?))
-                    {
-                        lock(&shared).polls.push(StatusPoll { t, status });
-                    }
+                {
+                    lock(&shared).polls.push(StatusPoll { t, status });
                 }
                 let now = host_jiffies();
                 if let (Some(a), Some(b)) = (last, now) {

@@ -29,6 +29,8 @@ const ORANGE: RGBColor = RGBColor(230, 140, 20);
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 type Res = anyhow::Result<()>;
+/// A named, coloured line of (time, ms) points.
+type Line<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
 
 fn font_candidates() -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::env::var_os("EDGE_MPC_FONT")
@@ -174,7 +176,9 @@ fn path3d(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
         .map_err(err)?;
     chart
         .draw_series(
-            s.iter().step_by(10).map(|v| Circle::new((v.reference[0], v.reference[2], v.reference[1]), 3, REF.filled())),
+            s.iter()
+                .step_by(10)
+                .map(|v| Circle::new((v.reference[0], v.reference[2], v.reference[1]), 3, REF.filled())),
         )
         .map_err(err)?
         .label("reference (every 0.1 s)")
@@ -345,13 +349,7 @@ fn norm(e: [f64; 3]) -> f64 {
 }
 
 /// A time series panel: point series (per message) and line series (windowed quantiles), in ms.
-fn series_panel(
-    area: &Area<'_>,
-    caption: &str,
-    t_end: f64,
-    points: &[(f64, f64)],
-    lines: &[(&str, RGBColor, Vec<(f64, f64)>)],
-) -> Res {
+fn series_panel(area: &Area<'_>, caption: &str, t_end: f64, points: &[(f64, f64)], lines: &[Line<'_>]) -> Res {
     let hi = points
         .iter()
         .map(|p| p.1)
@@ -443,7 +441,7 @@ fn histogram_panel(area: &Area<'_>, caption: &str, h: Option<&Histogram>, fallba
         .x_label_formatter(&|x| {
             let i = x.floor() as usize;
             let every = if labels.len() > 10 { 2 } else { 1 };
-            if (x - x.floor() - 0.5).abs() < 0.26 && i % every == 0 {
+            if (x - x.floor() - 0.5).abs() < 0.26 && i.is_multiple_of(every) {
                 labels.get(i).cloned().unwrap_or_default()
             } else {
                 String::new()
