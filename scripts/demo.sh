@@ -30,7 +30,7 @@ TRAJECTORY="${EDGE_MPC_TRAJECTORY:-circle}"
 for arg in "$@"; do
   case "$arg" in
     --local) LOCAL=1 ;;
-    -h|--help) sed -n '2,24p' "${BASH_SOURCE[0]}"; exit 0 ;;
+    -h|--help) sed -n '2,25p' "${BASH_SOURCE[0]}"; exit 0 ;;
     circle|spiral|helix|figure8) TRAJECTORY="$arg" ;;
     *) echo "unknown argument: $arg (see --help)" >&2; exit 2 ;;
   esac
