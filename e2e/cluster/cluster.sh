@@ -618,11 +618,19 @@ our_mounts() { # mount points under the state dir, deepest first
 # kube-proxy leaves its KUBE-* rules in the host's iptables; --cleanup removes them.
 remove_kube_proxy_rules() {
   iptables-save 2>/dev/null | grep -q '^:KUBE-' || return 0
-  local kp; kp="$(comp_bin kube-proxy)"
+  local kp t; kp="$(comp_bin kube-proxy)"
   if [[ -x "$kp" ]]; then
     "$kp" --cleanup >/dev/null 2>&1 || true
-    log "removed kube-proxy's iptables rules"
   fi
+  # --cleanup leaves KUBE-FIREWALL (it counts it as the kubelet's, which here does not make it).
+  for t in filter nat; do
+    iptables -t "$t" -S KUBE-FIREWALL >/dev/null 2>&1 || continue
+    while iptables -t "$t" -D INPUT -j KUBE-FIREWALL 2>/dev/null; do :; done
+    while iptables -t "$t" -D OUTPUT -j KUBE-FIREWALL 2>/dev/null; do :; done
+    iptables -t "$t" -F KUBE-FIREWALL 2>/dev/null || true
+    iptables -t "$t" -X KUBE-FIREWALL 2>/dev/null || true
+  done
+  log "removed kube-proxy's iptables rules"
 }
 
 cmd_down() {
