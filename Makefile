@@ -6,7 +6,7 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench demo fmt
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench demo demo-local fmt
 
 all: build
 
@@ -54,3 +54,7 @@ bench:
 
 demo:
 	scripts/demo.sh
+
+# The same flight with rosmaster, the controller and the simulator as plain local processes.
+demo-local:
+	scripts/demo.sh --local
