@@ -379,20 +379,25 @@ pub async fn ros_master_system_state(addr: SocketAddr) -> anyhow::Result<String>
     Ok(body)
 }
 
-/// The operator binary of this workspace, built if needed.
-pub fn operator_binary() -> anyhow::Result<PathBuf> {
+/// A binary of this workspace (debug profile), built if needed.
+pub fn workspace_binary(package: &str, bin: &str) -> anyhow::Result<PathBuf> {
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| repo_root().join("target"));
-    let bin = target.join("debug/edge-mpc-operator");
+    let path = target.join("debug").join(bin);
     let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-        .args(["build", "-q", "-p", "edge-mpc-operator", "--bin", "edge-mpc-operator"])
+        .args(["build", "-q", "-p", package, "--bin", bin])
         .current_dir(repo_root())
         .status()?;
-    if !status.success() || !bin.exists() {
-        bail!("could not build {}", bin.display());
+    if !status.success() || !path.exists() {
+        bail!("could not build {}", path.display());
     }
-    Ok(bin)
+    Ok(path)
+}
+
+/// The operator binary of this workspace, built if needed.
+pub fn operator_binary() -> anyhow::Result<PathBuf> {
+    workspace_binary("edge-mpc-operator", "edge-mpc-operator")
 }
 
 /// The operator, run as a local process against the suite's cluster.
@@ -488,18 +493,7 @@ pub fn kubectl(args: &[&str]) -> anyhow::Result<String> {
 
 /// The UAV simulator binary of this workspace (`examples/uav-sim`), built if needed.
 pub fn uav_sim_binary() -> anyhow::Result<PathBuf> {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join("target"));
-    let bin = target.join("debug/edge-mpc-uav-sim");
-    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-        .args(["build", "-q", "-p", "edge-mpc-uav-sim", "--bin", "edge-mpc-uav-sim"])
-        .current_dir(repo_root())
-        .status()?;
-    if !status.success() || !bin.exists() {
-        bail!("could not build {}", bin.display());
-    }
-    Ok(bin)
+    workspace_binary("edge-mpc-uav-sim", "edge-mpc-uav-sim")
 }
 
 /// Flies the simulated UAV on this machine against a Ready MpcController's ROS master
