@@ -561,7 +561,8 @@ EOF
     --v 1
 
   # kube-proxy: ClusterIP services (kubernetes.default for in-cluster clients).
-  cat >"$S/kube-proxy-config.yaml" <<EOF
+  # kube-proxy exits when its config file changes: rewrite it only when its content does.
+  cat >"$S/kube-proxy-config.yaml.new" <<EOF
 apiVersion: kubeproxy.config.k8s.io/v1alpha1
 kind: KubeProxyConfiguration
 clientConnection:
@@ -576,6 +577,11 @@ conntrack:
 metricsBindAddress: 127.0.0.1:$KUBE_PROXY_METRICS_PORT
 healthzBindAddress: 127.0.0.1:$KUBE_PROXY_HEALTHZ_PORT
 EOF
+  if cmp -s "$S/kube-proxy-config.yaml.new" "$S/kube-proxy-config.yaml"; then
+    rm -f "$S/kube-proxy-config.yaml.new"
+  else
+    mv -f "$S/kube-proxy-config.yaml.new" "$S/kube-proxy-config.yaml"
+  fi
   start_comp kube-proxy --config "$S/kube-proxy-config.yaml" --v 1
 
   wait_node_ready
