@@ -430,6 +430,12 @@ impl RosNode {
                             }
                             Err(e) => warn!(error = %e, "registering with the master failed"),
                         }
+                    } else {
+                        // The master tells subscribers about new publishers by calling
+                        // publisherUpdate on them; a lost call would leave a subscriber
+                        // unconnected for good. Asking again (registerSubscriber is
+                        // idempotent) heals that within one check interval.
+                        self.refresh_publishers().await;
                     }
                 }
                 Err(e) => {
@@ -443,6 +449,16 @@ impl RosNode {
             tokio::select! {
                 _ = tokio::time::sleep(self.inner.opts.master_check_interval) => {}
                 _ = shutdown.changed() => return,
+            }
+        }
+    }
+
+    /// Re-reads the publishers of every subscribed topic from the master.
+    async fn refresh_publishers(&self) {
+        let subs: Vec<_> = lock(&self.inner.subs).values().cloned().collect();
+        for t in &subs {
+            if let Err(e) = self.register_subscriber(t).await {
+                debug!(topic = %t.topic, error = %e, "refreshing the publishers failed");
             }
         }
     }
