@@ -33,7 +33,7 @@ pub fn reference_state(model: &UavModel, p: [f64; 3], v: [f64; 3], a: [f64; 3]) 
 
 /// Phase, phase rate and phase acceleration of a motion that starts at `start`, ramps its
 /// rate linearly to `rate` over `ramp` seconds and then keeps it.
-fn ramped_phase(t: f64, start: f64, ramp: f64, rate: f64) -> (f64, f64, f64) {
+pub fn ramped_phase(t: f64, start: f64, ramp: f64, rate: f64) -> (f64, f64, f64) {
     let s = t - start;
     if s <= 0.0 {
         (0.0, 0.0, 0.0)

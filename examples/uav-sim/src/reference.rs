@@ -13,7 +13,7 @@ use edge_mpc_controller::msgs::{Header, MultiDofTrajectory, TrajectoryPoint};
 use edge_mpc_controller::ros::wire::Time;
 use mpc::State;
 use mpc::model::UavModel;
-use mpc::trajectory::{Circle, Helix, Hover, Spiral, Trajectory, reference_state};
+use mpc::trajectory::{Circle, Helix, Hover, Spiral, Trajectory, ramped_phase, reference_state};
 
 /// Which trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -80,18 +80,6 @@ impl Default for TrajectoryParams {
             start_time: 3.0,
             ramp: 2.0,
         }
-    }
-}
-
-/// Phase, phase rate and acceleration of a motion ramped from rest to `rate` over `ramp` from `start`.
-fn ramped_phase(t: f64, start: f64, ramp: f64, rate: f64) -> (f64, f64, f64) {
-    let s = t - start;
-    if s <= 0.0 {
-        (0.0, 0.0, 0.0)
-    } else if s < ramp {
-        (rate * s * s / (2.0 * ramp), rate * s / ramp, rate / ramp)
-    } else {
-        (rate * (s - ramp / 2.0), rate, 0.0)
     }
 }
 
