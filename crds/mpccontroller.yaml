@@ -32,6 +32,11 @@ spec:
     - jsonPath: .status.currentRevision
       name: Revision
       type: string
+    - description: the last revision that met its SLOs
+      jsonPath: .status.stableRevision
+      name: Stable
+      priority: 1
+      type: string
     - jsonPath: .status.phase
       name: Phase
       priority: 1
@@ -1242,6 +1247,116 @@ spec:
             description: What the operator observed and did.
             nullable: true
             properties:
+              analysis:
+                description: 'The SLO analysis of the running revision: under analysis until it becomes stable, then watched.'
+                nullable: true
+                properties:
+                  breachedSince:
+                    description: Set while the revision is in breach (consecutiveBreaches failures in a row, not yet recovered).
+                    format: date-time
+                    nullable: true
+                    type: string
+                  consecutiveFailures:
+                    default: 0
+                    description: Failed evaluations in a row (inconclusive ones neither count nor break the run).
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  consecutivePasses:
+                    default: 0
+                    description: Passed evaluations in a row.
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  failed:
+                    default: 0
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  failingSince:
+                    description: Time of the first failed evaluation of the current run of failures.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  inconclusive:
+                    default: 0
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  lastEvaluation:
+                    description: The most recent evaluation.
+                    nullable: true
+                    properties:
+                      countedAs:
+                        description: 'What it counted as after `slo.noData`: Pass, Fail or Inconclusive.'
+                        type: string
+                      measurements:
+                        description: 'Each evaluated SLO: measured against threshold.'
+                        items:
+                          description: One SLO measured against its threshold.
+                          properties:
+                            measured:
+                              description: The measured value (a Go duration or a ratio), unset without enough samples.
+                              nullable: true
+                              type: string
+                            samples:
+                              description: 'Samples (for the ratio: control steps) in the window.'
+                              format: uint64
+                              minimum: 0.0
+                              type: integer
+                            slo:
+                              description: executionP99, uplinkP99, downlinkP99 or deadlineMissRatio.
+                              type: string
+                            threshold:
+                              description: The objective (a Go duration or a ratio).
+                              type: string
+                            verdict:
+                              description: Pass, Fail or Inconclusive.
+                              type: string
+                          required:
+                          - samples
+                          - slo
+                          - threshold
+                          - verdict
+                          type: object
+                        type: array
+                      message:
+                        description: One line with the numbers.
+                        type: string
+                      time:
+                        description: When it was made.
+                        format: date-time
+                        type: string
+                      verdict:
+                        description: Pass, Fail or Inconclusive, as measured.
+                        type: string
+                    required:
+                    - countedAs
+                    - message
+                    - time
+                    - verdict
+                    type: object
+                  passed:
+                    default: 0
+                    description: Evaluations of this revision by verdict.
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  phase:
+                    description: Analyzing (a new revision, not yet stable) or Watching (the stable revision).
+                    type: string
+                  revision:
+                    description: The revision being evaluated.
+                    type: string
+                  startedAt:
+                    description: 'When the analysis period started: the revision''s pod became ready (or it recovered from a breach).'
+                    format: date-time
+                    nullable: true
+                    type: string
+                required:
+                - phase
+                - revision
+                type: object
               conditions:
                 description: Ready, Progressing and Degraded (metav1.Condition).
                 items:
@@ -1317,6 +1432,79 @@ spec:
                 description: The revision (configuration hash) the running MPC pod has.
                 nullable: true
                 type: string
+              failedRevision:
+                description: |-
+                  The revision the spec asks for that breached its SLOs and was rolled back; it is not
+                  run again until the spec changes or the `edgempc.io/retry` annotation asks for it.
+                nullable: true
+                type: string
+              lastRollback:
+                description: 'The last automatic rollback: when, from and to which revision, why, and what was measured.'
+                nullable: true
+                properties:
+                  breachStartedAt:
+                    description: The first failed evaluation of the breach.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  from:
+                    description: The revision that breached its SLOs.
+                    type: string
+                  measurements:
+                    description: The measurements of the evaluation that completed the breach.
+                    items:
+                      description: One SLO measured against its threshold.
+                      properties:
+                        measured:
+                          description: The measured value (a Go duration or a ratio), unset without enough samples.
+                          nullable: true
+                          type: string
+                        samples:
+                          description: 'Samples (for the ratio: control steps) in the window.'
+                          format: uint64
+                          minimum: 0.0
+                          type: integer
+                        slo:
+                          description: executionP99, uplinkP99, downlinkP99 or deadlineMissRatio.
+                          type: string
+                        threshold:
+                          description: The objective (a Go duration or a ratio).
+                          type: string
+                        verdict:
+                          description: Pass, Fail or Inconclusive.
+                          type: string
+                      required:
+                      - samples
+                      - slo
+                      - threshold
+                      - verdict
+                      type: object
+                    type: array
+                  message:
+                    description: One line with the numbers.
+                    type: string
+                  reason:
+                    description: 'Why: LatencySLOBreached.'
+                    type: string
+                  stableReadyAt:
+                    description: When the stable revision's pod was ready again.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  time:
+                    description: When the operator decided it.
+                    format: date-time
+                    type: string
+                  to:
+                    description: The stable revision put back.
+                    type: string
+                required:
+                - from
+                - message
+                - reason
+                - time
+                - to
+                type: object
               latency:
                 description: Live latency summary of the controller.
                 nullable: true
@@ -1397,8 +1585,12 @@ spec:
                 format: int64
                 nullable: true
                 type: integer
+              observedRetry:
+                description: The value of the `edgempc.io/retry` annotation the operator last acted on.
+                nullable: true
+                type: string
               phase:
-                description: 'One word for `kubectl get`: Pending, Progressing, Running, Degraded or Failed.'
+                description: 'One word for `kubectl get`: Pending, Progressing, Analyzing, Running, Degraded or RolledBack.'
                 nullable: true
                 type: string
               rosMaster:
@@ -1438,6 +1630,10 @@ spec:
                 type: object
               rosMasterUri:
                 description: URI of the ROS master the controller is registered with.
+                nullable: true
+                type: string
+              stableRevision:
+                description: 'The last revision that met its SLOs for a whole analysis period: what a rollback puts back.'
                 nullable: true
                 type: string
               updateRevision:

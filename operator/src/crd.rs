@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use edge_mpc_config::{Duration, MpcParams, UavSpec};
 use k8s_openapi::api::core::v1::{Affinity, ResourceRequirements, Toleration};
-use k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition;
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::{Condition, Time};
 use kube::CustomResource;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -53,6 +53,13 @@ pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0"
         description = "p99 execution time of one control step"
     ),
     printcolumn(name = "Revision", type_ = "string", json_path = ".status.currentRevision"),
+    printcolumn(
+        name = "Stable",
+        type_ = "string",
+        json_path = ".status.stableRevision",
+        description = "the last revision that met its SLOs",
+        priority = 1
+    ),
     printcolumn(name = "Phase", type_ = "string", json_path = ".status.phase", priority = 1),
     printcolumn(name = "Age", type_ = "date", json_path = ".metadata.creationTimestamp")
 )]
@@ -309,7 +316,7 @@ pub struct MpcControllerStatus {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     #[schemars(extend("x-kubernetes-list-type" = "map", "x-kubernetes-list-map-keys" = ["type"]))]
     pub conditions: Vec<Condition>,
-    /// One word for `kubectl get`: Pending, Progressing, Running, Degraded or Failed.
+    /// One word for `kubectl get`: Pending, Progressing, Analyzing, Running, Degraded or RolledBack.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub phase: Option<String>,
     /// URI of the ROS master the controller is registered with.
@@ -330,6 +337,116 @@ pub struct MpcControllerStatus {
     /// Live latency summary of the controller.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub latency: Option<LatencySummary>,
+    /// The last revision that met its SLOs for a whole analysis period: what a rollback puts back.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stable_revision: Option<String>,
+    /// The revision the spec asks for that breached its SLOs and was rolled back; it is not
+    /// run again until the spec changes or the `edgempc.io/retry` annotation asks for it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failed_revision: Option<String>,
+    /// The SLO analysis of the running revision: under analysis until it becomes stable, then watched.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub analysis: Option<AnalysisStatus>,
+    /// The last automatic rollback: when, from and to which revision, why, and what was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_rollback: Option<RollbackRecord>,
+    /// The value of the `edgempc.io/retry` annotation the operator last acted on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_retry: Option<String>,
+}
+
+/// The SLO analysis of one revision.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct AnalysisStatus {
+    /// The revision being evaluated.
+    pub revision: String,
+    /// Analyzing (a new revision, not yet stable) or Watching (the stable revision).
+    pub phase: String,
+    /// When the analysis period started: the revision's pod became ready (or it recovered from a breach).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_at: Option<Time>,
+    /// Failed evaluations in a row (inconclusive ones neither count nor break the run).
+    #[serde(default)]
+    pub consecutive_failures: u32,
+    /// Passed evaluations in a row.
+    #[serde(default)]
+    pub consecutive_passes: u32,
+    /// Time of the first failed evaluation of the current run of failures.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failing_since: Option<Time>,
+    /// Set while the revision is in breach (consecutiveBreaches failures in a row, not yet recovered).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breached_since: Option<Time>,
+    /// Evaluations of this revision by verdict.
+    #[serde(default)]
+    pub passed: u64,
+    #[serde(default)]
+    pub failed: u64,
+    #[serde(default)]
+    pub inconclusive: u64,
+    /// The most recent evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_evaluation: Option<SloEvaluation>,
+}
+
+/// One evaluation of the SLOs against the controller's measurements.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct SloEvaluation {
+    /// When it was made.
+    pub time: Time,
+    /// Pass, Fail or Inconclusive, as measured.
+    pub verdict: String,
+    /// What it counted as after `slo.noData`: Pass, Fail or Inconclusive.
+    pub counted_as: String,
+    /// One line with the numbers.
+    pub message: String,
+    /// Each evaluated SLO: measured against threshold.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub measurements: Vec<SloMeasurement>,
+}
+
+/// One SLO measured against its threshold.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct SloMeasurement {
+    /// executionP99, uplinkP99, downlinkP99 or deadlineMissRatio.
+    pub slo: String,
+    /// The measured value (a Go duration or a ratio), unset without enough samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measured: Option<String>,
+    /// The objective (a Go duration or a ratio).
+    pub threshold: String,
+    /// Samples (for the ratio: control steps) in the window.
+    pub samples: u64,
+    /// Pass, Fail or Inconclusive.
+    pub verdict: String,
+}
+
+/// What an automatic rollback did.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct RollbackRecord {
+    /// When the operator decided it.
+    pub time: Time,
+    /// The revision that breached its SLOs.
+    pub from: String,
+    /// The stable revision put back.
+    pub to: String,
+    /// Why: LatencySLOBreached.
+    pub reason: String,
+    /// One line with the numbers.
+    pub message: String,
+    /// The first failed evaluation of the breach.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breach_started_at: Option<Time>,
+    /// When the stable revision's pod was ready again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stable_ready_at: Option<Time>,
+    /// The measurements of the evaluation that completed the breach.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub measurements: Vec<SloMeasurement>,
 }
 
 /// A child pod as seen by the operator.

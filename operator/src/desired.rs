@@ -63,7 +63,7 @@ fn labels(mpc: &MpcController, component: &str) -> BTreeMap<String, String> {
     ])
 }
 
-fn metadata(mpc: &MpcController, name: String, component: &str) -> ObjectMeta {
+pub(crate) fn metadata(mpc: &MpcController, name: String, component: &str) -> ObjectMeta {
     ObjectMeta {
         name: Some(name),
         namespace: mpc.namespace(),

@@ -15,6 +15,12 @@ pub struct ResultLabel {
     pub result: String,
 }
 
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct VerdictLabel {
+    /// Pass, Fail or Inconclusive, as measured (before `slo.noData`).
+    pub verdict: String,
+}
+
 /// The operator's metrics, registered once.
 #[derive(Debug)]
 pub struct Metrics {
@@ -23,6 +29,11 @@ pub struct Metrics {
     pub reconcile_failures: Counter,
     pub reconcile_duration: Histogram,
     pub leader: Gauge,
+    pub slo_evaluations: Family<VerdictLabel, Counter>,
+    pub rollbacks: Counter,
+    pub promotions: Counter,
+    pub slo_breaches: Counter,
+    pub rollback_recovery: Histogram,
 }
 
 impl Default for Metrics {
@@ -44,12 +55,47 @@ impl Default for Metrics {
             reconcile_duration.clone(),
         );
         registry.register("leader", "1 while this replica holds the leader lease", leader.clone());
+        let slo_evaluations = Family::<VerdictLabel, Counter>::default();
+        registry.register(
+            "slo_evaluations",
+            "SLO evaluations of MPC controllers by verdict",
+            slo_evaluations.clone(),
+        );
+        let rollbacks = Counter::default();
+        registry.register(
+            "rollbacks",
+            "Automatic rollbacks to the stable revision after an SLO breach",
+            rollbacks.clone(),
+        );
+        let promotions = Counter::default();
+        registry.register(
+            "promotions",
+            "Revisions that met their SLOs for the analysis period and became stable",
+            promotions.clone(),
+        );
+        let slo_breaches = Counter::default();
+        registry.register(
+            "slo_breaches",
+            "SLO breaches without a rollback (of the stable revision, or with nothing to roll back to)",
+            slo_breaches.clone(),
+        );
+        let rollback_recovery = Histogram::new(exponential_buckets(0.5, 1.5, 14));
+        registry.register(
+            "rollback_recovery_seconds",
+            "Time from the first failed evaluation of a breach to the stable revision's pod being ready",
+            rollback_recovery.clone(),
+        );
         Self {
             registry,
             reconciles,
             reconcile_failures,
             reconcile_duration,
             leader,
+            slo_evaluations,
+            rollbacks,
+            promotions,
+            slo_breaches,
+            rollback_recovery,
         }
     }
 }
@@ -59,6 +105,14 @@ impl Metrics {
         self.reconcile_duration.observe(took.as_secs_f64());
         let result = error.unwrap_or("ok").to_owned();
         self.reconciles.get_or_create(&ResultLabel { result }).inc();
+    }
+
+    pub fn observe_evaluation(&self, verdict: &str) {
+        self.slo_evaluations
+            .get_or_create(&VerdictLabel {
+                verdict: verdict.to_owned(),
+            })
+            .inc();
     }
 
     /// The metrics in the Prometheus text format.

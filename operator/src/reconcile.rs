@@ -4,6 +4,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures::StreamExt;
+use k8s_openapi::api::apps::v1::ControllerRevision;
 use k8s_openapi::api::core::v1::{ConfigMap, Pod};
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
@@ -14,9 +15,13 @@ use kube::{Client, Resource, ResourceExt};
 use serde_json::json;
 use tracing::{info, warn};
 
-use crate::crd::MpcController;
+use crate::crd::{LatencySummary, MpcController, MpcControllerStatus, Quantiles};
 use crate::desired::{self, LABEL_CONTROLLER, LABEL_REVISION};
 use crate::metrics::Metrics;
+use crate::probe::{self, StatusProbe};
+use crate::revisions;
+use crate::rollout::{self, RolloutState};
+use crate::slo;
 use crate::status::{self, Observed};
 
 /// The one field manager of every write of this operator.
@@ -50,6 +55,8 @@ pub struct Context {
     pub metrics: Arc<Metrics>,
     /// The one namespace to reconcile, or all.
     pub namespace: Option<String>,
+    /// Reads the controllers' status endpoints.
+    pub probe: StatusProbe,
 }
 
 impl std::fmt::Debug for Context {
@@ -69,6 +76,7 @@ impl Context {
             client,
             metrics,
             namespace,
+            probe: StatusProbe::default(),
         }
     }
 
@@ -113,10 +121,21 @@ pub async fn reconcile(mpc: Arc<MpcController>, ctx: Arc<Context>) -> Result<Act
     result
 }
 
-async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, Error> {
-    let ns = mpc.namespace().ok_or(Error::NoNamespace)?;
+async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action, Error> {
+    let ns = cached.namespace().ok_or(Error::NoNamespace)?;
+    let api: Api<MpcController> = Api::namespaced(ctx.client.clone(), &ns);
+    // The rollout state must never be read stale: the watch cache can lag behind this
+    // operator's own last status write (a rollback just recorded, say).
+    let Some(mpc) = api.get_opt(&cached.name_any()).await? else {
+        return Ok(Action::await_change());
+    };
+    if mpc.metadata.deletion_timestamp.is_some() {
+        return Ok(Action::await_change());
+    }
+    let mpc = &mpc;
     let pods: Api<Pod> = Api::namespaced(ctx.client.clone(), &ns);
     let config_maps: Api<ConfigMap> = Api::namespaced(ctx.client.clone(), &ns);
+    let history_api: Api<ControllerRevision> = Api::namespaced(ctx.client.clone(), &ns);
     let mut observed_error = None;
 
     // 1. The ROS master, and from it the URI the controller must use.
@@ -136,28 +155,131 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
     let master_ip = master.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
     let master_uri = desired::ros_master_uri(mpc, master_ip.as_deref());
 
-    // 2. The MPC pod of the revision the spec asks for, once the master is up.
+    // 2. The revision the spec asks for, the one to run, and its SLO analysis.
     let mut controller = pods.get_opt(&desired::controller_pod_name(mpc)).await?;
     let mut update_revision = None;
+    let mut target_revision = None;
+    let mut rollout_state = None;
+    let mut latency = None;
+    let mut next_evaluation = None;
     if let (Some(uri), true) = (&master_uri, master_ready) {
-        let rev = desired::revision(mpc, uri);
-        update_revision = Some(rev.hash.clone());
-        let cm = desired::config_map(mpc, &rev);
+        let update = desired::revision(mpc, uri);
+        update_revision = Some(update.hash.clone());
+        let mut history = list_history(mpc, &history_api).await?;
+        record_revision(mpc, &history_api, &mut history, &update).await?;
+
+        let mut state = RolloutState::from_status(mpc.status.as_ref());
+        if let Some(stable) = state.stable.clone()
+            && stable != update.hash
+            && revision_in(&history, &stable).is_none()
+        {
+            ctx.event(
+                mpc,
+                EventType::Warning,
+                "StableRevisionLost",
+                "Rollout",
+                format!("the ControllerRevision of stable revision {stable} is gone; there is nothing to roll back to"),
+            )
+            .await;
+            state.stable = None;
+        }
+        let retry = mpc.annotations().get(status::RETRY_ANNOTATION).map(String::as_str);
+        let slo_spec = &mpc.spec.slo;
+        let target = rollout::target(&state, &update.hash, retry);
+        let pod_view = pod_view(controller.as_ref());
+        let now = jiff::Timestamp::now();
+        let mut evaluation = None;
+        if pod_view.ready && pod_view.revision.as_deref() == Some(target.as_str()) {
+            match rollout::evaluation_due(&state, &target, slo_spec, now) {
+                Ok(()) => {
+                    let port = revision_in(&history, &target)
+                        .map_or(update.config.runtime.metrics_port, |r| r.config.runtime.metrics_port);
+                    let host = controller.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
+                    let reading = match host {
+                        Some(host) => {
+                            let timeout = slo_spec.interval.std().min(Duration::from_secs(2));
+                            ctx.probe.read(&probe::status_url(&host, port), timeout).await
+                        }
+                        None => slo::Reading::Unreachable("the MPC pod has no host IP".into()),
+                    };
+                    let e = slo::evaluate(slo_spec, &reading, &target);
+                    ctx.metrics.observe_evaluation(e.verdict.as_str());
+                    latency = latency_summary(&reading, &target);
+                    evaluation = Some(e);
+                    next_evaluation = Some(slo_spec.interval.std());
+                }
+                Err(wait) => next_evaluation = Some(Duration::from_secs_f64(wait.max(0.05))),
+            }
+        }
+        let inputs = rollout::Inputs {
+            update: &update.hash,
+            retry,
+            pod: &pod_view,
+            evaluation: evaluation.as_ref(),
+            now,
+        };
+        let decision = rollout::step(&state, &inputs, slo_spec, &mpc.spec.rollout);
+        let rolling_back = decision
+            .effects
+            .iter()
+            .any(|e| matches!(e, rollout::Effect::RolledBack(_)));
+        if rolling_back {
+            // Record the decision before acting on it: an operator that stops between the
+            // two finds the rollback in the status and completes it.
+            let observed = Observed {
+                master: master.as_ref(),
+                controller: controller.as_ref(),
+                master_uri: master_uri.clone(),
+                update_revision: update_revision.clone(),
+                error: None,
+                target_revision: Some(decision.target.clone()),
+                rollout: Some(decision.state.clone()),
+                latency: latency.clone(),
+            };
+            write_status(mpc, ctx, &api, &observed).await?;
+        }
+        for effect in &decision.effects {
+            report_effect(mpc, ctx, effect).await;
+        }
+        let target = decision.target.clone();
+        let target_rev = if target == update.hash {
+            update.clone()
+        } else {
+            match revision_in(&history, &target) {
+                Some(rev) => rev,
+                None => {
+                    observed_error = Some(format!("the ControllerRevision of revision {target} cannot be read"));
+                    update.clone()
+                }
+            }
+        };
+        target_revision = Some(target_rev.hash.clone());
+
+        let cm = desired::config_map(mpc, &target_rev);
         config_maps
             .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
             .await?;
-        let want = desired::controller_pod(mpc, &rev);
+        let want = desired::controller_pod(mpc, &target_rev);
         controller = match controller {
             Some(live) if live.metadata.deletion_timestamp.is_some() => Some(live),
-            Some(live) if desired::pod_revision(&live) != Some(rev.hash.as_str()) => {
+            Some(live) if desired::pod_revision(&live) != Some(target_rev.hash.as_str()) => {
                 let from = desired::pod_revision(&live).unwrap_or("none").to_owned();
-                pods.delete(&live.name_any(), &DeleteParams::default()).await?;
+                let params = if rolling_back || decision.state.failed.as_deref() == Some(from.as_str()) {
+                    // The breaching pod is already commanding the UAV badly: no grace.
+                    DeleteParams {
+                        grace_period_seconds: Some(1),
+                        ..DeleteParams::default()
+                    }
+                } else {
+                    DeleteParams::default()
+                };
+                pods.delete(&live.name_any(), &params).await?;
                 ctx.event(
                     mpc,
                     EventType::Normal,
                     "Replacing",
                     "Replace",
-                    format!("replacing MPC pod: revision {from} -> {}", rev.hash),
+                    format!("replacing MPC pod: revision {from} -> {}", target_rev.hash),
                 )
                 .await;
                 pods.get_opt(&live.name_any()).await?
@@ -175,13 +297,20 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
                     EventType::Normal,
                     "Created",
                     "Create",
-                    format!("created MPC pod {} at revision {}", want.name_any(), rev.hash),
+                    format!("created MPC pod {} at revision {}", want.name_any(), target_rev.hash),
                 )
                 .await;
                 Some(created)
             }
         };
-        prune_config_maps(mpc, &config_maps, &rev.hash).await?;
+        let mut keep: Vec<&str> = vec![&update.hash, &target_rev.hash];
+        keep.extend(decision.state.stable.as_deref());
+        keep.extend(controller.as_ref().and_then(desired::pod_revision));
+        prune_config_maps(mpc, &config_maps, &[&target_rev.hash]).await?;
+        for old in revisions::to_prune(&history, &keep, mpc.spec.rollout.revision_history_limit) {
+            history_api.delete(&old.name_any(), &DeleteParams::default()).await?;
+        }
+        rollout_state = Some(decision.state);
     } else if master_uri.is_none() && !mpc.spec.ros_master.managed {
         observed_error = Some("rosMaster.uri is not set".to_owned());
     }
@@ -193,20 +322,43 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
         master_uri,
         update_revision,
         error: observed_error,
+        target_revision,
+        rollout: rollout_state,
+        latency,
     };
+    let new_status = write_status(mpc, ctx, &api, &observed).await?;
+
+    // Pods and ConfigMaps are watched; the SLOs are evaluated on a timer.
+    let ready = status::find(&new_status.conditions, status::READY).is_some_and(|c| c.status == "True");
+    let fallback = if ready {
+        Duration::from_secs(300)
+    } else {
+        Duration::from_secs(5)
+    };
+    Ok(Action::requeue(next_evaluation.map_or(fallback, |d| d.min(fallback))))
+}
+
+/// Computes the status from what was observed, publishes a Degraded transition caused by a
+/// failing pod, and writes the status when it changed.
+async fn write_status(
+    mpc: &MpcController,
+    ctx: &Context,
+    api: &Api<MpcController>,
+    observed: &Observed<'_>,
+) -> Result<MpcControllerStatus, Error> {
     let previous = mpc.status.as_ref();
     let now = Time(jiff::Timestamp::now());
-    let new_status = status::compute(mpc, &observed, previous, now);
+    let new_status = status::compute(mpc, observed, previous, now);
     let degraded_before = previous
         .and_then(|s| status::find(&s.conditions, status::DEGRADED))
         .map(|c| c.status == "True");
-    let degraded_now = status::find(&new_status.conditions, status::DEGRADED).filter(|c| c.status == "True");
+    let degraded_now = status::find(&new_status.conditions, status::DEGRADED)
+        .filter(|c| c.status == "True" && c.reason != rollout::LATENCY_SLO_BREACHED);
     if let (Some(c), Some(false) | None) = (degraded_now, degraded_before) {
         ctx.event(mpc, EventType::Warning, &c.reason, "Observe", c.message.clone())
             .await;
     }
     if previous != Some(&new_status) {
-        let api: Api<MpcController> = Api::namespaced(ctx.client.clone(), &ns);
         let patch = json!({
             "apiVersion": "edgempc.io/v1alpha1",
             "kind": "MpcController",
@@ -215,14 +367,202 @@ async fn reconcile_inner(mpc: &MpcController, ctx: &Context) -> Result<Action, E
         api.patch_status(&mpc.name_any(), &apply_params(), &Patch::Apply(&patch))
             .await?;
     }
+    Ok(new_status)
+}
 
-    // Pods and ConfigMaps are watched; the requeue is a safety net.
-    let ready = status::find(&new_status.conditions, status::READY).is_some_and(|c| c.status == "True");
-    Ok(Action::requeue(if ready {
-        Duration::from_secs(300)
-    } else {
-        Duration::from_secs(5)
-    }))
+/// Events, metrics and logs of what the rollout machine did.
+async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Effect) {
+    use rollout::Effect;
+    let name = mpc.name_any();
+    match effect {
+        Effect::Retrying { revision } => {
+            info!(mpccontroller = %name, %revision, "retrying a failed revision");
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "Retrying",
+                "Rollout",
+                format!(
+                    "running revision {revision} again, as the {} annotation asks",
+                    status::RETRY_ANNOTATION
+                ),
+            )
+            .await;
+        }
+        Effect::Promoted {
+            revision,
+            analysed_seconds,
+        } => {
+            ctx.metrics.promotions.inc();
+            info!(mpccontroller = %name, %revision, "revision promoted to stable");
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "Promoted",
+                "Rollout",
+                format!(
+                    "revision {revision} met its latency SLOs for {analysed_seconds:.0}s and is now the stable revision"
+                ),
+            )
+            .await;
+        }
+        Effect::RolledBack(record) => {
+            ctx.metrics.rollbacks.inc();
+            warn!(mpccontroller = %name, from = %record.from, to = %record.to, measured = %record.message, "SLO breach: rolling back");
+            ctx.event(
+                mpc,
+                EventType::Warning,
+                "RolledBack",
+                "Rollback",
+                format!(
+                    "revision {} breached its latency SLOs ({}); rolled back to stable revision {}",
+                    record.from, record.message, record.to
+                ),
+            )
+            .await;
+        }
+        Effect::Breached {
+            revision,
+            message,
+            why_no_rollback,
+        } => {
+            ctx.metrics.slo_breaches.inc();
+            warn!(mpccontroller = %name, %revision, measured = %message, "SLO breach without rollback");
+            ctx.event(
+                mpc,
+                EventType::Warning,
+                rollout::LATENCY_SLO_BREACHED,
+                "Observe",
+                format!(
+                    "revision {revision} breaches its latency SLOs ({message}); not rolled back: {why_no_rollback}"
+                ),
+            )
+            .await;
+        }
+        Effect::Recovered { revision } => {
+            info!(mpccontroller = %name, %revision, "SLOs met again");
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "SLORecovered",
+                "Observe",
+                format!("revision {revision} meets its latency SLOs again"),
+            )
+            .await;
+        }
+        Effect::StableReady {
+            revision,
+            seconds_since_breach,
+        } => {
+            let after = match seconds_since_breach {
+                Some(s) => {
+                    ctx.metrics.rollback_recovery.observe(*s);
+                    format!(" {s:.1}s after the breach began")
+                }
+                None => String::new(),
+            };
+            info!(mpccontroller = %name, %revision, recovery_seconds = ?seconds_since_breach, "stable revision ready after rollback");
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "StableRestored",
+                "Rollback",
+                format!("the MPC pod of stable revision {revision} is ready{after}"),
+            )
+            .await;
+        }
+    }
+}
+
+/// The MPC pod as the rollout machine sees it.
+fn pod_view(pod: Option<&Pod>) -> rollout::PodView {
+    let Some(pod) = pod else {
+        return rollout::PodView::default();
+    };
+    let ready_since = pod
+        .status
+        .as_ref()
+        .and_then(|s| s.conditions.as_ref())
+        .and_then(|cs| cs.iter().find(|c| c.type_ == "Ready" && c.status == "True"))
+        .and_then(|c| c.last_transition_time.as_ref())
+        .map(|t| t.0);
+    rollout::PodView {
+        revision: desired::pod_revision(pod).map(str::to_owned),
+        ready: status::is_ready(pod),
+        ready_since,
+    }
+}
+
+/// The latency summary of a reading of the controller of `revision`.
+fn latency_summary(reading: &slo::Reading, revision: &str) -> Option<LatencySummary> {
+    let slo::Reading::Report(report) = reading else {
+        return None;
+    };
+    if report.revision != revision {
+        return None;
+    }
+    let q = |d: &edge_mpc_controller::status::DelaySummary| Quantiles {
+        p50: d.p50_ms.map(slo::format_ms),
+        p99: d.p99_ms.map(slo::format_ms),
+        max: d.max_ms.map(slo::format_ms),
+        samples: d.samples,
+    };
+    let window = (report.window_seconds.is_finite() && report.window_seconds >= 0.0)
+        .then(|| edge_mpc_config::Duration::from(Duration::from_secs_f64(report.window_seconds)).to_string());
+    Some(LatencySummary {
+        uplink: q(&report.uplink),
+        execution: q(&report.execution),
+        downlink: q(&report.downlink),
+        deadline_miss_ratio: Some(report.deadline_miss_ratio),
+        window,
+    })
+}
+
+/// The ControllerRevisions of an MpcController.
+async fn list_history(mpc: &MpcController, api: &Api<ControllerRevision>) -> Result<Vec<ControllerRevision>, Error> {
+    let selector = format!("{LABEL_CONTROLLER}={}", mpc.name_any());
+    Ok(api
+        .list(&ListParams::default().labels(&selector))
+        .await?
+        .items
+        .into_iter()
+        .filter(|cr| owned_by(cr, mpc))
+        .collect())
+}
+
+/// The revision a ControllerRevision of the history holds.
+fn revision_in(history: &[ControllerRevision], hash: &str) -> Option<desired::Revision> {
+    let cr = history.iter().find(|cr| revisions::hash_of(cr) == Some(hash))?;
+    match revisions::revision_of(cr) {
+        Ok(rev) => Some(rev),
+        Err(e) => {
+            warn!(error = %e, "unreadable ControllerRevision");
+            None
+        }
+    }
+}
+
+/// Makes sure the spec's revision has a ControllerRevision with the highest number.
+async fn record_revision(
+    mpc: &MpcController,
+    api: &Api<ControllerRevision>,
+    history: &mut Vec<ControllerRevision>,
+    rev: &desired::Revision,
+) -> Result<(), Error> {
+    let number = revisions::number_for(history, &rev.hash);
+    let existing = history
+        .iter()
+        .position(|cr| revisions::hash_of(cr) == Some(rev.hash.as_str()));
+    if existing.is_some_and(|i| history[i].revision == number) {
+        return Ok(());
+    }
+    let cr = revisions::controller_revision(mpc, rev, number);
+    let applied = api.patch(&cr.name_any(), &apply_params(), &Patch::Apply(&cr)).await?;
+    match existing {
+        Some(i) => history[i] = applied,
+        None => history.push(applied),
+    }
+    Ok(())
 }
 
 fn owned_by<K: Resource>(child: &K, mpc: &MpcController) -> bool {
@@ -268,10 +608,11 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
 }
 
 /// Deletes the ConfigMaps of revisions no pod runs any more.
-async fn prune_config_maps(mpc: &MpcController, api: &Api<ConfigMap>, keep: &str) -> Result<(), Error> {
-    let selector = format!("{LABEL_CONTROLLER}={},{LABEL_REVISION}!={keep}", mpc.name_any());
+async fn prune_config_maps(mpc: &MpcController, api: &Api<ConfigMap>, keep: &[&str]) -> Result<(), Error> {
+    let selector = format!("{LABEL_CONTROLLER}={}", mpc.name_any());
     for cm in api.list(&ListParams::default().labels(&selector)).await? {
-        if owned_by(&cm, mpc) {
+        let revision = cm.labels().get(LABEL_REVISION).map(String::as_str);
+        if owned_by(&cm, mpc) && revision.is_some_and(|r| !keep.contains(&r)) {
             api.delete(&cm.name_any(), &DeleteParams::default()).await?;
         }
     }

@@ -4,12 +4,18 @@ use k8s_openapi::api::core::v1::Pod;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::{Condition, Time};
 use kube::ResourceExt;
 
-use crate::crd::{MpcController, MpcControllerStatus, PodStatusSummary};
+use crate::crd::{LatencySummary, MpcController, MpcControllerStatus, PodStatusSummary};
 use crate::desired;
+use crate::rollout::{self, RolloutState};
+use crate::slo::Verdict;
 
 pub const READY: &str = "Ready";
 pub const PROGRESSING: &str = "Progressing";
 pub const DEGRADED: &str = "Degraded";
+pub const ROLLED_BACK: &str = "RolledBack";
+pub const SLOS_MET: &str = "SLOsMet";
+/// The annotation whose change asks the operator to run a failed revision again.
+pub const RETRY_ANNOTATION: &str = "edgempc.io/retry";
 
 /// Container waiting reasons that mean the pod will not become ready by itself.
 const FAILING_REASONS: &[&str] = &[
@@ -36,6 +42,13 @@ pub struct Observed<'a> {
     pub update_revision: Option<String>,
     /// An error of this pass, for the Degraded condition.
     pub error: Option<String>,
+    /// The revision the MPC pod must run (the spec's, or the stable one after a rollback);
+    /// the spec's when unset.
+    pub target_revision: Option<String>,
+    /// The rollout state after this pass; the stored one is kept when unset.
+    pub rollout: Option<RolloutState>,
+    /// A new latency summary read from the controller; the stored one is kept when unset.
+    pub latency: Option<LatencySummary>,
 }
 
 /// A summary of a pod for the status.
@@ -87,11 +100,10 @@ fn condition(type_: &str, ok: bool, reason: &str, message: String, generation: O
     }
 }
 
-/// The status to write: conditions, phase, pods, revisions.
+/// The status to write: conditions, phase, pods, revisions, the rollout state.
 ///
 /// `previous` is the status already stored; a condition whose status did not change
-/// keeps its `lastTransitionTime`. The latency summary is carried over untouched (the
-/// SLO analysis owns it).
+/// keeps its `lastTransitionTime`.
 pub fn compute(
     mpc: &MpcController,
     observed: &Observed<'_>,
@@ -103,9 +115,23 @@ pub fn compute(
     let master = observed.master.map(summarize);
     let controller = observed.controller.map(summarize);
     let current_revision = observed.controller.and_then(desired::pod_revision).map(str::to_owned);
+    let rollout = observed
+        .rollout
+        .clone()
+        .unwrap_or_else(|| RolloutState::from_status(previous));
+    let update = observed.update_revision.clone();
+    let target = observed.target_revision.clone().or_else(|| update.clone());
     let master_ready = !managed || master.as_ref().is_some_and(|m| m.ready);
     let controller_ready = controller.as_ref().is_some_and(|c| c.ready);
-    let up_to_date = observed.update_revision.is_some() && current_revision == observed.update_revision;
+    let at_target = target.is_some() && current_revision == target;
+    let rolled_back = update.is_some() && rollout.failed == update && target != update;
+    let analysis = rollout
+        .analysis
+        .as_ref()
+        .filter(|a| target.as_deref() == Some(a.revision.as_str()));
+    let breached = analysis.filter(|a| a.breached_since.is_some());
+    let last_eval = analysis.and_then(|a| a.last_evaluation.as_ref());
+    let rev = |r: &Option<String>| r.clone().unwrap_or_else(|| "?".into());
 
     let failure = observed
         .error
@@ -113,46 +139,171 @@ pub fn compute(
         .or_else(|| master.as_ref().and_then(failing))
         .or_else(|| controller.as_ref().and_then(failing));
 
-    let (ready_reason, ready_message) = if controller_ready && master_ready && up_to_date {
-        (
-            "ControllerReady",
-            format!(
-                "MPC pod ready at revision {}",
-                current_revision.as_deref().unwrap_or("?")
-            ),
-        )
+    let (ready_reason, ready_message) = if controller_ready && master_ready && at_target {
+        if rolled_back {
+            (
+                "ControllerReady",
+                format!(
+                    "MPC pod ready at stable revision {}; revision {} was rolled back",
+                    rev(&target),
+                    rev(&update)
+                ),
+            )
+        } else {
+            (
+                "ControllerReady",
+                format!("MPC pod ready at revision {}", rev(&current_revision)),
+            )
+        }
     } else if !master_ready {
         ("WaitingForRosMaster", "the ROS master pod is not ready yet".to_owned())
     } else if controller.is_none() {
         ("ControllerPodMissing", "the MPC pod is being created".to_owned())
-    } else if !up_to_date {
+    } else if !at_target {
         (
             "Replacing",
-            "the MPC pod is being replaced with the new configuration".to_owned(),
+            format!(
+                "the MPC pod is being replaced: revision {} -> {}",
+                rev(&current_revision),
+                rev(&target)
+            ),
         )
     } else {
         ("ControllerNotReady", "the MPC pod is not ready yet".to_owned())
     };
     let ready = ready_reason == "ControllerReady";
-    let progressing = !ready && failure.is_none();
-    let (progressing_reason, progressing_message) = if ready {
+    let analyzing = ready && !rolled_back && analysis.is_some_and(|a| a.phase == rollout::ANALYZING);
+
+    let (progressing, progressing_reason, progressing_message) = if failure.is_some() {
         (
-            "RolloutComplete",
-            format!("revision {} is running", current_revision.as_deref().unwrap_or("?")),
-        )
-    } else if failure.is_some() {
-        (
+            false,
             "RolloutStalled",
             "the rollout cannot progress until the failure is fixed".to_owned(),
         )
+    } else if !ready {
+        (true, ready_reason, ready_message.clone())
+    } else if rolled_back {
+        (
+            false,
+            "RolledBack",
+            format!(
+                "revision {} was rolled back to stable revision {}; change the spec, or set the {RETRY_ANNOTATION} annotation to a new value to try it again",
+                rev(&update),
+                rev(&target)
+            ),
+        )
+    } else if analyzing {
+        let a = analysis.expect("analyzing has an analysis");
+        let since = a
+            .started_at
+            .as_ref()
+            .map_or(0.0, |t| now.0.duration_since(t.0).as_secs_f64().max(0.0));
+        let last = last_eval.map_or_else(
+            || "no evaluation yet".to_owned(),
+            |e| format!("last evaluation {}: {}", e.verdict, e.message),
+        );
+        (
+            true,
+            "Analyzing",
+            format!(
+                "revision {} analysed for {since:.0}s of {}; {last}",
+                a.revision, mpc.spec.rollout.analysis
+            ),
+        )
     } else {
-        (ready_reason, ready_message.clone())
-    };
-    let (degraded_reason, degraded_message) = match &failure {
-        Some(message) => ("PodFailing", message.clone()),
-        None => ("AsExpected", "no failure observed".to_owned()),
+        (
+            false,
+            "RolloutComplete",
+            format!("revision {} is running", rev(&current_revision)),
+        )
     };
 
+    let (degraded_reason, degraded_message) = match (&failure, breached, rolled_back) {
+        (Some(message), _, _) => ("PodFailing", message.clone()),
+        (None, Some(a), _) => (
+            rollout::LATENCY_SLO_BREACHED,
+            format!(
+                "revision {} breaches its latency SLOs: {}",
+                a.revision,
+                a.last_evaluation.as_ref().map_or("", |e| e.message.as_str())
+            ),
+        ),
+        (None, None, true) => (
+            rollout::LATENCY_SLO_BREACHED,
+            rollout
+                .last_rollback
+                .as_ref()
+                .filter(|r| Some(&r.from) == update.as_ref())
+                .map_or_else(
+                    || {
+                        format!(
+                            "revision {} breached its latency SLOs and was rolled back",
+                            rev(&update)
+                        )
+                    },
+                    |r| {
+                        format!(
+                            "revision {} breached its latency SLOs ({}) and was rolled back to {}",
+                            r.from, r.message, r.to
+                        )
+                    },
+                ),
+        ),
+        (None, None, false) => ("AsExpected", "no failure observed".to_owned()),
+    };
+    let degraded = degraded_reason != "AsExpected";
+
+    let (rolled_back_reason, rolled_back_message) = match (&rollout.last_rollback, rolled_back) {
+        (Some(r), true) => (
+            rollout::LATENCY_SLO_BREACHED,
+            format!(
+                "rolled back from revision {} to {} at {}: {}",
+                r.from, r.to, r.time.0, r.message
+            ),
+        ),
+        (_, true) => (
+            rollout::LATENCY_SLO_BREACHED,
+            format!("revision {} was rolled back", rev(&update)),
+        ),
+        (_, false) => (
+            "SpecRevisionRunning",
+            "the revision the spec asks for is not rolled back".to_owned(),
+        ),
+    };
+
+    let (slo_status, slo_reason, slo_message) = match (last_eval.map(|e| Verdict::parse(&e.verdict)), breached) {
+        (_, Some(a)) => (
+            "False",
+            rollout::LATENCY_SLO_BREACHED,
+            a.last_evaluation
+                .as_ref()
+                .map(|e| e.message.clone())
+                .unwrap_or_default(),
+        ),
+        (Some(Some(Verdict::Pass)), None) => (
+            "True",
+            "SLOsMet",
+            last_eval.map(|e| e.message.clone()).unwrap_or_default(),
+        ),
+        (Some(Some(Verdict::Fail)), None) => (
+            "False",
+            "SLOFailing",
+            last_eval.map(|e| e.message.clone()).unwrap_or_default(),
+        ),
+        (Some(_), None) => (
+            "Unknown",
+            "NoData",
+            last_eval.map(|e| e.message.clone()).unwrap_or_default(),
+        ),
+        (None, None) => (
+            "Unknown",
+            "NotEvaluated",
+            "the SLOs have not been evaluated for this revision yet".to_owned(),
+        ),
+    };
+
+    let mut slo_condition = condition(SLOS_MET, false, slo_reason, slo_message, generation, &now);
+    slo_condition.status = slo_status.into();
     let new_conditions = vec![
         condition(READY, ready, ready_reason, ready_message, generation, &now),
         condition(
@@ -163,18 +314,24 @@ pub fn compute(
             generation,
             &now,
         ),
+        condition(DEGRADED, degraded, degraded_reason, degraded_message, generation, &now),
         condition(
-            DEGRADED,
-            failure.is_some(),
-            degraded_reason,
-            degraded_message,
+            ROLLED_BACK,
+            rolled_back,
+            rolled_back_reason,
+            rolled_back_message,
             generation,
             &now,
         ),
+        slo_condition,
     ];
     let old_conditions = previous.map(|p| p.conditions.as_slice()).unwrap_or_default();
-    let phase = if failure.is_some() {
+    let phase = if failure.is_some() || breached.is_some() {
         "Degraded"
+    } else if rolled_back {
+        "RolledBack"
+    } else if analyzing {
+        "Analyzing"
     } else if ready {
         "Running"
     } else if controller.is_some() {
@@ -183,17 +340,23 @@ pub fn compute(
         "Pending"
     };
 
-    MpcControllerStatus {
+    let mut status = MpcControllerStatus {
         observed_generation: generation,
         conditions: merge_conditions(old_conditions, new_conditions),
         phase: Some(phase.into()),
         ros_master_uri: observed.master_uri.clone(),
         current_revision,
-        update_revision: observed.update_revision.clone(),
+        update_revision: update,
         ros_master: master,
         controller,
-        latency: previous.and_then(|p| p.latency.clone()),
-    }
+        latency: observed
+            .latency
+            .clone()
+            .or_else(|| previous.and_then(|p| p.latency.clone())),
+        ..MpcControllerStatus::default()
+    };
+    rollout.store(&mut status);
+    status
 }
 
 /// Keeps the `lastTransitionTime` of conditions whose status did not change, and any

@@ -380,6 +380,7 @@ fn status_is_ready_when_both_pods_are_ready_at_the_update_revision() {
         master_uri: Some(MASTER.into()),
         update_revision: Some("abc".into()),
         error: None,
+        ..Observed::default()
     };
     let s = status::compute(&mpc, &observed, None, now(100));
     assert_eq!(cond(&s, "Ready").status, "True");
@@ -421,6 +422,7 @@ fn status_is_progressing_while_the_master_or_the_new_revision_is_not_ready() {
         master_uri: Some(MASTER.into()),
         update_revision: Some("new".into()),
         error: None,
+        ..Observed::default()
     };
     let s = status::compute(&mpc, &observed, None, now(1));
     assert_eq!(cond(&s, "Ready").status, "False");
@@ -440,6 +442,7 @@ fn a_crash_looping_pod_degrades_with_its_reason() {
         master_uri: Some(MASTER.into()),
         update_revision: Some("abc".into()),
         error: None,
+        ..Observed::default()
     };
     let s = status::compute(&mpc, &observed, None, now(1));
     let d = cond(&s, "Degraded");
@@ -465,6 +468,7 @@ fn unchanged_conditions_keep_their_transition_time() {
         master_uri: Some(MASTER.into()),
         update_revision: Some("abc".into()),
         error: None,
+        ..Observed::default()
     };
     let first = status::compute(&mpc, &observed, None, now(100));
     let second = status::compute(&mpc, &observed, Some(&first), now(200));

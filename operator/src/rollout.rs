@@ -1,0 +1,328 @@
+//! Rollout and rollback on SLO breach, as a pure state machine: the stored rollout state,
+//! what was observed and the latest evaluation in; the new state, the revision the MPC pod
+//! must run and what happened out.
+//!
+//! - The spec's revision is analysed once its pod is ready. It becomes stable when the
+//!   analysis period (`rollout.analysis`) has passed since then, it is not in breach, and
+//!   its latest counted evaluation passed.
+//! - A breach is `slo.consecutiveBreaches` failed evaluations in a row; inconclusive ones
+//!   (after `slo.noData`) neither count nor break the run, a pass breaks it.
+//! - On a breach of a revision under analysis, with `rollout.autoRollback` and a stable
+//!   revision, the stable revision is put back at once (it is watched, not analysed again)
+//!   and the breaching one is recorded as failed: it is not run again while the spec asks
+//!   for it, until the `edgempc.io/retry` annotation changes.
+//! - A breach of the stable revision (or one without anything to roll back to) is reported;
+//!   it recovers after `slo.consecutiveBreaches` passes in a row, so a flapping
+//!   measurement does not flap the conditions either.
+//!
+//! Everything the machine needs lives in the status, so an operator restarted at any point
+//! continues where the last one stopped.
+
+use jiff::Timestamp;
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
+
+use crate::crd::{AnalysisStatus, MpcControllerStatus, RollbackRecord, RolloutSpec, SloEvaluation, SloSpec};
+use crate::slo::{self, Evaluation, Verdict};
+
+/// `analysis.phase` of a revision that is not stable yet.
+pub const ANALYZING: &str = "Analyzing";
+/// `analysis.phase` of the stable revision.
+pub const WATCHING: &str = "Watching";
+/// The reason of a rollback, and of the conditions it sets.
+pub const LATENCY_SLO_BREACHED: &str = "LatencySLOBreached";
+
+/// The part of the status this machine owns.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RolloutState {
+    pub stable: Option<String>,
+    pub failed: Option<String>,
+    pub analysis: Option<AnalysisStatus>,
+    pub last_rollback: Option<RollbackRecord>,
+    pub observed_retry: Option<String>,
+}
+
+impl RolloutState {
+    pub fn from_status(status: Option<&MpcControllerStatus>) -> Self {
+        status.map_or_else(Self::default, |s| Self {
+            stable: s.stable_revision.clone(),
+            failed: s.failed_revision.clone(),
+            analysis: s.analysis.clone(),
+            last_rollback: s.last_rollback.clone(),
+            observed_retry: s.observed_retry.clone(),
+        })
+    }
+
+    /// Writes this state into a status.
+    pub fn store(self, status: &mut MpcControllerStatus) {
+        status.stable_revision = self.stable;
+        status.failed_revision = self.failed;
+        status.analysis = self.analysis;
+        status.last_rollback = self.last_rollback;
+        status.observed_retry = self.observed_retry;
+    }
+}
+
+/// The MPC pod as the machine sees it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PodView {
+    pub revision: Option<String>,
+    pub ready: bool,
+    /// When its Ready condition last became True.
+    pub ready_since: Option<Timestamp>,
+}
+
+/// What happened in one step, for Events, metrics and logs.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Effect {
+    /// The `edgempc.io/retry` annotation cleared the failed revision.
+    Retrying { revision: String },
+    /// The revision met its SLOs for the analysis period and is stable now.
+    Promoted { revision: String, analysed_seconds: f64 },
+    /// The revision under analysis breached its SLOs and the stable one was put back.
+    RolledBack(Box<RollbackRecord>),
+    /// A breach without a rollback: of the stable revision, without a stable revision,
+    /// or with `autoRollback` off.
+    Breached {
+        revision: String,
+        message: String,
+        why_no_rollback: String,
+    },
+    /// A breached revision met its SLOs again.
+    Recovered { revision: String },
+    /// The stable revision's pod is ready after a rollback: seconds since the breach began
+    /// (the first failed evaluation of the run that made it).
+    StableReady {
+        revision: String,
+        seconds_since_breach: Option<f64>,
+    },
+}
+
+/// The result of one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decision {
+    pub state: RolloutState,
+    /// The revision the MPC pod must run.
+    pub target: String,
+    pub effects: Vec<Effect>,
+}
+
+/// The revision the MPC pod should run given the stored state and the spec's revision,
+/// after the spec or the retry annotation has released a failed revision.
+pub fn target(state: &RolloutState, update: &str, retry: Option<&str>) -> String {
+    let (state, _) = release_failed(state.clone(), update, retry);
+    target_of(&state, update)
+}
+
+fn target_of(state: &RolloutState, update: &str) -> String {
+    match (&state.failed, &state.stable) {
+        (Some(failed), Some(stable)) if failed == update => stable.clone(),
+        _ => update.to_owned(),
+    }
+}
+
+/// Forgets a failed revision the spec no longer asks for, or that the retry annotation
+/// asks to run again.
+fn release_failed(mut state: RolloutState, update: &str, retry: Option<&str>) -> (RolloutState, Option<Effect>) {
+    let mut effect = None;
+    if state.failed.as_deref().is_some_and(|f| f != update) {
+        state.failed = None;
+    }
+    if let Some(token) = retry
+        && state.observed_retry.as_deref() != Some(token)
+    {
+        state.observed_retry = Some(token.to_owned());
+        if let Some(failed) = state.failed.take() {
+            effect = Some(Effect::Retrying { revision: failed });
+        }
+    }
+    (state, effect)
+}
+
+fn fresh_analysis(revision: &str, stable: bool) -> AnalysisStatus {
+    AnalysisStatus {
+        revision: revision.to_owned(),
+        phase: if stable { WATCHING } else { ANALYZING }.into(),
+        ..AnalysisStatus::default()
+    }
+}
+
+fn seconds_between(from: &Time, to: Timestamp) -> f64 {
+    to.duration_since(from.0).as_secs_f64()
+}
+
+/// Whether an evaluation is due: the pod of the target runs and is ready, and `slo.interval`
+/// has passed since the last evaluation of that revision. Returns the wait otherwise.
+pub fn evaluation_due(state: &RolloutState, target: &str, slo: &SloSpec, now: Timestamp) -> Result<(), f64> {
+    let interval = slo.interval.as_secs_f64();
+    let last = state
+        .analysis
+        .as_ref()
+        .filter(|a| a.revision == target)
+        .and_then(|a| a.last_evaluation.as_ref());
+    match last {
+        None => Ok(()),
+        Some(e) => {
+            let since = seconds_between(&e.time, now);
+            // A reconcile that comes a little early (watch events, timer jitter) still evaluates.
+            if since >= interval * 0.9 {
+                Ok(())
+            } else {
+                Err(interval - since)
+            }
+        }
+    }
+}
+
+/// What one reconcile observed.
+#[derive(Clone, Debug)]
+pub struct Inputs<'a> {
+    /// The spec's revision.
+    pub update: &'a str,
+    /// The `edgempc.io/retry` annotation.
+    pub retry: Option<&'a str>,
+    /// The MPC pod.
+    pub pod: &'a PodView,
+    /// The evaluation made in this reconcile, if one was due and the pod of the target
+    /// revision was ready.
+    pub evaluation: Option<&'a Evaluation>,
+    pub now: Timestamp,
+}
+
+/// One step of the machine.
+pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollout: &RolloutSpec) -> Decision {
+    let Inputs {
+        update,
+        retry,
+        pod,
+        evaluation,
+        now,
+    } = *inputs;
+    let mut effects = Vec::new();
+    let (mut state, retried) = release_failed(state.clone(), update, retry);
+    effects.extend(retried);
+    let mut target = target_of(&state, update);
+    let is_stable = state.stable.as_deref() == Some(target.as_str());
+
+    let mut analysis = match state.analysis.take() {
+        Some(a) if a.revision == target => a,
+        _ => fresh_analysis(&target, is_stable),
+    };
+    if is_stable {
+        analysis.phase = WATCHING.into();
+    }
+    let at_target = pod.revision.as_deref() == Some(target.as_str()) && pod.ready;
+    if at_target && analysis.started_at.is_none() {
+        analysis.started_at = Some(Time(pod.ready_since.unwrap_or(now).min(now)));
+    }
+
+    // The stable pod is back after a rollback.
+    if at_target
+        && let Some(rb) = state.last_rollback.as_mut()
+        && rb.to == target
+        && rb.stable_ready_at.is_none()
+    {
+        let ready = pod.ready_since.unwrap_or(now).max(rb.time.0).min(now);
+        rb.stable_ready_at = Some(Time(ready));
+        effects.push(Effect::StableReady {
+            revision: target.clone(),
+            seconds_since_breach: rb.breach_started_at.as_ref().map(|t| seconds_between(t, ready)),
+        });
+    }
+
+    if let (Some(eval), true) = (evaluation, at_target) {
+        let counted = slo::counted_as(eval.verdict, slo_spec.no_data);
+        analysis.last_evaluation = Some(SloEvaluation {
+            time: Time(now),
+            verdict: eval.verdict.as_str().into(),
+            counted_as: counted.as_str().into(),
+            message: eval.message(),
+            measurements: eval.records(),
+        });
+        match counted {
+            Verdict::Pass => {
+                analysis.passed += 1;
+                analysis.consecutive_passes += 1;
+                analysis.consecutive_failures = 0;
+                analysis.failing_since = None;
+            }
+            Verdict::Fail => {
+                analysis.failed += 1;
+                analysis.consecutive_failures += 1;
+                analysis.consecutive_passes = 0;
+                analysis.failing_since.get_or_insert(Time(now));
+            }
+            Verdict::Inconclusive => analysis.inconclusive += 1,
+        }
+        let needed = slo_spec.consecutive_breaches.max(1);
+        if analysis.consecutive_failures >= needed && analysis.breached_since.is_none() {
+            let stable = state.stable.clone().filter(|s| *s != target);
+            match stable {
+                Some(stable) if !is_stable && rollout.auto_rollback => {
+                    let record = RollbackRecord {
+                        time: Time(now),
+                        from: target.clone(),
+                        to: stable.clone(),
+                        reason: LATENCY_SLO_BREACHED.into(),
+                        message: eval.message(),
+                        breach_started_at: analysis.failing_since.clone(),
+                        stable_ready_at: None,
+                        measurements: eval.records(),
+                    };
+                    state.failed = Some(target.clone());
+                    state.last_rollback = Some(record.clone());
+                    effects.push(Effect::RolledBack(Box::new(record)));
+                    target = stable;
+                    analysis = fresh_analysis(&target, true);
+                }
+                _ => {
+                    analysis.breached_since = Some(Time(now));
+                    let why_no_rollback = if is_stable {
+                        "it is the stable revision"
+                    } else if !rollout.auto_rollback {
+                        "rollout.autoRollback is false"
+                    } else {
+                        "no revision has met its SLOs yet"
+                    };
+                    effects.push(Effect::Breached {
+                        revision: target.clone(),
+                        message: eval.message(),
+                        why_no_rollback: why_no_rollback.into(),
+                    });
+                }
+            }
+        } else if analysis.breached_since.is_some() && analysis.consecutive_passes >= needed {
+            analysis.breached_since = None;
+            if !is_stable {
+                // The analysis period starts again: it must be met as a whole.
+                analysis.started_at = Some(Time(now));
+            }
+            effects.push(Effect::Recovered {
+                revision: target.clone(),
+            });
+        }
+    }
+
+    // Promotion.
+    let analysed = analysis.started_at.as_ref().map(|t| seconds_between(t, now));
+    let last_passed = analysis
+        .last_evaluation
+        .as_ref()
+        .is_some_and(|e| Verdict::parse(&e.counted_as) == Some(Verdict::Pass));
+    if analysis.phase == ANALYZING
+        && at_target
+        && analysis.breached_since.is_none()
+        && analysis.consecutive_failures == 0
+        && last_passed
+        && let Some(seconds) = analysed.filter(|s| *s >= rollout.analysis.as_secs_f64())
+    {
+        state.stable = Some(target.clone());
+        analysis.phase = WATCHING.into();
+        effects.push(Effect::Promoted {
+            revision: target.clone(),
+            analysed_seconds: seconds,
+        });
+    }
+
+    state.analysis = Some(analysis);
+    Decision { state, target, effects }
+}
