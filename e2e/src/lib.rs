@@ -414,7 +414,11 @@ impl OperatorProcess {
         let bin = operator_binary()?;
         let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
         let http: SocketAddr = ([127, 0, 0, 1], port).into();
-        let log = std::env::temp_dir().join(format!("edge-mpc-operator-{ns}-{identity}.log"));
+        let started = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis())
+            .unwrap_or_default();
+        let log = std::env::temp_dir().join(format!("edge-mpc-operator-{ns}-{identity}-{started}.log"));
         let file = std::fs::File::create(&log)?;
         let child = Command::new(bin)
             .args([
@@ -454,6 +458,13 @@ impl OperatorProcess {
         }
         self.child.kill()?;
         Ok(false)
+    }
+
+    /// SIGKILL, as a crash or an evicted node would: no lease release, no cleanup.
+    pub fn kill(&mut self) -> anyhow::Result<()> {
+        self.child.kill()?;
+        self.child.wait()?;
+        Ok(())
     }
 
     /// Whether it is still running.

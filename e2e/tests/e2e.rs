@@ -9,7 +9,7 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use edge_mpc_e2e::*;
-use edge_mpc_operator::crd::MpcController;
+use edge_mpc_operator::crd::{MpcController, MpcControllerStatus};
 use edge_mpc_operator::desired::LABEL_REVISION;
 use k8s_openapi::api::apps::v1::Deployment;
 use k8s_openapi::api::coordination::v1::Lease;
@@ -249,7 +249,21 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
             .collect()
     };
     let before = versions(pods_of(&ns, &name).await?);
-    let status_before = ns.api::<MpcController>().get_status(&name).await?.status;
+    // The SLO analysis rewrites its own part (the last evaluation, the live latency) every
+    // slo.interval; everything else must stay as it was.
+    let settled = |s: Option<MpcControllerStatus>| {
+        s.map(|mut s| {
+            s.analysis = None;
+            s.latency = None;
+            for c in &mut s.conditions {
+                if c.type_ == "SLOsMet" {
+                    c.message.clear();
+                }
+            }
+            s
+        })
+    };
+    let status_before = settled(ns.api::<MpcController>().get_status(&name).await?.status);
     let before_count = reconcile_count(&operator).await;
     ns.api::<MpcController>()
         .patch(
@@ -274,7 +288,7 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
         "a reconcile with nothing to do changed a pod"
     );
     assert_eq!(
-        ns.api::<MpcController>().get_status(&name).await?.status,
+        settled(ns.api::<MpcController>().get_status(&name).await?.status),
         status_before,
         "it rewrote the status"
     );

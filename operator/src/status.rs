@@ -197,16 +197,12 @@ pub fn compute(
         let since = a
             .started_at
             .as_ref()
-            .map_or(0.0, |t| now.0.duration_since(t.0).as_secs_f64().max(0.0));
-        let last = last_eval.map_or_else(
-            || "no evaluation yet".to_owned(),
-            |e| format!("last evaluation {}: {}", e.verdict, e.message),
-        );
+            .map_or_else(|| "its pod became ready".to_owned(), |t| t.0.to_string());
         (
             true,
             "Analyzing",
             format!(
-                "revision {} analysed for {since:.0}s of {}; {last}",
+                "revision {} is under analysis since {since}: it becomes stable once it has met its SLOs for {}",
                 a.revision, mpc.spec.rollout.analysis
             ),
         )
