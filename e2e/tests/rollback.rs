@@ -55,13 +55,16 @@ async fn setup(prefix: &str) -> anyhow::Result<Option<Setup>> {
 fn stable_config(s: &Setup, analysis_seconds: u64) -> anyhow::Result<MpcController> {
     let mut mpc = example("circle", s.master_port, s.metrics_port)?;
     let slo = &mut mpc.spec.slo;
-    slo.execution_p99 = Some(GoDuration::from_millis(5));
-    slo.uplink_p99 = Some(GoDuration::from_millis(30));
-    slo.downlink_p99 = Some(GoDuration::from_millis(30));
-    slo.deadline_miss_ratio = Some(0.01);
+    // Objectives a busy two-core CI machine meets at N = 100 (measured: execution p99
+    // 0.6-3.4 ms, both links' p99 under 22 ms, up to 1.8% deadline misses while other
+    // builds run) and a throttled pod misses by far (uplink p99 over 300 ms).
+    slo.execution_p99 = Some(GoDuration::from_millis(10));
+    slo.uplink_p99 = Some(GoDuration::from_millis(50));
+    slo.downlink_p99 = Some(GoDuration::from_millis(50));
+    slo.deadline_miss_ratio = Some(0.05);
     slo.window = GoDuration::from_secs(WINDOW_SECONDS);
     slo.interval = GoDuration::from_secs(1);
-    slo.min_samples = 100;
+    slo.min_samples = 200;
     slo.consecutive_breaches = 3;
     slo.no_data = NoDataPolicy::Inconclusive;
     mpc.spec.rollout.auto_rollback = true;
@@ -394,7 +397,8 @@ async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() ->
         worst < 0.4,
         "the UAV strays {worst:.3} m from the circle after the rollback"
     );
-    Ok(())
+    drop(operator);
+    s.ns.delete().await
 }
 
 #[tokio::test]
@@ -530,5 +534,5 @@ async fn an_operator_killed_during_analysis_and_rollback_finishes_both_after_res
 
     let summary = flight.task.await??;
     println!("flight: {summary}");
-    Ok(())
+    s.ns.delete().await
 }

@@ -189,13 +189,14 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         let pod_view = pod_view(controller.as_ref());
         let now = jiff::Timestamp::now();
         let mut evaluation = None;
-        if pod_view.ready && pod_view.revision.as_deref() == Some(target.as_str()) {
+        if rollout::evaluable(&state, &target, &pod_view) {
             match rollout::evaluation_due(&state, &target, slo_spec, now) {
                 Ok(()) => {
                     let port = revision_in(&history, &target)
                         .map_or(update.config.runtime.metrics_port, |r| r.config.runtime.metrics_port);
                     let host = controller.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
                     let reading = match host {
+                        _ if !pod_view.ready => slo::Reading::Unreachable("the MPC pod is not ready".into()),
                         Some(host) => {
                             let timeout = slo_spec.interval.std().min(Duration::from_secs(2));
                             ctx.probe.read(&probe::status_url(&host, port), timeout).await

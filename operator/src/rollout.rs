@@ -150,8 +150,19 @@ fn seconds_between(from: &Time, to: Timestamp) -> f64 {
     to.duration_since(from.0).as_secs_f64()
 }
 
-/// Whether an evaluation is due: the pod of the target runs and is ready, and `slo.interval`
-/// has passed since the last evaluation of that revision. Returns the wait otherwise.
+/// Whether the pod is one to evaluate: it runs the target revision and is ready, or its
+/// analysis has already started (a pod that was ready and no longer is gives no data).
+pub fn evaluable(state: &RolloutState, target: &str, pod: &PodView) -> bool {
+    pod.revision.as_deref() == Some(target)
+        && (pod.ready
+            || state
+                .analysis
+                .as_ref()
+                .is_some_and(|a| a.revision == target && a.started_at.is_some()))
+}
+
+/// Whether an evaluation is due: `slo.interval` has passed since the last evaluation of
+/// the target revision. Returns the wait otherwise.
 pub fn evaluation_due(state: &RolloutState, target: &str, slo: &SloSpec, now: Timestamp) -> Result<(), f64> {
     let interval = slo.interval.as_secs_f64();
     let last = state
@@ -229,7 +240,10 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
         });
     }
 
-    if let (Some(eval), true) = (evaluation, at_target) {
+    // Once the analysis has started, a pod of the target that is not ready (crashed,
+    // restarting) is evaluated too: as no data, which `slo.noData` governs.
+    let evaluable = pod.revision.as_deref() == Some(target.as_str()) && analysis.started_at.is_some();
+    if let (Some(eval), true) = (evaluation, evaluable) {
         let counted = slo::counted_as(eval.verdict, slo_spec.no_data);
         analysis.last_evaluation = Some(SloEvaluation {
             time: Time(now),
