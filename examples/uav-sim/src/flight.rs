@@ -5,6 +5,8 @@
 //! with `edge_mpc_msgs/CommandLatency` (so the controller measures d3), integrates the
 //! plant, and every odometry period (10 ms) measures it, stamps the odometry with the wall
 //! clock and sends it over the uplink, which holds it for the injected uplink delay.
+//! When no command has arrived for `command_timeout`, the UAV's command-loss failsafe
+//! holds it level with hover thrust until the next one ([`crate::failsafe`]).
 
 use std::io::{IsTerminal as _, Read as _, Write as _};
 use std::net::{Ipv4Addr, TcpStream, ToSocketAddrs as _};
@@ -21,6 +23,7 @@ use edge_mpc_controller::status::StatusReport;
 use mpc::sim::Rng;
 
 use crate::delay::{DelaySpec, Direction, Link};
+use crate::failsafe::{CommandInput, Failsafe};
 use crate::plant::{Command, Plant, PlantParams, PlantState, SensorNoise, Wind, measure};
 use crate::recorder::{
     DownlinkSample, Extras, FlightLog, FlightMeta, HostCpu, Sample, StatusPoll, histogram_delta, parse_histograms,
@@ -56,6 +59,9 @@ pub struct FlightOptions {
     pub noise: SensorNoise,
     pub odometry_rate: f64,
     pub plant_step: f64,
+    /// Command-loss failsafe: after this long without a command (s) the UAV's autopilot
+    /// holds it level with hover thrust until the next one; 0 disables it.
+    pub command_timeout: f64,
     /// Where the UAV starts on the ground; default below the trajectory's first point.
     pub start_xy: Option<[f64; 2]>,
     /// `host:port` of the controller's HTTP server (`/status`, `/metrics`), to record d2 and CPU.
@@ -91,6 +97,7 @@ impl Default for FlightOptions {
             noise: SensorNoise::default(),
             odometry_rate: 100.0,
             plant_step: 0.001,
+            command_timeout: 0.5,
             start_xy: None,
             controller_http: None,
             connect_timeout: 60.0,
@@ -157,6 +164,8 @@ struct Shared {
     host: Vec<HostCpu>,
     odometry_sent: u64,
     commands_received: u64,
+    failsafe_engagements: u64,
+    failsafe_s: f64,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -270,6 +279,7 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             let first = traj.state_at(0.0);
             let [x0, y0] = opts.start_xy.unwrap_or([first[0], first[1]]);
             let mut plant = Plant::new(opts.plant.clone(), PlantState::on_ground(x0, y0), Command::default());
+            let mut input = CommandInput::new(Failsafe::new(opts.command_timeout, &opts.plant));
             let mut wind = Wind::new(opts.wind_mean, opts.gust_sigma, opts.gust_tau);
             let mut rng = Rng::new(opts.seed.wrapping_mul(3).wrapping_add(1));
             let mut up: Link<(usize, Odometry)> = Link::new(opts.uplink.model(Direction::Uplink), opts.seed);
@@ -289,12 +299,15 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                     let t_next = (steps + 1) as f64 * dt;
                     while let Some((_, _, cmd)) = down.due(t_next) {
                         let received = Time::now();
-                        plant.command = Command {
-                            roll: cmd.roll,
-                            pitch: cmd.pitch,
-                            yaw_rate: cmd.yaw_rate,
-                            thrust_n: cmd.thrust[2],
-                        };
+                        input.receive(
+                            t_next,
+                            Command {
+                                roll: cmd.roll,
+                                pitch: cmd.pitch,
+                                yaw_rate: cmd.yaw_rate,
+                                thrust_n: cmd.thrust[2],
+                            },
+                        );
                         feedback_pub.publish(&CommandLatency {
                             header: Header {
                                 seq: feedback_pub.next_seq(),
@@ -311,6 +324,22 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                             t: t_next,
                             delay: received.seconds_since(cmd.header.stamp),
                         });
+                    }
+                    let was_engaged = input.engaged();
+                    let (command, engaged) = input.step(t_next, dt);
+                    plant.command = command;
+                    if engaged != was_engaged {
+                        if engaged {
+                            eprintln!(
+                                "[uav-sim] {t_next:.3} s: no command for {} s, failsafe engaged: level, hover thrust",
+                                opts.command_timeout
+                            );
+                        } else {
+                            eprintln!(
+                                "[uav-sim] {t_next:.3} s: a command, failsafe released after {:.3} s in all",
+                                input.engaged_s()
+                            );
+                        }
                     }
                     w = wind.step(dt, &mut rng);
                     plant.step(dt, w);
@@ -345,6 +374,7 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                             rpy: plant.state.rpy,
                             command: [c.thrust_n, c.roll, c.pitch, c.yaw_rate],
                             uplink_hold: f64::NAN,
+                            failsafe: input.engaged(),
                         });
                         drop(s);
                         up.send(sim_t, (index, odom));
@@ -366,6 +396,9 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                 }
             }
             let _ = w;
+            let mut s = lock(&shared);
+            s.failsafe_engagements = input.engagements();
+            s.failsafe_s = input.engaged_s();
         })?)
     } else {
         None
@@ -429,6 +462,9 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             let s = lock(&shared);
             let total = opts.duration.map(|d| format!("/{d:.0}")).unwrap_or_default();
             let mut line = format!("[uav-sim] {} {t:5.1}{total} s", opts.trajectory.kind.name());
+            if s.samples.last().is_some_and(|x| x.failsafe) {
+                line += "  FAILSAFE";
+            }
             if let Some(x) = s.samples.last() {
                 let e = x.error();
                 let p = x.position;
@@ -520,6 +556,9 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                 started_unix_s,
                 odometry_sent: s.odometry_sent,
                 commands_received: s.commands_received,
+                command_timeout_s: opts.command_timeout.max(0.0),
+                failsafe_engagements: s.failsafe_engagements,
+                failsafe_s: s.failsafe_s,
             },
             polls: s.polls,
             host_cpu: s.host,

@@ -7,11 +7,13 @@
 //!   heavy-tailed Wi-Fi), delivered in order as TCP does.
 //! - [`reference`]: the paper's circle, spiral and helix, a figure-eight, and the
 //!   `MultiDOFJointTrajectory` window the controller reads.
+//! - [`failsafe`]: the command-loss failsafe: level hover thrust when the commands stop.
 //! - [`flight`]: the node: odometry out at 100 Hz, commands in, latency feedback out,
 //!   reference out, and the recorder.
 //! - [`recorder`] and [`report`]: the log, its summary and the pictures.
 
 pub mod delay;
+pub mod failsafe;
 pub mod flight;
 pub mod plant;
 pub mod recorder;

@@ -135,6 +135,12 @@ struct FlyArgs {
     /// Plant integration step, s.
     #[arg(long, default_value_t = 0.001)]
     plant_step: f64,
+    /// Command-loss failsafe, as PX4's COM_OF_LOSS_T: when no command has been applied for
+    /// this long (s), the UAV's own autopilot holds it level (roll 0, pitch 0, yaw rate 0)
+    /// with hover thrust (mass x g) until the next command, which takes over at once. Only
+    /// after the first command; 0 disables it.
+    #[arg(long, default_value_t = 0.5)]
+    command_timeout: f64,
     /// Start on the ground at X,Y (default: below the trajectory's first point).
     #[arg(long, value_parser = vec2, allow_hyphen_values = true)]
     start: Option<[f64; 2]>,
@@ -161,6 +167,10 @@ impl FlyArgs {
         anyhow::ensure!(
             self.mass > 0.0 && self.max_thrust > 0.0,
             "--mass and --max-thrust must be positive"
+        );
+        anyhow::ensure!(
+            self.command_timeout.is_finite() && self.command_timeout >= 0.0,
+            "--command-timeout must be 0 (disabled) or positive"
         );
         Ok(FlightOptions {
             master_uri: self.master_uri.clone(),
@@ -204,6 +214,7 @@ impl FlyArgs {
             },
             odometry_rate: self.rate,
             plant_step: self.plant_step,
+            command_timeout: self.command_timeout,
             start_xy: self.start,
             controller_http: self.controller_http.clone(),
             connect_timeout: self.connect_timeout,
@@ -283,5 +294,36 @@ fn main() {
     if let Err(e) = rt.block_on(run(cli.command)) {
         eprintln!("edge-mpc-uav-sim: {e:#}");
         std::process::exit(1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory as _;
+
+    fn options(args: &[&str]) -> anyhow::Result<FlightOptions> {
+        let cli = Cli::try_parse_from(["edge-mpc-uav-sim", "fly"].iter().chain(args))?;
+        match cli.command {
+            Cmd::Fly(a) => a.options(),
+            other => anyhow::bail!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn command_timeout_option() {
+        let o = |args: &[&str]| options(args).map(|o| o.command_timeout).map_err(|e| e.to_string());
+        assert_eq!(o(&[]), Ok(0.5), "PX4's default");
+        assert_eq!(o(&["--command-timeout", "0"]), Ok(0.0), "0 disables");
+        assert_eq!(o(&["--command-timeout", "1.25"]), Ok(1.25));
+        assert!(o(&["--command-timeout", "-1"]).is_err());
+        assert!(o(&["--command-timeout", "inf"]).is_err());
+        let mut fly = Cli::command();
+        let help = fly
+            .find_subcommand_mut("fly")
+            .map(|c| c.render_long_help().to_string())
+            .unwrap_or_default();
+        assert!(help.contains("--command-timeout"), "{help}");
+        assert!(help.contains("failsafe") && help.contains("0 disables"), "{help}");
     }
 }

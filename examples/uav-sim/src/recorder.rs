@@ -4,7 +4,8 @@
 //! how long each odometry message was held on the uplink, the downlink delay d3 of every
 //! command) and what the controller reported (its `/status` polled twice a second, its
 //! Prometheus delay histograms at the start and the end of the flight), and the edge
-//! machine's CPU load. A report directory holds it as `flight.csv`, `downlink.csv` and
+//! machine's CPU load, and when the UAV's command-loss failsafe held it level (see
+//! [`crate::failsafe`]). A report directory holds it as `flight.csv`, `downlink.csv` and
 //! `log.json`; [`summarize`] computes the summary from those alone.
 
 use std::collections::BTreeMap;
@@ -33,9 +34,11 @@ pub struct Sample {
     /// How long this odometry message was held on the UAV side before it went out
     /// (the injected uplink delay plus the simulator's own scheduling), s; NaN if never sent.
     pub uplink_hold: f64,
+    /// The command-loss failsafe was engaged (the command is its level hover).
+    pub failsafe: bool,
 }
 
-const SAMPLE_COLUMNS: &str = "t,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,x,y,z,vx,vy,vz,roll,pitch,yaw,thrust_n,cmd_roll,cmd_pitch,cmd_yaw_rate,uplink_hold_s";
+const SAMPLE_COLUMNS: &str = "t,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,x,y,z,vx,vy,vz,roll,pitch,yaw,thrust_n,cmd_roll,cmd_pitch,cmd_yaw_rate,uplink_hold_s,failsafe";
 
 impl Sample {
     fn values(&self) -> Vec<f64> {
@@ -46,11 +49,13 @@ impl Sample {
         v.extend(self.rpy);
         v.extend(self.command);
         v.push(self.uplink_hold);
+        v.push(if self.failsafe { 1.0 } else { 0.0 });
         v
     }
 
+    /// A row of 22 columns, or of the 21 before the failsafe column (never engaged).
     fn from_values(v: &[f64]) -> Option<Self> {
-        if v.len() != 21 {
+        if v.len() != 21 && v.len() != 22 {
             return None;
         }
         let a3 = |i: usize| [v[i], v[i + 1], v[i + 2]];
@@ -62,6 +67,7 @@ impl Sample {
             rpy: a3(13),
             command: [v[16], v[17], v[18], v[19]],
             uplink_hold: v[20],
+            failsafe: v.get(21).is_some_and(|&f| f != 0.0),
         })
     }
 
@@ -124,6 +130,15 @@ pub struct FlightMeta {
     pub started_unix_s: f64,
     pub odometry_sent: u64,
     pub commands_received: u64,
+    /// The command-loss failsafe's timeout, s (0: disabled).
+    #[serde(default)]
+    pub command_timeout_s: f64,
+    /// How many times the failsafe engaged, counted every plant step.
+    #[serde(default)]
+    pub failsafe_engagements: u64,
+    /// Total time the failsafe was engaged, s, counted every plant step.
+    #[serde(default)]
+    pub failsafe_s: f64,
 }
 
 /// The part of the log that is not a table.
@@ -193,7 +208,7 @@ impl FlightLog {
         let samples = parse_csv(&read("flight.csv")?)
             .context("flight.csv")?
             .iter()
-            .map(|r| Sample::from_values(r).context("flight.csv: a row without 21 columns"))
+            .map(|r| Sample::from_values(r).context("flight.csv: a row without 22 (or 21) columns"))
             .collect::<anyhow::Result<_>>()?;
         let downlink = parse_csv(&read("downlink.csv")?)
             .context("downlink.csv")?
@@ -303,6 +318,14 @@ pub struct Summary {
     pub deadline_misses: u64,
     pub fallbacks: u64,
     pub hover_commands: u64,
+    /// The UAV's command-loss failsafe: its timeout (s, 0: disabled), how many times it
+    /// engaged (no command for the timeout) and how long it held the UAV level in all, s.
+    #[serde(default)]
+    pub command_timeout_s: f64,
+    #[serde(default)]
+    pub failsafe_engagements: u64,
+    #[serde(default)]
+    pub failsafe_s: f64,
 }
 
 /// The controller's view of one delay over the flight: the mean from its Prometheus
@@ -409,6 +432,9 @@ pub fn summarize(log: &FlightLog) -> Summary {
         deadline_misses: counter(|s| s.counters.deadline_misses_total),
         fallbacks: counter(|s| s.counters.fallbacks_total),
         hover_commands: counter(|s| s.counters.hover_commands_total),
+        command_timeout_s: meta.command_timeout_s,
+        failsafe_engagements: meta.failsafe_engagements,
+        failsafe_s: meta.failsafe_s,
     }
 }
 
@@ -477,13 +503,30 @@ pub fn markdown(s: &Summary) -> String {
         "\nOdometry sent {}, commands received {}; controller over the flight: {} deadline misses, {} fallbacks, {} hover commands.",
         s.odometry_sent, s.commands_received, s.deadline_misses, s.fallbacks, s.hover_commands
     );
+    if s.command_timeout_s > 0.0 {
+        let _ = writeln!(
+            m,
+            "\nUAV command-loss failsafe (level hover after {} s without a command): engaged {} times, {:.3} s in all.",
+            s.command_timeout_s, s.failsafe_engagements, s.failsafe_s
+        );
+    } else {
+        let _ = writeln!(m, "\nUAV command-loss failsafe: disabled.");
+    }
     m
 }
 
 /// One line for a terminal.
 pub fn one_line(s: &Summary) -> String {
+    let failsafe = if s.failsafe_engagements > 0 {
+        format!(
+            "; failsafe engaged {} times, {:.2} s",
+            s.failsafe_engagements, s.failsafe_s
+        )
+    } else {
+        String::new()
+    };
     format!(
-        "{}: RMS {:.3} m, max {:.3} m, {:.1} % within {} m per axis; d1 p99 {} ms, d2 p99 {} ms, d3 p99 {} ms",
+        "{}: RMS {:.3} m, max {:.3} m, {:.1} % within {} m per axis; d1 p99 {} ms, d2 p99 {} ms, d3 p99 {} ms{failsafe}",
         s.trajectory,
         s.rms_error_m,
         s.max_error_m,
@@ -581,6 +624,8 @@ mod tests {
                     reference: r,
                     position: [r[0] + ex, r[1], r[2]],
                     uplink_hold: (k % 10) as f64 * 0.001,
+                    // the failsafe held it level from 8 s to 8.5 s
+                    failsafe: (800..850).contains(&k),
                     ..Sample::default()
                 }
             })
@@ -621,6 +666,9 @@ mod tests {
                     duration_s: 10.0,
                     takeoff_s: 5.0,
                     tolerance_m: 0.4,
+                    command_timeout_s: 0.5,
+                    failsafe_engagements: 1,
+                    failsafe_s: 0.4996,
                     ..FlightMeta::default()
                 },
                 polls: vec![StatusPoll { t: 1.0, status: s0 }, StatusPoll { t: 2.0, status: s1 }],
@@ -689,6 +737,69 @@ mod tests {
         let md = markdown(&s);
         assert!(md.contains("| RMS error (Euclidean) | 0.361 m |"), "{md}");
         assert!(md.contains("50.0 %"));
+        // the failsafe: counted by the UAV every plant step, in the summary as measured
+        assert_eq!(
+            (s.failsafe_engagements, s.failsafe_s, s.command_timeout_s),
+            (1, 0.4996, 0.5)
+        );
+        assert!(
+            md.contains("level hover after 0.5 s without a command): engaged 1 times, 0.500 s in all"),
+            "{md}"
+        );
+        assert!(
+            one_line(&s).ends_with("; failsafe engaged 1 times, 0.50 s"),
+            "{}",
+            one_line(&s)
+        );
+        let json = serde_json::to_value(&s).unwrap_or_default();
+        assert_eq!(json["failsafe_engagements"], 1);
+        assert_eq!(json["failsafe_s"], 0.4996);
+    }
+
+    #[test]
+    fn flight_csv_has_the_failsafe_as_its_last_column() {
+        let dir = std::env::temp_dir().join(format!("uav-sim-failsafe-csv-{}", std::process::id()));
+        known_flight().save(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        let text = std::fs::read_to_string(dir.join("flight.csv")).unwrap_or_default();
+        let header: Vec<&str> = text.lines().next().unwrap_or_default().split(',').collect();
+        // the columns before it keep their places (the e2e tests read them by name)
+        let before = "t,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,x,y,z,vx,vy,vz,roll,pitch,yaw,thrust_n,cmd_roll,cmd_pitch,cmd_yaw_rate,uplink_hold_s";
+        assert_eq!(header[..header.len() - 1].join(","), before);
+        assert_eq!(header.last(), Some(&"failsafe"));
+        let column: Vec<&str> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.rsplit(',').next().unwrap_or_default())
+            .collect();
+        assert_eq!(column.len(), 1000);
+        assert!(column.iter().all(|v| *v == "0" || *v == "1"), "0/1 only");
+        let ones: Vec<usize> = (0..column.len()).filter(|&k| column[k] == "1").collect();
+        assert_eq!(ones, (800..850).collect::<Vec<_>>());
+        // a log written before the column still loads: never engaged
+        let old: String = text
+            .lines()
+            .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_owned() + "\n")
+            .collect();
+        std::fs::write(dir.join("flight.csv"), old).unwrap_or_else(|e| panic!("{e}"));
+        let mut meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("log.json")).unwrap_or_default())
+                .unwrap_or_default();
+        for key in ["command_timeout_s", "failsafe_engagements", "failsafe_s"] {
+            assert!(
+                meta["meta"].as_object_mut().and_then(|m| m.remove(key)).is_some(),
+                "{key}"
+            );
+        }
+        std::fs::write(dir.join("log.json"), meta.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let log = FlightLog::load(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(log.samples.len(), 1000);
+        assert!(log.samples.iter().all(|s| !s.failsafe));
+        assert_eq!(log.samples[3].position, known_flight().samples[3].position);
+        assert_eq!(
+            (summarize(&log).failsafe_engagements, summarize(&log).failsafe_s),
+            (0, 0.0)
+        );
     }
 
     #[test]
