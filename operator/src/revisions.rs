@@ -87,13 +87,16 @@ pub fn number_for(existing: &[ControllerRevision], hash: &str) -> i64 {
     }
 }
 
-/// The ControllerRevisions to delete: all but the `keep` hashes (current, update, stable)
-/// and the `limit` newest of the others.
+/// The ControllerRevisions to delete, oldest first: all but the `keep` hashes (current,
+/// update, stable) and the `limit` newest of the others.
 pub fn to_prune<'a>(existing: &'a [ControllerRevision], keep: &[&str], limit: u32) -> Vec<&'a ControllerRevision> {
     let mut old: Vec<&ControllerRevision> = existing
         .iter()
         .filter(|cr| hash_of(cr).is_some_and(|h| !keep.contains(&h)))
         .collect();
     old.sort_by_key(|cr| std::cmp::Reverse(cr.revision));
-    old.into_iter().skip(limit as usize).collect()
+    let mut prune: Vec<&ControllerRevision> = old.into_iter().skip(limit as usize).collect();
+    // Oldest first, so an interrupted prune has removed the oldest history.
+    prune.reverse();
+    prune
 }

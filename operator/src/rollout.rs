@@ -231,6 +231,7 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
         && let Some(rb) = state.last_rollback.as_mut()
         && rb.to == target
         && rb.stable_ready_at.is_none()
+        && state.failed.as_deref() == Some(rb.from.as_str())
     {
         let ready = pod.ready_since.unwrap_or(now).max(rb.time.0).min(now);
         rb.stable_ready_at = Some(Time(ready));
@@ -268,10 +269,14 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
             Verdict::Inconclusive => analysis.inconclusive += 1,
         }
         let needed = slo_spec.consecutive_breaches.max(1);
-        if analysis.consecutive_failures >= needed && analysis.breached_since.is_none() {
-            let stable = state.stable.clone().filter(|s| *s != target);
+        let stable = state.stable.clone().filter(|s| *s != target);
+        let can_roll_back = !is_stable && rollout.auto_rollback && stable.is_some();
+        // A revision still failing in breach is rolled back once that becomes possible
+        // (autoRollback switched on, say).
+        let breach = analysis.consecutive_failures >= needed && (analysis.breached_since.is_none() || can_roll_back);
+        if breach {
             match stable {
-                Some(stable) if !is_stable && rollout.auto_rollback => {
+                Some(stable) if can_roll_back => {
                     let record = RollbackRecord {
                         time: Time(now),
                         from: target.clone(),

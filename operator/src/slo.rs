@@ -100,7 +100,8 @@ impl Objective {
 
     /// The threshold: milliseconds for the delays, a ratio for the misses; `None` when unset.
     fn threshold(self, slo: &SloSpec) -> Option<f64> {
-        let ms = |d: &Option<edge_mpc_config::Duration>| d.map(|d| d.as_secs_f64() * 1e3);
+        // From whole nanoseconds, so that 1001ms is 1001.0 and not 1000.9999999999999.
+        let ms = |d: &Option<edge_mpc_config::Duration>| d.map(|d| d.std().as_nanos() as f64 / 1e6);
         match self {
             Self::ExecutionP99 => ms(&slo.execution_p99),
             Self::UplinkP99 => ms(&slo.uplink_p99),
@@ -293,17 +294,25 @@ pub fn format_ms(ms: f64) -> String {
     if !ms.is_finite() || ms < 0.0 {
         return format!("{ms}ms");
     }
-    let (value, unit) = if ms >= 1000.0 { (ms / 1000.0, "s") } else { (ms, "ms") };
-    let decimals = if value >= 100.0 {
-        0
-    } else if value >= 10.0 {
-        1
-    } else if value >= 1.0 {
-        2
-    } else {
-        3
+    let significant = |value: f64| {
+        let decimals = if value >= 100.0 {
+            0
+        } else if value >= 10.0 {
+            1
+        } else if value >= 1.0 {
+            2
+        } else {
+            3
+        };
+        format!("{value:.decimals$}")
     };
-    let text = format!("{value:.decimals$}");
+    let mut text = significant(ms);
+    let mut unit = "ms";
+    // 999.6ms rounds to 1000: write seconds from there on.
+    if text.parse::<f64>().is_ok_and(|v| v >= 1000.0) {
+        text = significant(ms / 1000.0);
+        unit = "s";
+    }
     let text = if text.contains('.') {
         text.trim_end_matches('0').trim_end_matches('.').to_owned()
     } else {

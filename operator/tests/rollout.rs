@@ -1317,9 +1317,6 @@ fn to_prune_keeps_the_kept_hashes_and_the_newest_others() {
 }
 
 #[test]
-#[ignore = "semantics: to_prune returns the ControllerRevisions to delete newest-first (d, b, a); \
-            the brief (and Deployments/StatefulSets) delete the oldest first, so an interrupted \
-            pruning leaves the newer history"]
 fn to_prune_deletes_the_oldest_first() {
     let h = history(&[("a", 1), ("b", 2), ("c", 3), ("d", 4), ("e", 5), ("f", 6), ("g", 7)]);
     assert_eq!(
@@ -1535,4 +1532,54 @@ fn status_of_a_breached_stable_revision_is_degraded() {
     let s = compute(&rig, &d, A, 42);
     assert_eq!(s.phase.as_deref(), Some("Running"));
     assert_eq!(cond_of(&s, status::DEGRADED), pair("False", "AsExpected"));
+}
+
+#[test]
+fn auto_rollback_switched_on_during_a_breach_rolls_back_while_it_still_fails() {
+    let mut rig = Rig::new();
+    rig.rollout.auto_rollback = false;
+    rig.promote_a();
+    rig.roll_out_failing_b();
+    assert_eq!(rig.analysis().breached_since, Some(time(110)));
+    // The user turns autoRollback on; B keeps failing.
+    rig.rollout.auto_rollback = true;
+    let d = rig.step(112, Some(fail(B)));
+    let record = rollback_record(&d);
+    assert_eq!((record.from.as_str(), record.to.as_str()), (B, A));
+    assert_eq!(record.breach_started_at, Some(time(106)));
+    assert_eq!(d.target, A);
+    assert_eq!(d.state.failed.as_deref(), Some(B));
+}
+
+#[test]
+fn auto_rollback_switched_on_after_a_recovery_started_does_not_roll_back() {
+    let mut rig = Rig::new();
+    rig.rollout.auto_rollback = false;
+    rig.promote_a();
+    rig.roll_out_failing_b();
+    // B passes again (not yet recovered: one pass of the three); then autoRollback is on.
+    rig.step(112, Some(pass(B)));
+    rig.rollout.auto_rollback = true;
+    let d = rig.step(114, Some(pass(B)));
+    assert_eq!((d.target.as_str(), d.effects.as_slice()), (B, &[][..]));
+    assert_eq!(d.state.failed, None);
+}
+
+#[test]
+fn a_rollback_superseded_before_the_stable_pod_was_ready_reports_no_recovery_later() {
+    let (mut rig, _) = Rig::rolled_back();
+    // The spec moves to C before A's pod is ready; later it comes back to A.
+    rig.spec(C);
+    rig.pod(B, 105);
+    assert_eq!(rig.step(112, None).target, C);
+    rig.spec(A);
+    rig.pod(A, 500);
+    let d = rig.step(501, None);
+    assert_eq!(d.target, A);
+    assert!(
+        !d.effects.iter().any(|e| matches!(e, Effect::StableReady { .. })),
+        "{:?}",
+        d.effects
+    );
+    assert_eq!(d.state.last_rollback.and_then(|r| r.stable_ready_at), None);
 }

@@ -171,9 +171,6 @@ fn a_measurement_equal_to_its_objective_passes() {
 }
 
 #[test]
-#[ignore = "bug (minor): the threshold is Duration::as_secs_f64() * 1e3, which rounds below the \
-            exact value for some objectives (1001ms -> 1000.9999999999999, 21us -> 0.020999999999999998), \
-            so a p99 exactly equal to the objective fails"]
 fn a_measurement_equal_to_an_awkward_objective_passes() {
     for (objective, measured) in [
         (Duration::from_millis(1001), 1001.0),
@@ -431,7 +428,6 @@ fn format_ms_writes_three_significant_digits_as_a_go_duration() {
 }
 
 #[test]
-#[ignore = "bug (cosmetic): a value that rounds up to 1000ms is written 1000ms (four digits) instead of 1s"]
 fn format_ms_rounding_up_to_a_second_writes_seconds() {
     assert_eq!(slo::format_ms(999.6), "1s");
 }
