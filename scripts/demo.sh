@@ -142,4 +142,5 @@ log "flying $TRAJECTORY for $SECONDS_FLIGHT s through the ROS master at $master 
 
 echo
 kubectl get mpc -o wide
+log "SLOs of $name: $(kubectl get "mpc/$name" -o jsonpath='{range .status.conditions[?(@.type=="SLOsMet")]}{.status} ({.reason}): {.message}{end}')"
 report_done

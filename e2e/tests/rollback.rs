@@ -339,6 +339,8 @@ async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() ->
             .any(|(r, n)| r == "RolledBack" && n.contains(&breaching_rev) && n.contains(" > ")),
         "{events:?}"
     );
+    println!("{}", kubectl(&["get", "mpc", &name, "-n", &s.ns.name, "-o", "wide"])?);
+    println!("{}", kubectl(&["describe", "mpc", &name, "-n", &s.ns.name])?);
     // The spec is the user's: still the breaching one.
     let live = s.ns.api::<MpcController>().get(&name).await?;
     assert_eq!(live.spec.controller.resources, bad.spec.controller.resources);
