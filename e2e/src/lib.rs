@@ -224,6 +224,22 @@ impl TestNamespace {
         for line in self.events().await {
             out += &format!("event: {line}\n");
         }
+        // The last lines of each MPC pod's log: its ROS links and what its loop saw.
+        let pods = self.api::<Pod>();
+        if let Ok(list) = pods
+            .list(&ListParams::default().labels("app.kubernetes.io/component=mpc"))
+            .await
+        {
+            for p in list {
+                let params = kube::api::LogParams {
+                    tail_lines: Some(40),
+                    ..Default::default()
+                };
+                if let Ok(text) = pods.logs(&p.name_any(), &params).await {
+                    out += &format!("--- log of pod {} (last 40 lines)\n{text}\n", p.name_any());
+                }
+            }
+        }
         out
     }
 }

@@ -67,6 +67,8 @@ fn stable_config(s: &Setup, analysis_seconds: u64) -> anyhow::Result<MpcControll
     slo.min_samples = 200;
     slo.consecutive_breaches = 3;
     slo.no_data = NoDataPolicy::Inconclusive;
+    // The ROS client's connection log, for the failure output.
+    mpc.spec.controller.log_level = "info,edge_mpc_controller::ros=debug".into();
     mpc.spec.rollout.auto_rollback = true;
     mpc.spec.rollout.analysis = GoDuration::from_secs(analysis_seconds);
     Ok(mpc)
@@ -118,7 +120,17 @@ async fn wait_status(
             let s = status_of(ns, name).await?;
             Ok(check(&s).then_some(s))
         },
-        || async move { format!("{what}\n{}", ns.describe().await) },
+        || async move {
+            let sims: Vec<String> = std::fs::read_dir(std::env::temp_dir())
+                .into_iter()
+                .flatten()
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with("edge-mpc-flight-"))
+                .filter_map(|e| std::fs::read_to_string(e.path().join("uav-sim.log")).ok())
+                .filter(|t| t.contains("did not connect"))
+                .collect();
+            format!("{what}\n{}\n{}", sims.join("\n"), ns.describe().await)
+        },
     )
     .await
 }

@@ -234,11 +234,30 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             anyhow::bail!("stopped before the controller connected");
         }
         if waited.elapsed().as_secs_f64() > opts.connect_timeout {
+            let mut missing = Vec::new();
+            let unlinked = [
+                odom_pub.as_ref().map(|p| (p.topic().to_owned(), p.links().is_empty())),
+                feedback_pub
+                    .as_ref()
+                    .map(|p| (p.topic().to_owned(), p.links().is_empty())),
+                reference_pub
+                    .as_ref()
+                    .map(|p| (p.topic().to_owned(), p.links().is_empty())),
+            ];
+            for (topic, empty) in unlinked.into_iter().flatten() {
+                if empty {
+                    missing.push(format!("no subscriber on {topic}"));
+                }
+            }
+            if opts.simulate && node.subscriber_links(&command_topic).is_empty() {
+                missing.push(format!("no connection to the publisher of {command_topic}"));
+            }
             node.shutdown().await;
             anyhow::bail!(
-                "the controller did not connect within {} s (is it registered with {}?)",
+                "the controller did not connect within {} s (is it registered with {}?): {}",
                 opts.connect_timeout,
-                opts.master_uri
+                opts.master_uri,
+                missing.join(", ")
             );
         }
         if !said && waited.elapsed() > Duration::from_secs(2) {
