@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 use k8s_openapi::api::apps::v1::ControllerRevision;
-use k8s_openapi::api::core::v1::{ConfigMap, Pod};
+use k8s_openapi::api::core::v1::{ConfigMap, ObjectReference, Pod};
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
 use kube::runtime::controller::{Action, Controller};
@@ -91,12 +91,27 @@ impl Context {
     }
 
     async fn event(&self, mpc: &MpcController, type_: EventType, reason: &str, action: &str, note: String) {
+        self.event_about(mpc, None, type_, reason, action, note).await;
+    }
+
+    /// An Event about `mpc` that names a related object (a pod, a ControllerRevision).
+    /// Events are aggregated by type, reason, action and related object, not by note:
+    /// the related object keeps the events about different revisions or pods apart.
+    async fn event_about(
+        &self,
+        mpc: &MpcController,
+        related: Option<ObjectReference>,
+        type_: EventType,
+        reason: &str,
+        action: &str,
+        note: String,
+    ) {
         let event = Event {
             type_,
             reason: reason.into(),
             note: Some(note),
             action: action.into(),
-            secondary: None,
+            secondary: related,
         };
         if let Err(e) = self.recorder.publish(&event, &mpc.object_ref(&())).await {
             warn!(error = %e, "could not publish event");
@@ -173,8 +188,9 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             && stable != update.hash
             && revision_in(&history, &stable).is_none()
         {
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, &stable),
                 EventType::Warning,
                 "StableRevisionLost",
                 "Rollout",
@@ -275,8 +291,9 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                     DeleteParams::default()
                 };
                 pods.delete(&live.name_any(), &params).await?;
-                ctx.event(
+                ctx.event_about(
                     mpc,
+                    revision_ref(mpc, &target_rev.hash),
                     EventType::Normal,
                     "Replacing",
                     "Replace",
@@ -293,8 +310,9 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                 let created = pods
                     .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
                     .await?;
-                ctx.event(
+                ctx.event_about(
                     mpc,
+                    Some(created.object_ref(&())),
                     EventType::Normal,
                     "Created",
                     "Create",
@@ -378,8 +396,9 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
     match effect {
         Effect::Retrying { revision } => {
             info!(mpccontroller = %name, %revision, "retrying a failed revision");
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, revision),
                 EventType::Normal,
                 "Retrying",
                 "Rollout",
@@ -396,8 +415,9 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
         } => {
             ctx.metrics.promotions.inc();
             info!(mpccontroller = %name, %revision, "revision promoted to stable");
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, revision),
                 EventType::Normal,
                 "Promoted",
                 "Rollout",
@@ -410,8 +430,9 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
         Effect::RolledBack(record) => {
             ctx.metrics.rollbacks.inc();
             warn!(mpccontroller = %name, from = %record.from, to = %record.to, measured = %record.message, "SLO breach: rolling back");
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, &record.from),
                 EventType::Warning,
                 "RolledBack",
                 "Rollback",
@@ -429,8 +450,9 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
         } => {
             ctx.metrics.slo_breaches.inc();
             warn!(mpccontroller = %name, %revision, measured = %message, "SLO breach without rollback");
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, revision),
                 EventType::Warning,
                 rollout::LATENCY_SLO_BREACHED,
                 "Observe",
@@ -442,8 +464,9 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
         }
         Effect::Recovered { revision } => {
             info!(mpccontroller = %name, %revision, "SLOs met again");
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, revision),
                 EventType::Normal,
                 "SLORecovered",
                 "Observe",
@@ -463,8 +486,9 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
                 None => String::new(),
             };
             info!(mpccontroller = %name, %revision, recovery_seconds = ?seconds_since_breach, "stable revision ready after rollback");
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                revision_ref(mpc, revision),
                 EventType::Normal,
                 "StableRestored",
                 "Rollback",
@@ -473,6 +497,17 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
             .await;
         }
     }
+}
+
+/// A reference to the ControllerRevision of `hash`, for Events.
+fn revision_ref(mpc: &MpcController, hash: &str) -> Option<ObjectReference> {
+    Some(ObjectReference {
+        api_version: Some("apps/v1".into()),
+        kind: Some("ControllerRevision".into()),
+        name: Some(revisions::name(mpc, hash)),
+        namespace: mpc.namespace(),
+        ..ObjectReference::default()
+    })
 }
 
 /// The MPC pod as the rollout machine sees it.
@@ -582,8 +617,9 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
         Some(live) if live.metadata.deletion_timestamp.is_some() => Ok(live),
         Some(live) if desired::pod_spec_hash(&live).map(str::to_owned) != want_hash => {
             pods.delete(&name, &DeleteParams::default()).await?;
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                Some(live.object_ref(&())),
                 EventType::Normal,
                 "Replacing",
                 "Replace",
@@ -595,8 +631,9 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
         Some(_) => Ok(pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?),
         None => {
             let created = pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?;
-            ctx.event(
+            ctx.event_about(
                 mpc,
+                Some(created.object_ref(&())),
                 EventType::Normal,
                 "Created",
                 "Create",
