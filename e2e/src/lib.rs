@@ -535,28 +535,37 @@ pub async fn fly_uav_sim(
     let bin = uav_sim_binary()?;
     std::fs::create_dir_all(report)?;
     let log = report.join("uav-sim.log");
-    let file = std::fs::File::create(&log)?;
-    let mut cmd = Command::new(bin);
-    cmd.arg("fly")
-        .args(args)
-        .args([
-            "--master-uri",
-            master_uri,
-            "--controller-http",
-            &controller_http.to_string(),
-            "--quiet",
-        ])
-        .arg("--report")
-        .arg(report)
-        .stdout(file.try_clone()?)
-        .stderr(file);
-    let status = tokio::task::spawn_blocking(move || cmd.status()).await??;
-    if !status.success() {
-        bail!(
-            "edge-mpc-uav-sim exited with {status}:\n{}",
-            std::fs::read_to_string(&log).unwrap_or_default()
-        );
+    // A simulator whose ROS links to the controller did not come up is started once more,
+    // loudly: the links are the ROS client's, not what the calling test is about.
+    for attempt in 1..=2 {
+        let file = std::fs::File::create(&log)?;
+        let mut cmd = Command::new(&bin);
+        cmd.arg("fly")
+            .args(args)
+            .args([
+                "--master-uri",
+                master_uri,
+                "--controller-http",
+                &controller_http.to_string(),
+                "--connect-timeout",
+                "30",
+                "--quiet",
+            ])
+            .arg("--report")
+            .arg(report)
+            .stdout(file.try_clone()?)
+            .stderr(file);
+        let status = tokio::task::spawn_blocking(move || cmd.status()).await??;
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if !status.success() {
+            if attempt == 1 && text.contains("did not connect") {
+                eprintln!("WARNING: the simulator's ROS links did not come up; starting it again:\n{text}");
+                continue;
+            }
+            bail!("edge-mpc-uav-sim exited with {status}:\n{text}");
+        }
+        let summary = std::fs::read_to_string(report.join("summary.json")).context("summary.json")?;
+        return Ok(serde_json::from_str(&summary)?);
     }
-    let text = std::fs::read_to_string(report.join("summary.json")).context("summary.json")?;
-    Ok(serde_json::from_str(&text)?)
+    unreachable!("the second attempt returns or fails")
 }

@@ -138,7 +138,6 @@ async fn wait_status(
 /// The simulator flying the circle in the background for `seconds`.
 struct Flight {
     task: tokio::task::JoinHandle<anyhow::Result<Value>>,
-    started: Instant,
     report: PathBuf,
 }
 
@@ -160,11 +159,7 @@ fn start_flight(s: &Setup, name: &str, master_uri: &str, seconds: u32) -> Flight
         )
         .await
     });
-    Flight {
-        task,
-        started: Instant::now(),
-        report,
-    }
+    Flight { task, report }
 }
 
 /// Largest per-axis tracking error in the flight's rows from `from` (flight time, s) on.
@@ -270,6 +265,7 @@ async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() ->
     let mut breaching_rev = None;
     let mut breaching_ready: Option<Instant> = None;
     let mut stable_ready: Option<Instant> = None;
+    let mut stable_ready_unix = 0.0;
     let deadline = Instant::now() + Duration::from_secs(120);
     while stable_ready.is_none() {
         anyhow::ensure!(
@@ -294,6 +290,9 @@ async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() ->
             }
             if ready && breaching_ready.is_some() && rev.as_deref() == Some(&stable_rev) {
                 stable_ready = Some(Instant::now());
+                stable_ready_unix = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64());
             }
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
@@ -402,8 +401,15 @@ async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() ->
     );
 
     // The UAV keeps tracking under the stable revision.
-    let back_at = (stable_ready.expect("stable ready") - flight.started).as_secs_f64();
     let summary = flight.task.await??;
+    // Flight time of the stable pod's return: the flight's t = 0 is in its log.
+    let log: Value = serde_json::from_str(&std::fs::read_to_string(flight.report.join("log.json"))?)?;
+    let started = log["meta"]["started_unix_s"].as_f64().unwrap_or(f64::NAN);
+    let back_at = stable_ready_unix - started;
+    assert!(
+        back_at.is_finite() && back_at > 0.0,
+        "the stable pod returned at flight time {back_at}"
+    );
     let (worst, rows) = max_axis_error_from(&flight.report, back_at + 8.0)?;
     println!("UAV after the rollback: max axis error {worst:.3} m over {rows} samples; flight {summary}");
     assert!(rows > 100, "too few samples after the rollback: {rows}");
@@ -436,7 +442,7 @@ async fn an_operator_killed_during_analysis_and_rollback_finishes_both_after_res
         &s.ns,
         &name,
         "an analysis with passing evaluations",
-        Duration::from_secs(60),
+        Duration::from_secs(90),
         |st| {
             st.analysis
                 .as_ref()

@@ -523,7 +523,16 @@ impl RosNode {
             anyhow::bail!("publisher offered no TCPROS: {answer:?}");
         };
         let addr = net::resolve(host, u16::try_from(port)?)?;
-        let mut stream = TcpStream::connect(addr).await?;
+        // A connect that never completes (a dropped SYN) would hold this publisher's task
+        // forever, and the task is what retries: bound it like every other call.
+        let mut stream = tokio::time::timeout(self.inner.opts.call_timeout, TcpStream::connect(addr))
+            .await
+            .map_err(|_| {
+                anyhow::anyhow!(
+                    "no TCPROS connection to {addr} within {:?}",
+                    self.inner.opts.call_timeout
+                )
+            })??;
         stream.set_nodelay(true)?;
         let header = tcpros::encode_header(&[
             ("message_definition", t.definition),
