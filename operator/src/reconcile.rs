@@ -15,7 +15,7 @@ use kube::{Client, Resource, ResourceExt};
 use serde_json::json;
 use tracing::{info, warn};
 
-use crate::crd::{LatencySummary, MpcController, MpcControllerStatus, Quantiles};
+use crate::crd::{MpcController, MpcControllerStatus};
 use crate::desired::{self, LABEL_CONTROLLER, LABEL_REVISION};
 use crate::metrics::Metrics;
 use crate::probe::{self, StatusProbe};
@@ -202,7 +202,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         let retry = mpc.annotations().get(status::RETRY_ANNOTATION).map(String::as_str);
         let slo_spec = &mpc.spec.slo;
         let target = rollout::target(&state, &update.hash, retry);
-        let pod_view = pod_view(controller.as_ref());
+        let pod_view = rollout::pod_view(controller.as_ref());
         let now = jiff::Timestamp::now();
         let mut evaluation = None;
         if rollout::evaluable(&state, &target, &pod_view) {
@@ -221,7 +221,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                     };
                     let e = slo::evaluate(slo_spec, &reading, &target);
                     ctx.metrics.observe_evaluation(e.verdict.as_str());
-                    latency = latency_summary(&reading, &target);
+                    latency = status::latency_summary(&reading, &target);
                     evaluation = Some(e);
                     next_evaluation = Some(slo_spec.interval.std());
                 }
@@ -507,50 +507,6 @@ fn revision_ref(mpc: &MpcController, hash: &str) -> Option<ObjectReference> {
         name: Some(revisions::name(mpc, hash)),
         namespace: mpc.namespace(),
         ..ObjectReference::default()
-    })
-}
-
-/// The MPC pod as the rollout machine sees it.
-fn pod_view(pod: Option<&Pod>) -> rollout::PodView {
-    let Some(pod) = pod else {
-        return rollout::PodView::default();
-    };
-    let ready_since = pod
-        .status
-        .as_ref()
-        .and_then(|s| s.conditions.as_ref())
-        .and_then(|cs| cs.iter().find(|c| c.type_ == "Ready" && c.status == "True"))
-        .and_then(|c| c.last_transition_time.as_ref())
-        .map(|t| t.0);
-    rollout::PodView {
-        revision: desired::pod_revision(pod).map(str::to_owned),
-        ready: status::is_ready(pod),
-        ready_since,
-    }
-}
-
-/// The latency summary of a reading of the controller of `revision`.
-fn latency_summary(reading: &slo::Reading, revision: &str) -> Option<LatencySummary> {
-    let slo::Reading::Report(report) = reading else {
-        return None;
-    };
-    if report.revision != revision {
-        return None;
-    }
-    let q = |d: &edge_mpc_controller::status::DelaySummary| Quantiles {
-        p50: d.p50_ms.map(slo::format_ms),
-        p99: d.p99_ms.map(slo::format_ms),
-        max: d.max_ms.map(slo::format_ms),
-        samples: d.samples,
-    };
-    let window = (report.window_seconds.is_finite() && report.window_seconds >= 0.0)
-        .then(|| edge_mpc_config::Duration::from(Duration::from_secs_f64(report.window_seconds)).to_string());
-    Some(LatencySummary {
-        uplink: q(&report.uplink),
-        execution: q(&report.execution),
-        downlink: q(&report.downlink),
-        deadline_miss_ratio: Some(report.deadline_miss_ratio),
-        window,
     })
 }
 

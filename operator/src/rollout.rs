@@ -19,10 +19,12 @@
 //! continues where the last one stopped.
 
 use jiff::Timestamp;
+use k8s_openapi::api::core::v1::Pod;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 
 use crate::crd::{AnalysisStatus, MpcControllerStatus, RollbackRecord, RolloutSpec, SloEvaluation, SloSpec};
 use crate::slo::{self, Evaluation, Verdict};
+use crate::{desired, status};
 
 /// `analysis.phase` of a revision that is not stable yet.
 pub const ANALYZING: &str = "Analyzing";
@@ -69,6 +71,26 @@ pub struct PodView {
     pub ready: bool,
     /// When its Ready condition last became True.
     pub ready_since: Option<Timestamp>,
+}
+
+/// The MPC pod as the machine sees it: its revision label, readiness, and when its Ready
+/// condition last became True.
+pub fn pod_view(pod: Option<&Pod>) -> PodView {
+    let Some(pod) = pod else {
+        return PodView::default();
+    };
+    let ready_since = pod
+        .status
+        .as_ref()
+        .and_then(|s| s.conditions.as_ref())
+        .and_then(|cs| cs.iter().find(|c| c.type_ == "Ready" && c.status == "True"))
+        .and_then(|c| c.last_transition_time.as_ref())
+        .map(|t| t.0);
+    PodView {
+        revision: desired::pod_revision(pod).map(str::to_owned),
+        ready: status::is_ready(pod),
+        ready_since,
+    }
 }
 
 /// What happened in one step, for Events, metrics and logs.

@@ -4,10 +4,12 @@ use k8s_openapi::api::core::v1::Pod;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::{Condition, Time};
 use kube::ResourceExt;
 
-use crate::crd::{LatencySummary, MpcController, MpcControllerStatus, PodStatusSummary};
+use edge_mpc_controller::status::DelaySummary;
+
+use crate::crd::{LatencySummary, MpcController, MpcControllerStatus, PodStatusSummary, Quantiles};
 use crate::desired;
 use crate::rollout::{self, RolloutState};
-use crate::slo::Verdict;
+use crate::slo::{self, Reading, Verdict};
 
 pub const READY: &str = "Ready";
 pub const PROGRESSING: &str = "Progressing";
@@ -375,6 +377,33 @@ pub fn merge_conditions(old: &[Condition], new: Vec<Condition>) -> Vec<Condition
         }
     }
     merged
+}
+
+/// The latency summary of a reading of the controller of `revision`, as the status shows
+/// it; `None` without a report of that revision.
+pub fn latency_summary(reading: &Reading, revision: &str) -> Option<LatencySummary> {
+    let Reading::Report(report) = reading else {
+        return None;
+    };
+    if report.revision != revision {
+        return None;
+    }
+    let q = |d: &DelaySummary| Quantiles {
+        p50: d.p50_ms.map(slo::format_ms),
+        p99: d.p99_ms.map(slo::format_ms),
+        max: d.max_ms.map(slo::format_ms),
+        samples: d.samples,
+    };
+    let window = (report.window_seconds.is_finite() && report.window_seconds >= 0.0).then(|| {
+        edge_mpc_config::Duration::from(std::time::Duration::from_secs_f64(report.window_seconds)).to_string()
+    });
+    Some(LatencySummary {
+        uplink: q(&report.uplink),
+        execution: q(&report.execution),
+        downlink: q(&report.downlink),
+        deadline_miss_ratio: Some(report.deadline_miss_ratio),
+        window,
+    })
 }
 
 /// The condition of a type, if present.

@@ -1583,3 +1583,49 @@ fn a_rollback_superseded_before_the_stable_pod_was_ready_reports_no_recovery_lat
     );
     assert_eq!(d.state.last_rollback.and_then(|r| r.stable_ready_at), None);
 }
+
+#[test]
+fn the_pod_view_reads_revision_readiness_and_ready_time() {
+    assert_eq!(rollout::pod_view(None), PodView::default());
+    let mut pod = mk_pod("hb-mpc", true, Some(A));
+    if let Some(c) = pod.status.as_mut().and_then(|s| s.conditions.as_mut()) {
+        c[0].last_transition_time = Some(time(42));
+    }
+    assert_eq!(rollout::pod_view(Some(&pod)), ready_pod(A, 42));
+    // Not ready: no ready time.
+    let view = rollout::pod_view(Some(&mk_pod("hb-mpc", false, Some(B))));
+    assert_eq!(
+        (view.revision.as_deref(), view.ready, view.ready_since),
+        (Some(B), false, None)
+    );
+    // Being deleted: not ready, whatever its condition says.
+    pod.metadata.deletion_timestamp = Some(time(50));
+    assert!(!rollout::pod_view(Some(&pod)).ready);
+}
+
+#[test]
+fn the_latency_summary_is_the_reports_numbers_as_durations() {
+    let mut r = report(A, 12.3, 1000);
+    r.uplink = DelaySummary {
+        samples: 0,
+        p50_ms: None,
+        p99_ms: None,
+        max_ms: None,
+    };
+    r.window_seconds = 2.5;
+    let summary = status::latency_summary(&Reading::Report(Box::new(r.clone())), A).expect("a summary");
+    assert_eq!(summary.execution.p50.as_deref(), Some("6.15ms"));
+    assert_eq!(summary.execution.p99.as_deref(), Some("12.3ms"));
+    assert_eq!(summary.execution.max.as_deref(), Some("24.6ms"));
+    assert_eq!(summary.execution.samples, 1000);
+    assert_eq!((summary.uplink.p99.as_deref(), summary.uplink.samples), (None, 0));
+    assert_eq!(summary.downlink.p99.as_deref(), Some("2.5ms"));
+    assert_eq!(summary.deadline_miss_ratio, Some(0.002));
+    assert_eq!(summary.window.as_deref(), Some("2.5s"));
+    // Another revision's numbers, or no report, are not shown.
+    assert_eq!(status::latency_summary(&Reading::Report(Box::new(r)), B), None);
+    assert_eq!(
+        status::latency_summary(&Reading::Unreachable("refused".into()), A),
+        None
+    );
+}
