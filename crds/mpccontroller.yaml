@@ -1284,7 +1284,7 @@ spec:
                     minimum: 0.0
                     type: integer
                   lastEvaluation:
-                    description: The most recent evaluation.
+                    description: The most recent evaluation, with every measurement.
                     nullable: true
                     properties:
                       countedAs:
@@ -1345,6 +1345,27 @@ spec:
                   phase:
                     description: Analyzing (a new revision, not yet stable) or Watching (the stable revision).
                     type: string
+                  recentEvaluations:
+                    description: 'The latest evaluations before it, newest first (at most 10): time, verdict and numbers.'
+                    items:
+                      description: One earlier evaluation, in short.
+                      properties:
+                        countedAs:
+                          description: 'What it counted as after `slo.noData`: Pass, Fail or Inconclusive.'
+                          type: string
+                        message:
+                          description: One line with the numbers.
+                          type: string
+                        time:
+                          description: Time is a wrapper around time.Time which supports correct marshaling to YAML and JSON.  Wrappers are provided for many of the factory methods that the time package offers.
+                          format: date-time
+                          type: string
+                      required:
+                      - countedAs
+                      - message
+                      - time
+                      type: object
+                    type: array
                   revision:
                     description: The revision being evaluated.
                     type: string

@@ -385,9 +385,23 @@ pub struct AnalysisStatus {
     pub failed: u64,
     #[serde(default)]
     pub inconclusive: u64,
-    /// The most recent evaluation.
+    /// The most recent evaluation, with every measurement.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_evaluation: Option<SloEvaluation>,
+    /// The latest evaluations before it, newest first (at most 10): time, verdict and numbers.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub recent_evaluations: Vec<EvaluationRecord>,
+}
+
+/// One earlier evaluation, in short.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct EvaluationRecord {
+    pub time: Time,
+    /// What it counted as after `slo.noData`: Pass, Fail or Inconclusive.
+    pub counted_as: String,
+    /// One line with the numbers.
+    pub message: String,
 }
 
 /// One evaluation of the SLOs against the controller's measurements.

@@ -13,7 +13,7 @@ use kube::runtime::events::{Event, EventType, Recorder, Reporter};
 use kube::runtime::watcher;
 use kube::{Client, Resource, ResourceExt};
 use serde_json::json;
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 use crate::crd::{MpcController, MpcControllerStatus};
 use crate::desired::{self, LABEL_CONTROLLER, LABEL_REVISION};
@@ -221,6 +221,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                     };
                     let e = slo::evaluate(slo_spec, &reading, &target);
                     ctx.metrics.observe_evaluation(e.verdict.as_str());
+                    debug!(mpccontroller = %mpc.name_any(), revision = %target, verdict = %e.verdict, measured = %e.message(), "SLO evaluation");
                     latency = status::latency_summary(&reading, &target);
                     evaluation = Some(e);
                     next_evaluation = Some(slo_spec.interval.std());

@@ -22,7 +22,9 @@ use jiff::Timestamp;
 use k8s_openapi::api::core::v1::Pod;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 
-use crate::crd::{AnalysisStatus, MpcControllerStatus, RollbackRecord, RolloutSpec, SloEvaluation, SloSpec};
+use crate::crd::{
+    AnalysisStatus, EvaluationRecord, MpcControllerStatus, RollbackRecord, RolloutSpec, SloEvaluation, SloSpec,
+};
 use crate::slo::{self, Evaluation, Verdict};
 use crate::{desired, status};
 
@@ -30,6 +32,8 @@ use crate::{desired, status};
 pub const ANALYZING: &str = "Analyzing";
 /// `analysis.phase` of the stable revision.
 pub const WATCHING: &str = "Watching";
+/// Earlier evaluations kept in `analysis.recentEvaluations`.
+pub const RECENT_EVALUATIONS: usize = 10;
 /// The reason of a rollback, and of the conditions it sets.
 pub const LATENCY_SLO_BREACHED: &str = "LatencySLOBreached";
 
@@ -268,6 +272,17 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
     let evaluable = pod.revision.as_deref() == Some(target.as_str()) && analysis.started_at.is_some();
     if let (Some(eval), true) = (evaluation, evaluable) {
         let counted = slo::counted_as(eval.verdict, slo_spec.no_data);
+        if let Some(previous) = analysis.last_evaluation.take() {
+            analysis.recent_evaluations.insert(
+                0,
+                EvaluationRecord {
+                    time: previous.time,
+                    counted_as: previous.counted_as,
+                    message: previous.message,
+                },
+            );
+            analysis.recent_evaluations.truncate(RECENT_EVALUATIONS);
+        }
         analysis.last_evaluation = Some(SloEvaluation {
             time: Time(now),
             verdict: eval.verdict.as_str().into(),

@@ -1629,3 +1629,30 @@ fn the_latency_summary_is_the_reports_numbers_as_durations() {
         None
     );
 }
+
+#[test]
+fn earlier_evaluations_are_kept_newest_first_up_to_ten() {
+    let mut rig = Rig::new();
+    rig.pod(A, 0);
+    rig.step(0, Some(fail(A)));
+    assert_eq!(rig.analysis().recent_evaluations, vec![]);
+    rig.step(2, Some(no_data(A)));
+    let recent = &rig.analysis().recent_evaluations;
+    assert_eq!(recent.len(), 1);
+    assert_eq!(
+        (
+            recent[0].time.clone(),
+            recent[0].counted_as.as_str(),
+            recent[0].message.as_str()
+        ),
+        (time(0), "Fail", FAIL_MESSAGE)
+    );
+    for t in (4..40).step_by(2) {
+        rig.step(t, Some(pass(A)));
+    }
+    let a = rig.analysis();
+    assert_eq!(a.recent_evaluations.len(), rollout::RECENT_EVALUATIONS);
+    let times: Vec<Time> = a.recent_evaluations.iter().map(|e| e.time.clone()).collect();
+    assert_eq!(times, (18..=36).rev().step_by(2).map(time).collect::<Vec<_>>());
+    assert_eq!(a.last_evaluation.as_ref().map(|e| e.time.clone()), Some(time(38)));
+}
