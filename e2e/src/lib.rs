@@ -153,6 +153,11 @@ impl TestNamespace {
         Ok(())
     }
 
+    /// How many Events of this operator with `reason` the namespace holds.
+    pub async fn operator_event_count(&self, reason: &str) -> usize {
+        self.operator_events().await.iter().filter(|(r, _)| r == reason).count()
+    }
+
     /// The namespace's events, oldest first, one line each.
     pub async fn events(&self) -> Vec<String> {
         let api: Api<Event> = self.api();
@@ -336,6 +341,26 @@ pub fn free_ports() -> (u16, u16) {
             return pair;
         }
     }
+}
+
+/// The node's address when it is one of this machine's (so the simulator run here reaches
+/// hostNetwork pods on it); `None`, after printing why the caller skips, when it is not.
+pub async fn local_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
+    let node = node_ip(client).await?;
+    if is_local_address(node) {
+        return Ok(Some(node));
+    }
+    eprintln!("SKIPPED: the node's address {node} is not this machine's, so the simulator cannot reach its pods");
+    Ok(None)
+}
+
+/// Where a flight named `name` writes its report: under `EDGE_MPC_FLIGHT_REPORTS`, or the
+/// temporary directory.
+pub fn flight_report_dir(name: &str) -> PathBuf {
+    std::env::var_os("EDGE_MPC_FLIGHT_REPORTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(std::env::temp_dir)
+        .join(format!("edge-mpc-flight-{name}"))
 }
 
 /// Whether an address is one of this machine's (so a hostNetwork pod on that node is reachable on it).

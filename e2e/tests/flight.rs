@@ -9,7 +9,6 @@
 //! node's address); on a cluster whose node is elsewhere (kind) they are skipped.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::time::Duration;
 
 use edge_mpc_e2e::*;
@@ -35,22 +34,13 @@ fn num(v: &Value, path: &str) -> f64 {
     path.split('.').fold(v, |v, k| &v[k]).as_f64().unwrap_or(f64::NAN)
 }
 
-fn report_dir(name: &str) -> PathBuf {
-    let base = std::env::var_os("EDGE_MPC_FLIGHT_REPORTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir);
-    base.join(format!("edge-mpc-flight-{name}"))
-}
-
 /// Flies `trajectory` with the example of the same name; returns the summary.
 async fn fly(trajectory: &str, delays: &str) -> anyhow::Result<Option<Value>> {
     let client = client().await?;
     install_crd(&client).await?;
-    let node = node_ip(&client).await?;
-    if !is_local_address(node) {
-        eprintln!("SKIPPED: the node's address {node} is not this machine's, so the simulator cannot reach its pods");
+    let Some(node) = local_node(&client).await? else {
         return Ok(None);
-    }
+    };
     let label = if delays == "none" {
         trajectory.to_owned()
     } else {
@@ -67,7 +57,7 @@ async fn fly(trajectory: &str, delays: &str) -> anyhow::Result<Option<Value>> {
         .as_ref()
         .and_then(|s| s.ros_master_uri.clone())
         .unwrap_or_else(|| format!("http://{node}:{master_port}/"));
-    let report = report_dir(&label);
+    let report = flight_report_dir(&label);
     let _ = std::fs::remove_dir_all(&report);
     let flown = fly_uav_sim(
         &master_uri,

@@ -35,11 +35,9 @@ struct Setup {
 async fn setup(prefix: &str) -> anyhow::Result<Option<Setup>> {
     let client = client().await?;
     install_crd(&client).await?;
-    let node = node_ip(&client).await?;
-    if !is_local_address(node) {
-        eprintln!("SKIPPED: the node's address {node} is not this machine's, so the simulator cannot reach its pods");
+    let Some(node) = local_node(&client).await? else {
         return Ok(None);
-    }
+    };
     let ns = TestNamespace::new(&client, prefix).await?;
     let (master_port, metrics_port) = free_ports();
     Ok(Some(Setup {
@@ -142,10 +140,7 @@ struct Flight {
 }
 
 fn start_flight(s: &Setup, name: &str, master_uri: &str, seconds: u32) -> Flight {
-    let report = std::env::var_os("EDGE_MPC_FLIGHT_REPORTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir)
-        .join(format!("edge-mpc-flight-{name}"));
+    let report = flight_report_dir(name);
     let _ = std::fs::remove_dir_all(&report);
     let controller = SocketAddr::new(s.node, s.metrics_port);
     let (uri, dir) = (master_uri.to_owned(), report.clone());
@@ -279,12 +274,7 @@ async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() ->
         }
         if let Some(pod) = pods.get_opt(&format!("{name}-mpc")).await? {
             let rev = pod.labels().get("edgempc.io/revision").cloned();
-            let ready = pod.metadata.deletion_timestamp.is_none()
-                && pod
-                    .status
-                    .as_ref()
-                    .and_then(|p| p.conditions.as_ref())
-                    .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Ready" && c.status == "True"));
+            let ready = edge_mpc_operator::status::is_ready(&pod);
             if ready && breaching_rev.is_some() && rev == breaching_rev && breaching_ready.is_none() {
                 breaching_ready = Some(Instant::now());
             }
@@ -536,19 +526,9 @@ async fn an_operator_killed_during_analysis_and_rollback_finishes_both_after_res
     tokio::time::sleep(Duration::from_secs(8)).await;
     let later = s.ns.api::<Pod>().get(&format!("{name}-mpc")).await?;
     assert_eq!(later.uid(), pod.uid(), "the MPC pod was replaced again");
-    let replacing =
-        s.ns.operator_events()
-            .await
-            .into_iter()
-            .filter(|(r, _)| r == "Replacing")
-            .count();
+    let replacing = s.ns.operator_event_count("Replacing").await;
     assert_eq!(replacing, 2, "one replacement to the new revision, one back");
-    let rollbacks =
-        s.ns.operator_events()
-            .await
-            .into_iter()
-            .filter(|(r, _)| r == "RolledBack")
-            .count();
+    let rollbacks = s.ns.operator_event_count("RolledBack").await;
     assert_eq!(rollbacks, 1, "one rollback across the three operator processes");
     drop(operator);
 

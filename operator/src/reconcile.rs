@@ -185,8 +185,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
 
         let mut state = RolloutState::from_status(mpc.status.as_ref());
         if let Some(stable) = state.stable.clone()
-            && stable != update.hash
-            && revision_in(&history, &stable).is_none()
+            && revision_for(&update, &history, &stable).is_none()
         {
             ctx.event_about(
                 mpc,
@@ -208,7 +207,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         if rollout::evaluable(&state, &target, &pod_view) {
             match rollout::evaluation_due(&state, &target, slo_spec, now) {
                 Ok(()) => {
-                    let port = revision_in(&history, &target)
+                    let port = revision_for(&update, &history, &target)
                         .map_or(update.config.runtime.metrics_port, |r| r.config.runtime.metrics_port);
                     let host = controller.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
                     let reading = match host {
@@ -260,17 +259,10 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             report_effect(mpc, ctx, effect).await;
         }
         let target = decision.target.clone();
-        let target_rev = if target == update.hash {
+        let target_rev = revision_for(&update, &history, &target).unwrap_or_else(|| {
+            observed_error = Some(format!("the ControllerRevision of revision {target} cannot be read"));
             update.clone()
-        } else {
-            match revision_in(&history, &target) {
-                Some(rev) => rev,
-                None => {
-                    observed_error = Some(format!("the ControllerRevision of revision {target} cannot be read"));
-                    update.clone()
-                }
-            }
-        };
+        });
         target_revision = Some(target_rev.hash.clone());
 
         let cm = desired::config_map(mpc, &target_rev);
@@ -523,8 +515,11 @@ async fn list_history(mpc: &MpcController, api: &Api<ControllerRevision>) -> Res
         .collect())
 }
 
-/// The revision a ControllerRevision of the history holds.
-fn revision_in(history: &[ControllerRevision], hash: &str) -> Option<desired::Revision> {
+/// The revision of `hash`: the spec's own, or the one its ControllerRevision holds.
+fn revision_for(update: &desired::Revision, history: &[ControllerRevision], hash: &str) -> Option<desired::Revision> {
+    if hash == update.hash {
+        return Some(update.clone());
+    }
     let cr = history.iter().find(|cr| revisions::hash_of(cr) == Some(hash))?;
     match revisions::revision_of(cr) {
         Ok(rev) => Some(rev),
