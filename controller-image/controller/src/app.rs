@@ -10,15 +10,19 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use edge_mpc_config::{ControlTrigger, ControllerConfig};
+use tokio::io::AsyncWriteExt as _;
+use tokio::sync::oneshot;
 use tracing::{debug, info, warn};
 
-use crate::control::{Controller, Reference, StateSample, StepKind, StepSettings, odometry_to_state};
+use crate::command::{self, Change, FirstCommand, Handover, LastCommand, Now, Refused, Stamped, TakeoverStart};
+use crate::control::{Controller, Reference, StateSample, StepKind, StepSettings, input_of, odometry_to_state};
+use crate::handover::{Refusal, Role, TakeoverRequest, TakeoverResponse, YieldRequest, YieldResponse};
 use crate::law::{self, LawKind};
 use crate::msgs::{CommandLatency, MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust, RosMessage};
 use crate::ros::wire::Time;
 use crate::ros::{NodeOptions, Publisher, RosNode, net, xmlrpc};
 use crate::status::{RosConnection, RosLink, StatusReport, UavLink};
-use crate::telemetry::Telemetry;
+use crate::telemetry::{StepMarks, Telemetry};
 
 /// Command-line arguments.
 #[derive(Debug, Clone, clap::Parser)]
@@ -43,6 +47,34 @@ pub struct Args {
     /// Check the config (after environment overrides), print it as JSON and exit.
     #[arg(long)]
     pub check_config: bool,
+    /// Role at start: `active` publishes its commands, `shadow` runs every step without
+    /// publishing until a takeover (`POST /v1/takeover`). Pods made by the operator start
+    /// in shadow.
+    #[arg(long, env = "EDGE_MPC_ROLE", default_value = "active", value_parser = parse_role)]
+    pub role: Role,
+    /// Abort the process (like `kill -9`) at a point of the handover protocol, for fault tests.
+    #[arg(long, value_enum, env = "EDGE_MPC_FAILPOINT")]
+    pub failpoint: Option<Failpoint>,
+}
+
+fn parse_role(s: &str) -> Result<Role, String> {
+    match s {
+        "active" => Ok(Role::Active),
+        "shadow" => Ok(Role::Shadow),
+        other => Err(format!("role must be `active` or `shadow`, not `{other}`")),
+    }
+}
+
+/// A point of the handover protocol where the process aborts (no cleanup, no
+/// unregistering), to test what the other controller does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Failpoint {
+    /// Outgoing: after its last command and the switch to shadow, before the yield answer.
+    YieldBeforeAnswer,
+    /// Incoming: after the yield answer arrived, before it becomes active.
+    TakeoverAfterYield,
+    /// Incoming: after its first command, before the takeover answer.
+    TakeoverAfterFirstCommand,
 }
 
 /// Reads the config file and applies the environment (`ROS_MASTER_URI`); the error names the field.
@@ -109,6 +141,31 @@ pub struct Shared {
     stop: AtomicBool,
     solver_ready: AtomicBool,
     stale_after: Duration,
+    /// Role, term and the handover in progress.
+    handover: Mutex<Handover>,
+    /// The yield call waiting for the last command.
+    pending_yield: Mutex<Option<oneshot::Sender<Result<LastCommand, Refused>>>>,
+    /// The takeover call waiting for the first command.
+    pending_takeover: Mutex<Option<oneshot::Sender<Result<FirstCommand, Refused>>>>,
+    /// Wakes a timer-driven control thread for a step due off its beat.
+    wake: Condvar,
+    wake_lock: Mutex<()>,
+    /// Mass of the UAV, to read the input back from another controller's command.
+    mass_kg: f64,
+    failpoint: Option<Failpoint>,
+}
+
+fn now() -> Now {
+    Now {
+        at: Instant::now(),
+        wall_ns: Time::now().as_nanos(),
+    }
+}
+
+fn refused(r: Refused) -> axum::response::Response {
+    use axum::response::IntoResponse as _;
+    let code = axum::http::StatusCode::from_u16(r.status).unwrap_or(axum::http::StatusCode::INTERNAL_SERVER_ERROR);
+    (code, axum::Json(r.refusal)).into_response()
 }
 
 impl Shared {
@@ -123,6 +180,174 @@ impl Shared {
             stop: AtomicBool::new(false),
             solver_ready: AtomicBool::new(false),
             stale_after,
+            handover: Mutex::new(Handover::new(Role::Active, Duration::from_millis(10), Instant::now())),
+            pending_yield: Mutex::new(None),
+            pending_takeover: Mutex::new(None),
+            wake: Condvar::new(),
+            wake_lock: Mutex::new(()),
+            mass_kg: 0.716,
+            failpoint: None,
+        }
+    }
+
+    /// Sets the role machine, the UAV's mass and the failpoint.
+    pub fn with_handover(mut self, handover: Handover, mass_kg: f64, failpoint: Option<Failpoint>) -> Self {
+        self.handover = Mutex::new(handover);
+        self.mass_kg = mass_kg;
+        self.failpoint = failpoint;
+        self
+    }
+
+    /// Tells the control thread that the role machine may have a step due sooner.
+    fn wake_control(&self) {
+        // Taking the lock orders this after the thread's read of the due time, or before it.
+        drop(lock(&self.wake_lock));
+        self.wake.notify_all();
+    }
+
+    /// Sleeps until `next` or until a step the role machine wants falls due, whichever
+    /// comes first; returns the time the step is scheduled for and whether it is off the beat.
+    fn wait_for_step(&self, next: Instant) -> (Instant, bool) {
+        let mut guard = lock(&self.wake_lock);
+        loop {
+            let due = lock(&self.handover).step_due().filter(|d| *d < next);
+            let at = due.unwrap_or(next);
+            let now = Instant::now();
+            if at <= now || self.stopped() {
+                return (at, due.is_some());
+            }
+            guard = self
+                .wake
+                .wait_timeout(guard, at - now)
+                .map(|(g, _)| g)
+                .unwrap_or_else(|p| p.into_inner().0);
+        }
+    }
+
+    fn failpoint(&self, at: Failpoint) {
+        if self.failpoint == Some(at) {
+            eprintln!("edge-mpc-controller: failpoint {at:?} reached: abort");
+            std::process::abort();
+        }
+    }
+
+    /// Whether the UAV's state is arriving.
+    fn state_arriving(&self) -> bool {
+        lock(&self.latest)
+            .1
+            .is_some_and(|s| s.arrived.elapsed() <= self.stale_after)
+    }
+
+    /// Whether no state has ever arrived: the UAV sends none (on the ground, its link not
+    /// up yet), so every controller commands hover and there is no plan to carry over.
+    fn never_had_state(&self) -> bool {
+        lock(&self.latest).1.is_none()
+    }
+
+    /// Acts on a change of the role machine: counts it, logs it, answers the call waiting for it.
+    fn apply(&self, change: Change) {
+        let c = &self.telemetry.counters;
+        match change {
+            Change::Yielded(last) => {
+                c.yields.inc();
+                info!(
+                    term = last.term,
+                    last_seq = last.seq,
+                    "yielded: shadow after the last command"
+                );
+                self.failpoint(Failpoint::YieldBeforeAnswer);
+                if let Some(tx) = lock(&self.pending_yield).take() {
+                    let _ = tx.send(Ok(last));
+                }
+            }
+            Change::TookOver(first) => {
+                c.takeovers.inc();
+                if let Some(gap) = first.gap_ms {
+                    self.telemetry.handover_gap(gap / 1e3);
+                }
+                info!(term = first.term, first_seq = first.seq, gap_ms = ?first.gap_ms, how = first.how.as_str(), "took command");
+                self.failpoint(Failpoint::TakeoverAfterFirstCommand);
+                if let Some(tx) = lock(&self.pending_takeover).take() {
+                    let _ = tx.send(Ok(first));
+                }
+            }
+            Change::Reclaimed { term, last_seq } => {
+                c.reclaims.inc();
+                warn!(
+                    term,
+                    last_seq, "the incoming controller sent no command: took command back"
+                );
+            }
+            Change::Fenced { term, by } => {
+                c.fenced.inc();
+                warn!(
+                    term,
+                    seq = by.seq,
+                    "another controller commands with a later seq: shadow now"
+                );
+                let refusal = |what: &str| Refused {
+                    status: 409,
+                    refusal: Refusal {
+                        error: format!("{what}: another controller's command with seq {} arrived", by.seq),
+                        role: Role::Shadow,
+                        term,
+                    },
+                };
+                if let Some(tx) = lock(&self.pending_yield).take() {
+                    let _ = tx.send(Err(refusal("fenced before its last command")));
+                }
+                if let Some(tx) = lock(&self.pending_takeover).take() {
+                    let _ = tx.send(Err(refusal("fenced before its first command")));
+                }
+            }
+            Change::SilenceRefused { term, last, quiet_ms } => {
+                warn!(term, last_seq = ?last.map(|l| l.seq), "takeover refused: commands keep coming");
+                let error = format!(
+                    "another controller still commands: last command seq {} {:.1} ms ago",
+                    last.map_or_else(|| "none".into(), |l| l.seq.to_string()),
+                    quiet_ms.unwrap_or(f64::NAN)
+                );
+                if let Some(tx) = lock(&self.pending_takeover).take() {
+                    let _ = tx.send(Err(Refused {
+                        status: 502,
+                        refusal: Refusal {
+                            error,
+                            role: Role::Shadow,
+                            term,
+                        },
+                    }));
+                }
+            }
+        }
+    }
+
+    /// Takes a command seen on the command topic: its own are ignored, another
+    /// controller's go to the role machine (the applied input, fencing, the handover).
+    pub fn on_command(&self, topic: &str, msg: Result<RollPitchYawrateThrust, crate::ros::wire::DecodeError>) {
+        let arrived = now();
+        let cmd = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                debug!(topic, error = %e, "malformed command dropped");
+                return self.telemetry.malformed(topic);
+            }
+        };
+        let (seq, stamp) = (cmd.header.seq, cmd.header.stamp);
+        if lock(&self.sent).iter().rev().any(|(s, t)| *s == seq && *t == stamp) {
+            return;
+        }
+        self.telemetry.counters.foreign_commands.inc();
+        let input = cmd.is_finite().then(|| {
+            let yaw = lock(&self.latest).1.map(|s| s.state.yaw).unwrap_or(0.0);
+            input_of(&cmd, yaw, self.mass_kg)
+        });
+        let seen = Stamped {
+            seq,
+            stamp_ns: stamp.as_nanos(),
+        };
+        let change = lock(&self.handover).foreign_command(seen, input, arrived);
+        if let Some(c) = change {
+            self.apply(c);
         }
     }
 
@@ -151,13 +376,17 @@ impl Shared {
         self.telemetry.counters.states.inc();
         {
             let mut reference = lock(&self.reference);
-            if reference.is_none() {
-                let p = [state.x[0], state.x[1], state.x[2]];
-                *reference = Some(Arc::new(Reference::Hold {
+            let p = [state.x[0], state.x[1], state.x[2]];
+            let r = reference.get_or_insert_with(|| {
+                Arc::new(Reference::Hold {
                     position: p,
                     yaw: state.yaw,
-                }));
-            }
+                })
+            });
+            let (want, _, _) = r.at(stamp.as_nanos());
+            let error = (0..3).map(|i| (p[i] - want[i]).powi(2)).sum::<f64>().sqrt();
+            drop(reference);
+            self.telemetry.tracking_error(arrived, error);
         }
         let mut latest = lock(&self.latest);
         latest.0 += 1;
@@ -218,6 +447,7 @@ impl Shared {
     pub fn stop(&self) {
         self.stop.store(true, Ordering::Release);
         self.new_state.notify_all();
+        self.wake_control();
     }
 
     fn stopped(&self) -> bool {
@@ -254,7 +484,18 @@ impl Shared {
             node: node.name().to_owned(),
             connections,
         };
+        self.fill_role(&mut r);
         r
+    }
+
+    /// The role fields of the status (and the role gauges).
+    fn fill_role(&self, r: &mut StatusReport) {
+        let h = lock(&self.handover);
+        r.role = h.role();
+        r.term = h.term();
+        r.last_handover = h.last_handover().cloned();
+        drop(h);
+        self.telemetry.set_role(r.role == Role::Active, r.term);
     }
 }
 
@@ -263,6 +504,8 @@ impl Shared {
 pub trait CommandSink {
     /// The next `header.seq`.
     fn next_seq(&self) -> u32;
+    /// Makes `seq` the next `header.seq`.
+    fn set_next_seq(&self, seq: u32);
     /// Sends a command without blocking.
     fn send(&self, cmd: &RollPitchYawrateThrust);
 }
@@ -271,12 +514,17 @@ impl CommandSink for Publisher<RollPitchYawrateThrust> {
     fn next_seq(&self) -> u32 {
         Publisher::next_seq(self)
     }
+    fn set_next_seq(&self, seq: u32) {
+        Publisher::set_next_seq(self, seq)
+    }
     fn send(&self, cmd: &RollPitchYawrateThrust) {
         self.publish(cmd);
     }
 }
 
-/// Runs the control loop on the calling thread until [`Shared::stop`].
+/// Runs the control loop on the calling thread until [`Shared::stop`]. Every step runs
+/// alike in both roles (the same timing and measurements); the role machine decides
+/// whether its command is published, and in shadow which input was actually applied.
 pub fn control_loop(
     shared: &Shared,
     mut controller: Controller,
@@ -291,12 +539,10 @@ pub fn control_loop(
     while !shared.stopped() {
         let scheduled = match trigger {
             ControlTrigger::Timer => {
-                let now = Instant::now();
-                if next > now {
-                    std::thread::sleep(next - now);
-                }
-                let s = next;
-                next += period;
+                let (s, off_beat) = shared.wait_for_step(next);
+                // A step due off the beat (a takeover's first command, a reclaim) moves
+                // the beat with it: the commands keep one period apart.
+                next = if off_beat { s + period } else { next + period };
                 let now = Instant::now();
                 if next <= now {
                     // Fell behind by more than a period: skip the missed ticks (they count as misses below).
@@ -345,14 +591,46 @@ pub fn control_loop(
             })
         });
         let d3 = f64::from_bits(shared.downlink_estimate.load(Ordering::Relaxed));
+        let (plan, change) = lock(&shared.handover).plan_step(Now {
+            at: start,
+            wall_ns: wall.as_nanos(),
+        });
+        if let Some(c) = change {
+            shared.apply(c);
+        }
+        if let Some((stamp_ns, input)) = plan.applied {
+            controller.applied(stamp_ns, input);
+        }
+        controller.set_publishing(plan.publish);
         let result = controller.step(state.as_ref(), &reference, start, wall, d3);
-        let mut cmd = result.command;
-        cmd.header.seq = publisher.next_seq();
-        cmd.header.stamp = Time::now();
-        shared.record_sent(cmd.header.seq, cmd.header.stamp);
-        publisher.send(&cmd);
-        let published = Instant::now();
-        t.counters.commands.inc();
+        let published = if plan.publish {
+            let mut cmd = result.command;
+            if let Some(seq) = plan.next_seq {
+                publisher.set_next_seq(seq);
+            }
+            cmd.header.seq = publisher.next_seq();
+            cmd.header.stamp = Time::now();
+            shared.record_sent(cmd.header.seq, cmd.header.stamp);
+            publisher.send(&cmd);
+            let published = Instant::now();
+            t.counters.commands.inc();
+            let change = lock(&shared.handover).published(
+                cmd.header.seq,
+                cmd.header.stamp.as_nanos(),
+                result.input,
+                Now {
+                    at: published,
+                    wall_ns: cmd.header.stamp.as_nanos(),
+                },
+            );
+            if let Some(c) = change {
+                shared.apply(c);
+            }
+            published
+        } else {
+            // In shadow the step ends where it would have published.
+            Instant::now()
+        };
         match result.kind {
             StepKind::Solved => {}
             StepKind::Fallback => {
@@ -372,11 +650,224 @@ pub fn control_loop(
         if result.overrun {
             t.counters.solve_overruns.inc();
         }
-        let missed = published > scheduled + period;
+        let marks = StepMarks {
+            missed: published > scheduled + period,
+            // A step without a fresh state has nothing to solve for: it is judged by the
+            // link objectives (stale states), not counted as a fallback.
+            with_state: result.kind != StepKind::HoverStale,
+            fallback: result.kind != StepKind::Solved && result.kind != StepKind::HoverStale,
+            solver_failed: result.solver_failed,
+        };
         let solve = result
             .solve_time
             .map(|d| (d.as_secs_f64(), result.iterations, result.status));
-        t.step(published, published.duration_since(start).as_secs_f64(), missed, solve);
+        t.step(published, published.duration_since(start).as_secs_f64(), marks, solve);
+    }
+}
+
+/// Posts `body` as JSON to `base` (`http://host:port`) + `path`: the status code and the
+/// body of the answer. Connection refused, a reset or no answer within `timeout` is an error.
+pub async fn post_json(
+    base: &str,
+    path: &str,
+    body: &impl serde::Serialize,
+    timeout: Duration,
+) -> anyhow::Result<(u16, Vec<u8>)> {
+    let (host, port) = xmlrpc::host_port(base)?;
+    let body = serde_json::to_vec(body)?;
+    let exchange = async {
+        let addr = net::resolve(&host, port)?;
+        let mut stream = tokio::net::TcpStream::connect(addr).await?;
+        stream.set_nodelay(true)?;
+        let mut request = format!(
+            "POST {path} HTTP/1.1\r\nHost: {host}:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+            body.len()
+        )
+        .into_bytes();
+        request.extend_from_slice(&body);
+        stream.write_all(&request).await?;
+        let (start, body) = xmlrpc::read_http(&mut stream).await?;
+        let code = start
+            .split_whitespace()
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .ok_or_else(|| anyhow::anyhow!("not an HTTP answer: {start}"))?;
+        anyhow::Ok((code, body))
+    };
+    tokio::time::timeout(timeout, exchange)
+        .await
+        .map_err(|_| anyhow::anyhow!("no answer from {base}{path} within {timeout:?}"))?
+}
+
+/// `POST /v1/takeover`: take command at the request's term, from the outgoing
+/// controller it names (yield) or, without one or when it cannot be reached, after
+/// silence on the command topic. Answers after the first command.
+///
+/// The handover runs in a task of its own: a caller that goes away mid-call (an operator
+/// killed after it sent the request) drops this handler's future, and the handover must
+/// still complete or fail between the two controllers. Dropped half-way, it would stay
+/// in progress for good and every later takeover would be refused (409).
+async fn takeover(
+    shared: Arc<Shared>,
+    ready: bool,
+    revision: String,
+    req: TakeoverRequest,
+) -> axum::response::Response {
+    use axum::response::IntoResponse as _;
+    match tokio::spawn(run_takeover(shared, ready, revision, req)).await {
+        Ok(response) => response,
+        Err(e) => (
+            axum::http::StatusCode::INTERNAL_SERVER_ERROR,
+            format!("takeover failed: {e}"),
+        )
+            .into_response(),
+    }
+}
+
+async fn run_takeover(
+    shared: Arc<Shared>,
+    ready: bool,
+    revision: String,
+    req: TakeoverRequest,
+) -> axum::response::Response {
+    use axum::response::IntoResponse as _;
+    let started = now();
+    let (rx, start, period, wait) = {
+        let mut h = lock(&shared.handover);
+        let start = match h.takeover(&req, ready, started) {
+            Ok(s) => s,
+            Err(r) => return refused(r),
+        };
+        // Registered before the lock goes, so the control thread cannot finish first.
+        let (tx, rx) = oneshot::channel();
+        *lock(&shared.pending_takeover) = Some(tx);
+        let wait = h.silence_timeout(req.silence_periods) + h.first_command_timeout();
+        (rx, start, h.period(), wait)
+    };
+    info!(term = req.term, from = ?req.from, "takeover requested");
+    if let TakeoverStart::CallOutgoing { url, term } = start {
+        let timeout = period * command::YIELD_CALL_PERIODS;
+        let body = YieldRequest {
+            term,
+            to_revision: Some(revision).filter(|r| !r.is_empty()),
+            sent_at_ns: started.wall_ns,
+            timeout_ms: timeout.as_secs_f64() * 1e3,
+        };
+        let sent = Instant::now();
+        let answer = post_json(&url, crate::handover::YIELD_PATH, &body, timeout).await;
+        let round_trip = sent.elapsed();
+        let failed = |why: String| {
+            warn!(term, outgoing = %url, why, "yield call failed: taking command only after silence on the topic");
+            lock(&shared.handover).yield_failed(term, Instant::now());
+        };
+        match answer {
+            Ok((200, body)) => match serde_json::from_slice::<YieldResponse>(&body) {
+                Ok(answer) => {
+                    shared.failpoint(Failpoint::TakeoverAfterYield);
+                    let accepted = lock(&shared.handover).yield_answered(term, &answer, round_trip, now());
+                    shared.wake_control();
+                    if let Err(r) = accepted {
+                        lock(&shared.pending_takeover).take();
+                        warn!(term, error = %r.refusal.error, "yield answer refused");
+                        return refused(r);
+                    }
+                }
+                Err(e) => failed(format!("malformed yield answer: {e}")),
+            },
+            Ok((409, body)) => {
+                lock(&shared.handover).yield_refused(term);
+                lock(&shared.pending_takeover).take();
+                let theirs = serde_json::from_slice::<Refusal>(&body)
+                    .map(|r| r.error)
+                    .unwrap_or_else(|_| String::from_utf8_lossy(&body).into_owned());
+                let h = lock(&shared.handover);
+                return refused(Refused {
+                    status: 409,
+                    refusal: Refusal {
+                        error: format!("the outgoing controller refused to yield: {theirs}"),
+                        role: h.role(),
+                        term: h.term(),
+                    },
+                });
+            }
+            Ok((code, body)) => failed(format!("status {code}: {}", String::from_utf8_lossy(&body))),
+            Err(e) => failed(format!("{e:#}")),
+        }
+    }
+    shared.wake_control();
+    match tokio::time::timeout(wait, rx).await {
+        Ok(Ok(Ok(first))) => axum::Json(TakeoverResponse {
+            role: Role::Active,
+            term: first.term,
+            first_seq: first.seq,
+            gap_ms: first.gap_ms,
+            how: first.how.as_str().into(),
+        })
+        .into_response(),
+        Ok(Ok(Err(r))) => refused(r),
+        Ok(Err(_)) | Err(_) => {
+            let h = lock(&shared.handover);
+            refused(Refused {
+                status: 504,
+                refusal: Refusal {
+                    error: format!("no first command within {wait:?}"),
+                    role: h.role(),
+                    term: h.term(),
+                },
+            })
+        }
+    }
+}
+
+/// `POST /v1/yield`: publish one more command, switch to shadow, answer with it.
+async fn yield_command(shared: Arc<Shared>, req: YieldRequest) -> axum::response::Response {
+    use axum::response::IntoResponse as _;
+    let (mut rx, timeout, period) = {
+        let mut h = lock(&shared.handover);
+        let at = now();
+        if let Err(r) = h.yield_requested(&req, at) {
+            return refused(r);
+        }
+        if let Some(last) = h.yield_if_idle(at) {
+            let period = h.period();
+            drop(h);
+            info!(term = req.term, to = ?req.to_revision, "yield requested: not commanding, yielded at once");
+            let answer = YieldResponse {
+                idle: true,
+                ..command::yield_response(&last, period, Instant::now())
+            };
+            return axum::Json(answer).into_response();
+        }
+        let (tx, rx) = oneshot::channel();
+        *lock(&shared.pending_yield) = Some(tx);
+        (rx, h.yield_answer_timeout(), h.period())
+    };
+    info!(term = req.term, to = ?req.to_revision, "yield requested");
+    let last = match tokio::time::timeout(timeout, &mut rx).await {
+        Ok(Ok(r)) => r,
+        Ok(Err(_)) | Err(_) => {
+            lock(&shared.handover).yield_abandoned(req.term);
+            // It may have yielded just now, between the timeout and the line above.
+            match rx.try_recv() {
+                Ok(r) => r,
+                Err(_) => {
+                    lock(&shared.pending_yield).take();
+                    let h = lock(&shared.handover);
+                    return refused(Refused {
+                        status: 503,
+                        refusal: Refusal {
+                            error: format!("no command published within {timeout:?}: not yielded"),
+                            role: h.role(),
+                            term: h.term(),
+                        },
+                    });
+                }
+            }
+        }
+    };
+    match last {
+        Ok(last) => axum::Json(command::yield_response(&last, period, Instant::now())).into_response(),
+        Err(r) => refused(r),
     }
 }
 
@@ -388,7 +879,44 @@ async fn serve_http(
     uav: String,
 ) -> std::io::Result<()> {
     use axum::http::{StatusCode, header};
-    use axum::routing::get;
+    use axum::routing::{get, post};
+    let takeover_route = {
+        let (shared, node, revision) = (shared.clone(), node.clone(), revision.clone());
+        move |body: axum::body::Bytes| {
+            let set_up = node.is_registered() && shared.solver_ready.load(Ordering::Acquire);
+            // No state ever (the UAV sends none: on the ground, its link not up yet), or
+            // nobody commands: every controller would command hover, there is no plan to
+            // carry over, so no state is needed.
+            let state = shared.state_arriving()
+                || shared.never_had_state()
+                || lock(&shared.handover).topic_quiet(Instant::now());
+            let (shared, revision) = (shared.clone(), revision.clone());
+            async move {
+                match serde_json::from_slice::<TakeoverRequest>(&body) {
+                    // Taking over from a commanding controller needs a current plan, so the
+                    // UAV's state must be arriving; with no commander at all, a controller
+                    // that commands hover until the state arrives beats none.
+                    Ok(req) => {
+                        let ready = set_up && (state || req.from.is_none());
+                        takeover(shared, ready, revision, req).await
+                    }
+                    Err(e) => bad_request(&shared, e),
+                }
+            }
+        }
+    };
+    let yield_route = {
+        let shared = shared.clone();
+        move |body: axum::body::Bytes| {
+            let shared = shared.clone();
+            async move {
+                match serde_json::from_slice::<YieldRequest>(&body) {
+                    Ok(req) => yield_command(shared, req).await,
+                    Err(e) => bad_request(&shared, e),
+                }
+            }
+        }
+    };
     let status = {
         let (shared, node) = (shared.clone(), node.clone());
         move || {
@@ -431,8 +959,22 @@ async fn serve_http(
         .route("/status", get(status))
         .route("/metrics", get(metrics))
         .route("/healthz", get(|| async { "ok\n" }))
-        .route("/readyz", get(ready));
+        .route("/readyz", get(ready))
+        .route(crate::handover::TAKEOVER_PATH, post(takeover_route))
+        .route(crate::handover::YIELD_PATH, post(yield_route));
     axum::serve(listener, app).await
+}
+
+fn bad_request(shared: &Shared, e: serde_json::Error) -> axum::response::Response {
+    let h = lock(&shared.handover);
+    refused(Refused {
+        status: 400,
+        refusal: Refusal {
+            error: format!("not a valid request: {e}"),
+            role: h.role(),
+            term: h.term(),
+        },
+    })
 }
 
 async fn wait_for_stop(node: &RosNode) -> &'static str {
@@ -469,10 +1011,17 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         rate_hz = config.mpc.rate_hz,
         "control law ready"
     );
-    let shared = Arc::new(Shared::new(
-        Telemetry::new(rt.status_window.std()),
-        rt.stale_state_after.std(),
-    ));
+    let handover = Handover::new(args.role, config.mpc.period(), Instant::now());
+    let shared = Arc::new(
+        Shared::new(Telemetry::new(rt.status_window.std()), rt.stale_state_after.std()).with_handover(
+            handover,
+            uav.mass_kg,
+            args.failpoint,
+        ),
+    );
+    if let Some(f) = args.failpoint {
+        warn!(failpoint = ?f, "failpoint armed: the process aborts there");
+    }
 
     let host = advertise_host(&rt.ros_master_uri, env).context("cannot tell which address to advertise: set ROS_IP")?;
     let name = uav.resolve(&args.node_name);
@@ -502,8 +1051,13 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         uav.name.clone(),
     ));
 
-    let command = node
-        .advertise::<RollPitchYawrateThrust>(&uav.resolve(&uav.command_topic), true)
+    // Advertised in both roles, so the UAV is connected before this controller ever
+    // publishes; subscribed too, to see the commands actually applied (and other commanders).
+    let command_topic = uav.resolve(&uav.command_topic);
+    let command = node.advertise::<RollPitchYawrateThrust>(&command_topic, true).await;
+    let s = shared.clone();
+    let topic = command_topic.clone();
+    node.subscribe::<RollPitchYawrateThrust>(&command_topic, move |m, _| s.on_command(&topic, m))
         .await;
     let topic = uav.resolve(&uav.odometry_topic);
     let s = shared.clone();
@@ -550,14 +1104,14 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .spawn(move || control_loop(&s, controller, &command, period, trigger))
         .context("cannot start the control thread")?;
     shared.solver_ready.store(true, Ordering::Release);
-    info!(node = node.name(), "controller running");
+    info!(node = node.name(), role = %args.role, "controller running");
 
     let why = wait_for_stop(&node).await;
     info!(reason = why, "shutting down: stop publishing, unregister");
     shared.stop();
     let joined = tokio::task::spawn_blocking(move || control.join().is_ok());
     let _ = tokio::time::timeout(Duration::from_millis(500), joined).await;
-    if tokio::time::timeout(Duration::from_millis(1500), node.shutdown())
+    if tokio::time::timeout(Duration::from_millis(3000), node.shutdown())
         .await
         .is_err()
     {
@@ -633,6 +1187,9 @@ mod tests {
         fn next_seq(&self) -> u32 {
             self.seq.fetch_add(1, Ordering::Relaxed)
         }
+        fn set_next_seq(&self, seq: u32) {
+            self.seq.store(seq, Ordering::Relaxed);
+        }
         fn send(&self, cmd: &RollPitchYawrateThrust) {
             let mut got = lock(&self.got);
             got.push(cmd.clone());
@@ -647,6 +1204,15 @@ mod tests {
             Telemetry::new(Duration::from_secs(60)),
             Duration::from_secs(60),
         ));
+        run_loop_on(shared, trigger, with_state, 20)
+    }
+
+    fn run_loop_on(
+        shared: Arc<Shared>,
+        trigger: ControlTrigger,
+        with_state: bool,
+        limit: usize,
+    ) -> (Vec<RollPitchYawrateThrust>, StatusReport) {
         if with_state {
             let odom = Odometry {
                 header: crate::msgs::Header {
@@ -673,7 +1239,7 @@ mod tests {
             seq: Default::default(),
             got: Mutex::default(),
             shared: shared.clone(),
-            limit: 20,
+            limit,
         };
         control_loop(&shared, controller, &sink, Duration::from_millis(1), trigger);
         let got = lock(&sink.got).clone();
@@ -710,6 +1276,98 @@ mod tests {
             (report.counters.stale_states_total, report.counters.hover_commands_total),
             (20, 20),
             "no state: hover, counted"
+        );
+    }
+
+    #[test]
+    fn a_shadow_runs_every_step_publishes_nothing_and_takes_command_after_silence() {
+        let period = Duration::from_millis(1);
+        let shared = Arc::new(
+            Shared::new(Telemetry::new(Duration::from_secs(60)), Duration::from_secs(60)).with_handover(
+                Handover::new(Role::Shadow, period, Instant::now()),
+                0.716,
+                None,
+            ),
+        );
+        // Another controller's command arrives; one of its own would be ignored.
+        let foreign = RollPitchYawrateThrust {
+            header: crate::msgs::Header {
+                seq: 41,
+                stamp: Time::now(),
+                ..Default::default()
+            },
+            thrust: [0.0, 0.0, 0.716 * 10.0],
+            ..Default::default()
+        };
+        shared.on_command("/cmd", Ok(foreign.clone()));
+        shared.record_sent(5, Time { sec: 1, nsec: 0 });
+        let own = RollPitchYawrateThrust {
+            header: crate::msgs::Header {
+                seq: 5,
+                stamp: Time { sec: 1, nsec: 0 },
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        shared.on_command("/cmd", Ok(own));
+        assert_eq!(shared.telemetry.counters.foreign_commands.get(), 1);
+        let f = *lock(&shared.handover).foreign();
+        assert_eq!(f.highest.map(|h| h.seq), Some(41));
+        let applied = f.newest_input.map(|(_, u)| u).unwrap_or_default();
+        assert!((applied[0] - 10.0).abs() < 1e-9, "{applied:?}");
+        // The operator asks it to take command with nobody commanding: after 3 silent
+        // periods it publishes, continuing the sequence at 42.
+        let req = TakeoverRequest {
+            term: 1,
+            ..Default::default()
+        };
+        let start = lock(&shared.handover).takeover(&req, true, now());
+        assert_eq!(start, Ok(TakeoverStart::AwaitSilence { term: 1 }));
+        let (tx, mut rx) = oneshot::channel();
+        *lock(&shared.pending_takeover) = Some(tx);
+        let (cmds, report) = run_loop_on(shared.clone(), ControlTrigger::Timer, true, 5);
+        assert_eq!(
+            cmds.iter().map(|c| c.header.seq).collect::<Vec<_>>(),
+            vec![42, 43, 44, 45, 46]
+        );
+        // It steps in shadow until the silence is over (none at all when a loaded machine
+        // started the loop after it), then commands every step.
+        assert!(report.steps >= 5, "{} steps", report.steps);
+        assert_eq!(report.execution.samples, report.steps);
+        assert_eq!(report.counters.commands_total, 5);
+        assert_eq!(report.counters.takeovers_total, 1);
+        let first = rx.try_recv().ok().and_then(Result::ok);
+        assert_eq!(first.map(|f| (f.seq, f.how)), Some((42, command::How::Silence)));
+        let mut r = StatusReport::default();
+        shared.fill_role(&mut r);
+        assert_eq!((r.role, r.term), (Role::Active, 1));
+        assert_eq!(r.last_handover.map(|h| h.side), Some("incoming".to_owned()));
+    }
+
+    #[test]
+    fn the_tracking_error_is_the_distance_from_the_reference_at_the_state_stamp() {
+        let shared = Shared::new(Telemetry::new(Duration::from_secs(10)), Duration::from_millis(100));
+        shared.on_reference(
+            "/sp",
+            Ok(Some(Reference::Setpoint {
+                position: [0.0, 0.0, 1.0],
+                yaw: 0.0,
+            })),
+        );
+        let odom = Odometry {
+            header: crate::msgs::Header {
+                stamp: Time::now(),
+                ..Default::default()
+            },
+            position: [0.3, 0.0, 0.6],
+            ..Default::default()
+        };
+        shared.on_odometry("/odom", Ok(odom), Time::now());
+        let q = shared.telemetry.report(Instant::now()).quality;
+        assert_eq!(q.tracking_error.samples, 1);
+        assert!(
+            (q.tracking_error.max_m.unwrap_or_default() - 0.5).abs() < 1e-12,
+            "{q:?}"
         );
     }
 

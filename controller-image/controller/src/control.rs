@@ -93,6 +93,18 @@ pub fn command(input: &Input, yaw: f64, yaw_ref: f64, mass_kg: f64) -> RollPitch
     }
 }
 
+/// The input behind a RotorS command, the inverse of [`command`]: thrust in m/s^2
+/// (newtons over the mass), roll and pitch rotated back from the heading frame at `yaw`
+/// into the yaw-free frame. (The yaw rate is not part of the input.)
+pub fn input_of(cmd: &RollPitchYawrateThrust, yaw: f64, mass_kg: f64) -> Input {
+    let (s, c) = yaw.sin_cos();
+    [
+        cmd.thrust[2] / mass_kg,
+        cmd.roll * c - cmd.pitch * s,
+        cmd.roll * s + cmd.pitch * c,
+    ]
+}
+
 /// Where the reference comes from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reference {
@@ -228,6 +240,8 @@ pub struct Controller {
     /// Inputs sent, with their wall-clock time in ns, newest last (for delay compensation).
     sent: VecDeque<(i64, Input)>,
     was_stale: bool,
+    /// In shadow its inputs are not sent: they stay out of `sent`.
+    publishing: bool,
 }
 
 impl std::fmt::Debug for Controller {
@@ -248,7 +262,35 @@ impl Controller {
             reference_buf: Vec::with_capacity(n + 1),
             sent: VecDeque::with_capacity(256),
             was_stale: true,
+            publishing: true,
         }
+    }
+
+    /// Whether the next steps' inputs are sent (`active`) or not (`shadow`).
+    pub fn set_publishing(&mut self, publishing: bool) {
+        self.publishing = publishing;
+    }
+
+    /// The input actually applied since `stamp_ns` (another controller's command, seen on
+    /// the command topic or handed over): the law's last input (input-rate limits) and
+    /// the input history of the delay compensation take it instead of this controller's own.
+    pub fn applied(&mut self, stamp_ns: i64, input: Input) {
+        self.law.set_last_input(input);
+        if self.sent.back().is_none_or(|(t, _)| *t < stamp_ns) {
+            self.sent.push_back((stamp_ns, input));
+        }
+        self.prune_sent(stamp_ns);
+    }
+
+    fn prune_sent(&mut self, now_ns: i64) {
+        while self.sent.front().is_some_and(|(t, _)| now_ns - t > 1_000_000_000) || self.sent.len() > 2048 {
+            self.sent.pop_front();
+        }
+    }
+
+    /// The inputs sent (or applied), with their wall-clock time in ns, oldest first.
+    pub fn input_history(&self) -> impl Iterator<Item = &(i64, Input)> {
+        self.sent.iter()
     }
 
     /// The hover command.
@@ -370,10 +412,10 @@ impl Controller {
         now_wall: Time,
     ) -> StepResult {
         let now_ns = now_wall.as_nanos();
-        self.sent.push_back((now_ns, input));
-        while self.sent.front().is_some_and(|(t, _)| now_ns - t > 1_000_000_000) || self.sent.len() > 2048 {
-            self.sent.pop_front();
+        if self.publishing {
+            self.sent.push_back((now_ns, input));
         }
+        self.prune_sent(now_ns);
         let command = command(&input, yaw, yaw_ref, self.settings.mass_kg);
         StepResult {
             kind,
@@ -435,6 +477,58 @@ mod tests {
                 s.x
             );
         }
+    }
+
+    #[test]
+    fn input_of_inverts_command_at_any_yaw() {
+        for yaw in [0.0, 0.7, -2.0, 3.0, FRAC_PI_2] {
+            for u in [[9.81, 0.1, -0.05], [12.0, -0.3, 0.2], [5.0, 0.0, 0.0]] {
+                let back = input_of(&command(&u, yaw, yaw + 0.3, 0.716), yaw, 0.716);
+                assert!(
+                    back.iter().zip(u).all(|(a, b)| (a - b).abs() < 1e-12),
+                    "yaw {yaw}: {u:?} -> {back:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_shadow_step_keeps_the_applied_input_not_its_own() {
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let mut c = Controller::new(Box::new(Recorder(seen, PdLaw::new(&MpcParams::default()))), settings());
+        let now = Instant::now();
+        let wall = Time::now();
+        let s = sample(now, wall, [0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let hold = Reference::Hold {
+            position: [0.0, 0.0, 1.0],
+            yaw: 0.0,
+        };
+        c.set_publishing(false);
+        let applied = [9.0, 0.01, 0.02];
+        c.applied(wall.as_nanos() - 5_000_000, applied);
+        let r = c.step(Some(&s), &hold, now, wall, 0.0);
+        assert_ne!(r.input, applied, "it computes its own input");
+        let history: Vec<_> = c.input_history().copied().collect();
+        assert_eq!(
+            history,
+            vec![(wall.as_nanos() - 5_000_000, applied)],
+            "but only the applied one is history"
+        );
+        assert_eq!(
+            c.law.planned_input(1),
+            Some(r.input),
+            "the PD law keeps its step's input..."
+        );
+        c.applied(wall.as_nanos() - 5_000_000, applied);
+        assert_eq!(
+            c.law.planned_input(1),
+            Some(applied),
+            "...until the applied one is set again"
+        );
+        assert_eq!(c.input_history().count(), 1, "the same command once");
+        c.set_publishing(true);
+        let r = c.step(Some(&s), &hold, now, wall, 0.0);
+        assert_eq!(c.input_history().last().map(|h| h.1), Some(r.input));
     }
 
     #[test]

@@ -3,14 +3,17 @@
 //! arrival), execution d2 (step start to publication) and downlink d3 (command stamp
 //! to arrival at the UAV, from the UAV's latency feedback).
 //!
-//! Without the default `node` feature only [`status`], the JSON status schema, is built.
+//! Without the default `node` feature only the re-exported HTTP contract ([`status`],
+//! [`handover`], from the `edge-mpc-api` crate) is built.
 
 #![cfg_attr(not(feature = "node"), allow(unused))]
 
-pub mod status;
+pub use edge_mpc_api::{handover, status};
 
 #[cfg(feature = "node")]
 pub mod app;
+#[cfg(feature = "node")]
+pub mod command;
 #[cfg(feature = "node")]
 pub mod control;
 #[cfg(feature = "node")]

@@ -14,7 +14,7 @@ use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::Histogram;
 use prometheus_client::registry::Registry;
 
-use crate::status::{self, CpuTime, DelaySummary, StatusReport};
+use crate::status::{self, CpuTime, DelaySummary, DistanceSummary, Quality, StatusReport};
 
 /// Bucket bounds of the delay histograms, seconds: 25 us to 1 s.
 const DELAY_BUCKETS: &[f64] = &[
@@ -32,14 +32,25 @@ struct TopicLabel {
     topic: String,
 }
 
+/// Bucket bounds of the handover gap histogram, seconds: 1 ms to 1 s.
+const GAP_BUCKETS: &[f64] = &[0.001, 0.002, 0.005, 0.01, 0.015, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0];
+
 /// Samples of the last `window` seconds.
-#[derive(Debug, Default)]
-struct Window {
-    samples: VecDeque<(Instant, f64)>,
+#[derive(Debug)]
+struct Window<T = f64> {
+    samples: VecDeque<(Instant, T)>,
 }
 
-impl Window {
-    fn push(&mut self, now: Instant, v: f64, window: Duration) {
+impl<T> Default for Window<T> {
+    fn default() -> Self {
+        Self {
+            samples: VecDeque::new(),
+        }
+    }
+}
+
+impl<T: Copy> Window<T> {
+    fn push(&mut self, now: Instant, v: T, window: Duration) {
         self.samples.push_back((now, v));
         self.prune(now, window);
     }
@@ -52,9 +63,22 @@ impl Window {
             self.samples.pop_front();
         }
     }
-    fn values(&self) -> Vec<f64> {
+    fn values(&self) -> Vec<T> {
         self.samples.iter().map(|(_, v)| *v).collect()
     }
+}
+
+/// How one control step went, for the windowed counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StepMarks {
+    /// Its command (published or not, in shadow) was late.
+    pub missed: bool,
+    /// It had a fresh state to solve for.
+    pub with_state: bool,
+    /// With a fresh state, it did not send a fresh solution: the previous plan's input or a hover.
+    pub fallback: bool,
+    /// Its solve failed or hit a limit.
+    pub solver_failed: bool,
 }
 
 #[derive(Debug, Default)]
@@ -63,8 +87,9 @@ struct Windows {
     execution: Window,
     downlink: Window,
     solve: Window,
-    /// 1.0 for a step that missed its deadline, 0.0 otherwise.
-    steps: Window,
+    steps: Window<StepMarks>,
+    /// Distance of each state from the reference, metres.
+    tracking: Window,
 }
 
 /// The counters of [`status::Counters`], as Prometheus counters.
@@ -84,6 +109,11 @@ pub struct CounterSet {
     pub latency_feedback_unmatched: Counter,
     pub master_reregistrations: Counter,
     pub unsynchronised_stamps: Counter,
+    pub foreign_commands: Counter,
+    pub takeovers: Counter,
+    pub yields: Counter,
+    pub reclaims: Counter,
+    pub fenced: Counter,
 }
 
 /// The controller's measurements.
@@ -103,6 +133,9 @@ pub struct Telemetry {
     non_finite_total: AtomicU64,
     cpu_user: Gauge<f64, AtomicU64>,
     cpu_system: Gauge<f64, AtomicU64>,
+    role: Gauge,
+    term: Gauge,
+    handover_gap: Histogram,
     /// Counters since start.
     pub counters: CounterSet,
     windows: Mutex<Windows>,
@@ -132,35 +165,40 @@ impl Telemetry {
             non_finite_total: AtomicU64::new(0),
             cpu_user: Gauge::default(),
             cpu_system: Gauge::default(),
+            role: Gauge::default(),
+            term: Gauge::default(),
+            handover_gap: Histogram::new(GAP_BUCKETS.iter().copied()),
             counters: CounterSet::default(),
             windows: Mutex::default(),
             last: Mutex::new(("none".into(), 0)),
         };
         let r = &mut t.registry;
-        r.register_with_unit(
-            "uplink_delay",
-            "d1: state arrival minus its header stamp",
-            prometheus_client::registry::Unit::Seconds,
-            t.uplink.clone(),
-        );
-        r.register_with_unit(
-            "execution_time",
-            "d2: control step start to command publication",
-            prometheus_client::registry::Unit::Seconds,
-            t.execution.clone(),
-        );
-        r.register_with_unit(
-            "downlink_delay",
-            "d3: command arrival at the UAV minus its header stamp (latency feedback)",
-            prometheus_client::registry::Unit::Seconds,
-            t.downlink.clone(),
-        );
-        r.register_with_unit(
-            "solve_time",
-            "time of the solver alone, part of d2",
-            prometheus_client::registry::Unit::Seconds,
-            t.solve.clone(),
-        );
+        for (name, help, histogram) in [
+            ("uplink_delay", "d1: state arrival minus its header stamp", &t.uplink),
+            (
+                "execution_time",
+                "d2: control step start to command publication",
+                &t.execution,
+            ),
+            (
+                "downlink_delay",
+                "d3: command arrival at the UAV minus its header stamp (latency feedback)",
+                &t.downlink,
+            ),
+            ("solve_time", "time of the solver alone, part of d2", &t.solve),
+            (
+                "handover_gap",
+                "time between the previous commander's last command and this controller's first, at each takeover",
+                &t.handover_gap,
+            ),
+        ] {
+            r.register_with_unit(
+                name,
+                help,
+                prometheus_client::registry::Unit::Seconds,
+                histogram.clone(),
+            );
+        }
         r.register("solver_iterations", "solver iterations per step", t.iterations.clone());
         r.register("solver_status", "solves by how they ended", t.solver_status.clone());
         r.register(
@@ -184,6 +222,16 @@ impl Telemetry {
             "system CPU time of the controller process",
             prometheus_client::registry::Unit::Seconds,
             t.cpu_system.clone(),
+        );
+        r.register(
+            "role",
+            "1 while the controller commands (active), 0 in shadow",
+            t.role.clone(),
+        );
+        r.register(
+            "term",
+            "the highest handover term the controller has seen",
+            t.term.clone(),
         );
         let c = &t.counters;
         for (name, help, counter) in [
@@ -237,6 +285,23 @@ impl Telemetry {
                 "states whose stamp is unset or off the controller's clock by more than a second",
                 &c.unsynchronised_stamps,
             ),
+            (
+                "foreign_commands",
+                "commands on the command topic that this controller did not send",
+                &c.foreign_commands,
+            ),
+            ("takeovers", "handovers in which it took command", &c.takeovers),
+            ("yields", "handovers in which it gave command up", &c.yields),
+            (
+                "reclaims",
+                "times it took command back after yielding, the incoming controller silent",
+                &c.reclaims,
+            ),
+            (
+                "fenced",
+                "times it stopped commanding on seeing a later command of another controller",
+                &c.fenced,
+            ),
         ] {
             r.register(name, help, counter.clone());
         }
@@ -261,16 +326,32 @@ impl Telemetry {
         self.counters.latency_feedback.inc();
     }
 
-    /// Records a step: d2, whether it missed its deadline, and the solve.
-    pub fn step(&self, now: Instant, execution: f64, missed: bool, solve: Option<(f64, u32, &'static str)>) {
+    /// Records the distance of an accepted state from the reference at its stamp.
+    pub fn tracking_error(&self, now: Instant, metres: f64) {
+        self.push(now, |w| &mut w.tracking, metres);
+    }
+
+    /// Sets the role (`active`: 1) and the term.
+    pub fn set_role(&self, active: bool, term: u64) {
+        self.role.set(i64::from(active));
+        self.term.set(i64::try_from(term).unwrap_or(i64::MAX));
+    }
+
+    /// Records the command gap of a takeover.
+    pub fn handover_gap(&self, seconds: f64) {
+        self.handover_gap.observe(seconds.max(0.0));
+    }
+
+    /// Records a step: d2, how it went, and the solve.
+    pub fn step(&self, now: Instant, execution: f64, marks: StepMarks, solve: Option<(f64, u32, &'static str)>) {
         self.execution.observe(execution);
         self.counters.steps.inc();
-        if missed {
+        if marks.missed {
             self.counters.deadline_misses.inc();
         }
         let mut w = lock(&self.windows);
         w.execution.push(now, execution, self.window);
-        w.steps.push(now, if missed { 1.0 } else { 0.0 }, self.window);
+        w.steps.push(now, marks, self.window);
         if let Some((seconds, iterations, status)) = solve {
             self.solve.observe(seconds);
             self.iterations.observe(f64::from(iterations));
@@ -317,12 +398,33 @@ impl Telemetry {
             &mut w.execution,
             &mut w.downlink,
             &mut w.solve,
-            &mut w.steps,
+            &mut w.tracking,
         ] {
             win.prune(now, window);
         }
+        w.steps.prune(now, window);
         let steps = w.steps.samples.len() as u64;
-        let misses = w.steps.samples.iter().filter(|(_, m)| *m > 0.5).count() as u64;
+        let count = |f: fn(&StepMarks) -> bool| w.steps.samples.iter().filter(|(_, m)| f(m)).count() as u64;
+        let misses = count(|m| m.missed);
+        let fallbacks = count(|m| m.fallback);
+        let solver_failures = count(|m| m.solver_failed);
+        let with_state = count(|m| m.with_state);
+        let ratio = |n: u64| if steps == 0 { 0.0 } else { n as f64 / steps as f64 };
+        let quality_ratio = |n: u64| {
+            if with_state == 0 {
+                0.0
+            } else {
+                n as f64 / with_state as f64
+            }
+        };
+        let quality = Quality {
+            steps_with_state: with_state,
+            tracking_error: DistanceSummary::from_metres(&w.tracking.values()),
+            fallbacks,
+            fallback_ratio: quality_ratio(fallbacks),
+            solver_failures,
+            solver_failure_ratio: quality_ratio(solver_failures),
+        };
         let summary = |win: &Window| DelaySummary::from_seconds(&win.values());
         let (uplink, execution, downlink, solve) = (
             summary(&w.uplink),
@@ -341,7 +443,8 @@ impl Telemetry {
             solve,
             steps,
             deadline_misses: misses,
-            deadline_miss_ratio: if steps == 0 { 0.0 } else { misses as f64 / steps as f64 },
+            deadline_miss_ratio: ratio(misses),
+            quality,
             solver: status::SolverSummary {
                 last_status,
                 last_iterations,
@@ -364,6 +467,11 @@ impl Telemetry {
                 latency_feedback_unmatched_total: c.latency_feedback_unmatched.get(),
                 master_reregistrations_total: c.master_reregistrations.get(),
                 unsynchronised_stamps_total: c.unsynchronised_stamps.get(),
+                foreign_commands_total: c.foreign_commands.get(),
+                takeovers_total: c.takeovers.get(),
+                yields_total: c.yields.get(),
+                reclaims_total: c.reclaims.get(),
+                fenced_total: c.fenced.get(),
             },
             ..StatusReport::default()
         }
@@ -421,11 +529,37 @@ mod tests {
         let t = Telemetry::new(Duration::from_secs(10));
         let now = Instant::now();
         for i in 0..10 {
-            t.step(now, 0.001, i == 3, Some((0.0005, 4, "solved")));
+            // Step 0 had no state: not a sample of the quality ratios.
+            let marks = StepMarks {
+                missed: i == 3,
+                with_state: i != 0,
+                fallback: i >= 8,
+                solver_failed: i == 9,
+            };
+            t.step(now, 0.001, marks, Some((0.0005, 4, "solved")));
         }
+        t.tracking_error(now, 0.02);
+        t.tracking_error(now, 0.01);
+        t.set_role(true, 3);
+        t.handover_gap(0.0101);
         t.malformed("/odom");
         let r = t.report(now);
         assert_eq!((r.steps, r.deadline_misses, r.deadline_miss_ratio), (10, 1, 0.1));
+        let q = &r.quality;
+        assert_eq!(
+            (
+                q.steps_with_state,
+                q.fallbacks,
+                q.fallback_ratio,
+                q.solver_failures,
+                q.solver_failure_ratio
+            ),
+            (9, 2, 2.0 / 9.0, 1, 1.0 / 9.0)
+        );
+        assert_eq!(
+            (q.tracking_error.samples, q.tracking_error.p50_m, q.tracking_error.max_m),
+            (2, Some(0.01), Some(0.02))
+        );
         assert_eq!(r.solver.last_iterations, 4);
         assert_eq!(r.counters.malformed_messages_total, 1);
         let text = t.prometheus_text();
@@ -440,6 +574,12 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("edge_mpc_process_cpu_user_seconds"), "{text}");
+        assert!(
+            text.contains("edge_mpc_role 1") && text.contains("edge_mpc_term 3"),
+            "{text}"
+        );
+        assert!(text.contains("edge_mpc_handover_gap_seconds_count 1"), "{text}");
+        assert!(text.contains("edge_mpc_reclaims_total 0"), "{text}");
     }
 
     #[test]

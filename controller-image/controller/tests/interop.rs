@@ -1,128 +1,28 @@
 //! Interop tests against a real `rosmaster` and real ROS peers (rostopic, rospy).
 //!
 //! Each test starts its own master on a free port. Without `rosmaster` installed the
-//! tests print why and pass without running (install the Debian packages listed in the
-//! crate README).
+//! tests print why and pass without running, unless `CI` is set (install the Debian
+//! packages listed in the crate README).
 
-use std::io::{Read, Write};
-use std::net::TcpStream;
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use common::{Controller, Master, PY, Proc, free_port, rosmaster, runtime, wait_for, wait_for_status};
 
 use edge_mpc_controller::msgs::{Header, Odometry, RollPitchYawrateThrust, RosMessage};
 use edge_mpc_controller::peer::{self, PeerOptions};
 use edge_mpc_controller::ros::wire::Time;
 use edge_mpc_controller::ros::xmlrpc::{self, Value};
 use edge_mpc_controller::ros::{NodeOptions, RosNode};
-use edge_mpc_controller::status::{StatusReport, nearest_rank};
+use edge_mpc_controller::status::nearest_rank;
 
-const PY: &str = "/usr/bin/python3";
 const ODOM: &str = "/hummingbird/odometry_sensor1/odometry";
 const CMD: &str = "/hummingbird/command/roll_pitch_yawrate_thrust";
 const FEEDBACK: &str = "/hummingbird/command/latency_feedback";
-
-fn rosmaster() -> Option<PathBuf> {
-    let found = ["/usr/bin/rosmaster", "/usr/local/bin/rosmaster"]
-        .iter()
-        .map(PathBuf::from)
-        .find(|p| p.exists());
-    if found.is_none() {
-        println!(
-            "SKIPPED: rosmaster is not installed (apt-get install python3-rosmaster python3-rostopic ...); interop test not run"
-        );
-    }
-    found
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap_or_else(|e| panic!("no free port: {e}"))
-}
-
-/// Polls `f` until it returns `Some`, failing the test after `limit`.
-fn wait_for<T>(what: &str, limit: Duration, mut f: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(start.elapsed() < limit, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// A child process killed when dropped.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-struct Master {
-    port: u16,
-    _proc: Proc,
-}
-
-impl Master {
-    fn start(bin: &Path, port: u16) -> Master {
-        let child = Command::new(PY)
-            .arg(bin)
-            .args(["--core", "-p", &port.to_string()])
-            .env("ROS_IP", "127.0.0.1")
-            .env("ROS_HOME", std::env::temp_dir().join("edge-mpc-ros-home"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start rosmaster: {e}"));
-        let m = Master {
-            port,
-            _proc: Proc(child),
-        };
-        wait_for("rosmaster to answer", Duration::from_secs(30), || {
-            m.call("getPid", vec!["/test".into()]).ok()
-        });
-        m
-    }
-
-    fn uri(&self) -> String {
-        format!("http://127.0.0.1:{}/", self.port)
-    }
-
-    fn call(&self, method: &str, params: Vec<Value>) -> Result<Value, String> {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .map_err(|e| e.to_string())?;
-        rt.block_on(xmlrpc::ros_call(&self.uri(), method, &params, Duration::from_secs(2)))
-            .map_err(|e| e.to_string())
-    }
-
-    /// Every node name in the master's publisher and subscriber lists.
-    fn registered_nodes(&self) -> Vec<String> {
-        let state = self
-            .call("getSystemState", vec!["/test".into()])
-            .unwrap_or(Value::Array(vec![]));
-        let mut nodes = vec![];
-        for kind in state.as_array().unwrap_or_default().iter().take(2) {
-            for topic in kind.as_array().unwrap_or_default() {
-                let names = topic
-                    .as_array()
-                    .and_then(|t| t.get(1))
-                    .and_then(Value::as_array)
-                    .unwrap_or_default();
-                nodes.extend(names.iter().filter_map(|n| n.as_str().map(str::to_owned)));
-            }
-        }
-        nodes
-    }
-}
 
 /// rospy bindings of mav_msgs and edge_mpc_msgs, generated with Debian's genpy.
 fn python_bindings() -> &'static Path {
@@ -174,95 +74,6 @@ fn ros_python(master: &Master, args: &[&str]) -> Command {
         .env("ROS_HOME", std::env::temp_dir().join("edge-mpc-ros-home"))
         .stdin(Stdio::null());
     c
-}
-
-/// Polls the status until `ok`, failing with the last status and what was expected.
-fn wait_for_status(what: &str, ctl: &Controller, ok: impl Fn(&StatusReport) -> bool) -> StatusReport {
-    let start = Instant::now();
-    loop {
-        let s = ctl.status();
-        if ok(&s) {
-            return s;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "gave up waiting for {what}; last status: {s:?}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-struct Controller {
-    proc: Proc,
-    http: u16,
-}
-
-impl Controller {
-    fn start(master: &Master, config: &str) -> Controller {
-        let dir = std::env::temp_dir().join(format!("edge-mpc-ctl-test-{}-{}", std::process::id(), free_port()));
-        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
-        let file = dir.join("config.yaml");
-        std::fs::write(&file, config).unwrap_or_else(|e| panic!("{e}"));
-        let http = free_port();
-        let child = Command::new(env!("CARGO_BIN_EXE_edge-mpc-controller"))
-            .arg("--config")
-            .arg(&file)
-            .args(["--listen", &format!("127.0.0.1:{http}")])
-            .env("ROS_MASTER_URI", master.uri())
-            .env("ROS_IP", "127.0.0.1")
-            .env("EDGE_MPC_REVISION", "rev-under-test")
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start the controller: {e}"));
-        let c = Controller {
-            proc: Proc(child),
-            http,
-        };
-        wait_for("the controller to be ready", Duration::from_secs(30), || {
-            (c.get("/readyz").0 == 200).then_some(())
-        });
-        c
-    }
-
-    fn get(&self, path: &str) -> (u16, String) {
-        let Ok(mut s) = TcpStream::connect(("127.0.0.1", self.http)) else {
-            return (0, String::new());
-        };
-        let _ = write!(s, "GET {path} HTTP/1.0\r\nHost: localhost\r\n\r\n");
-        let mut text = String::new();
-        let _ = s.read_to_string(&mut text);
-        let code = text.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-        (
-            code,
-            text.split_once("\r\n\r\n")
-                .map(|(_, b)| b.to_owned())
-                .unwrap_or_default(),
-        )
-    }
-
-    fn status(&self) -> StatusReport {
-        let (code, body) = self.get("/status");
-        assert_eq!(code, 200, "/status: {body}");
-        serde_json::from_str(&body).unwrap_or_else(|e| panic!("/status is not the documented schema: {e}: {body}"))
-    }
-
-    fn metric(&self, name: &str) -> Option<f64> {
-        let (_, body) = self.get("/metrics");
-        body.lines().find_map(|l| {
-            l.strip_prefix(name)
-                .and_then(|rest| rest.strip_prefix(' '))
-                .and_then(|v| v.trim().parse().ok())
-        })
-    }
-}
-
-fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Parses `thrust: ... z: <v>` values out of `rostopic echo` output.
@@ -533,6 +344,68 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
 }
 
 #[test]
+fn a_node_subscribed_to_a_topic_it_publishes_gets_its_own_and_others_messages() {
+    let Some(bin) = rosmaster() else { return };
+    let master = Master::start(&bin, free_port());
+    let rt = runtime();
+    rt.block_on(async {
+        let me = RosNode::start(NodeOptions::loopback("/loop_me", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let other = RosNode::start(NodeOptions::loopback("/loop_other", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        while !me.is_registered() || !other.is_registered() {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        // Like the controller: advertise, then subscribe to the same topic.
+        let mine = me.advertise::<RollPitchYawrateThrust>("/loop", true).await;
+        let got = std::sync::Arc::new(std::sync::Mutex::new(Vec::<u32>::new()));
+        let g = got.clone();
+        me.subscribe::<RollPitchYawrateThrust>("/loop", move |m, _| {
+            if let Ok(m) = m {
+                g.lock().unwrap_or_else(|p| p.into_inner()).push(m.header.seq);
+            }
+        })
+        .await;
+        let theirs = other.advertise::<RollPitchYawrateThrust>("/loop", true).await;
+        // Connected to its own publisher and to the other one's.
+        let start = std::time::Instant::now();
+        while mine.links().is_empty() || theirs.links().is_empty() {
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "no connections: {:?}",
+                me.connections()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        assert!(mine.links().iter().any(|l| l.peer == "/loop_me"), "{:?}", mine.links());
+        let msg = |seq| RollPitchYawrateThrust {
+            header: Header {
+                seq,
+                ..Header::default()
+            },
+            ..RollPitchYawrateThrust::default()
+        };
+        mine.publish(&msg(1));
+        theirs.publish(&msg(2));
+        let start = std::time::Instant::now();
+        loop {
+            let mut seen = got.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            seen.sort_unstable();
+            if seen == [1, 2] {
+                break;
+            }
+            assert!(start.elapsed() < Duration::from_secs(10), "got {seen:?}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        for n in [&me, &other] {
+            n.shutdown().await;
+        }
+    });
+}
+
+#[test]
 fn the_controller_survives_malformed_messages_and_a_master_restart() {
     let Some(bin) = rosmaster() else { return };
     let port = free_port();
@@ -698,12 +571,17 @@ fn rosnode_kill_shuts_the_controller_down_cleanly() {
         ctl.proc.0.try_wait().ok().flatten()
     });
     assert!(status.success(), "exit status {status:?}");
-    assert!(
-        !master
-            .registered_nodes()
-            .iter()
-            .any(|n| n.ends_with("edge_mpc_controller"))
-    );
+    // Its unregistrations went out before it exited; the master may answer
+    // getSystemState from before the last of them on a loaded machine.
+    let left = |m: &Master| -> Vec<String> {
+        m.registered_nodes()
+            .into_iter()
+            .filter(|n| n.ends_with("edge_mpc_controller"))
+            .collect()
+    };
+    wait_for("the master to forget the controller", Duration::from_secs(5), || {
+        left(&master).is_empty().then_some(())
+    });
 }
 
 #[test]

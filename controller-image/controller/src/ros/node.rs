@@ -825,7 +825,7 @@ impl RosNode {
                     me.clone(),
                     uri.clone(),
                     self.inner.opts.master_uri.clone(),
-                    self.inner.opts.call_timeout.min(Duration::from_millis(500)),
+                    self.inner.opts.call_timeout.min(Duration::from_millis(1500)),
                 );
                 calls.push(tokio::spawn(async move {
                     if let Err(e) = xmlrpc::ros_call(
@@ -878,6 +878,12 @@ impl<M: RosMessage> Publisher<M> {
     /// The next `header.seq` of this topic (counting from 0).
     pub fn next_seq(&self) -> u32 {
         self.topic.next_seq.fetch_add(1, Ordering::Relaxed) as u32
+    }
+
+    /// Makes `seq` the next `header.seq` (a controller taking command continues the
+    /// sequence of the one before it).
+    pub fn set_next_seq(&self, seq: u32) {
+        self.topic.next_seq.store(u64::from(seq), Ordering::Relaxed);
     }
 
     /// The subscribers connected now.

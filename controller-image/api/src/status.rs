@@ -1,9 +1,7 @@
 //! The JSON status the controller serves on `/status`, parsed by the operator for its SLO
 //! analysis.
 //!
-//! This module depends on serde alone (build the crate with `default-features = false`
-//! to get only this), so the operator can depend on it or copy the file. The schema is
-//! stable: fields are only ever added, never renamed or removed.
+//! The schema is stable: fields are only ever added, never renamed or removed.
 //!
 //! ```json
 //! {
@@ -20,7 +18,11 @@
 //!           "connections": [{"topic": "...", "direction": "in", "peer": "...", "nodelay_requested": true, "nodelay": true}]},
 //!   "solver": {"last_status": "solved", "last_iterations": 5},
 //!   "cpu": {"user_seconds": 12.3, "system_seconds": 1.2},   // of the whole process, since start
-//!   "counters": {"steps_total": 123456, ...}                // since start
+//!   "counters": {"steps_total": 123456, ...},               // since start
+//!   "role": "active", "term": 3,        // commanding or shadow; the handover term
+//!   "last_handover": {"side": "incoming", "term": 3, "peer_revision": "...", "gap_ms": 10.1, "at_ns": ...},
+//!   "quality": {"tracking_error": {"samples": 1000, "p50_m": 0.01, "p99_m": 0.03, "max_m": 0.04},
+//!               "fallbacks": 0, "fallback_ratio": 0.0, "solver_failures": 0, "solver_failure_ratio": 0.0}
 //! }
 //! ```
 //!
@@ -63,6 +65,61 @@ pub struct StatusReport {
     pub cpu: CpuTime,
     /// Counters since the process started.
     pub counters: Counters,
+    /// Whether it commands the UAV (`active`) or runs in shadow (`shadow`).
+    #[serde(default)]
+    pub role: crate::handover::Role,
+    /// The highest command term it has taken part in (0: none yet).
+    #[serde(default)]
+    pub term: u64,
+    /// The last handover it took part in.
+    #[serde(default)]
+    pub last_handover: Option<crate::handover::HandoverRecord>,
+    /// Control quality over the window: the distance between the state and the
+    /// reference at the state's time, and the share of steps that did not send a fresh
+    /// solution.
+    #[serde(default)]
+    pub quality: Quality,
+}
+
+/// Control quality over the window.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+pub struct Quality {
+    /// Steps in the window that had a fresh state to solve for: the samples of both ratios.
+    #[serde(default)]
+    pub steps_with_state: u64,
+    /// Euclidean distance between each state's position and the reference at its stamp.
+    pub tracking_error: DistanceSummary,
+    /// Steps in the window with a fresh state that sent the previous plan's input or a hover.
+    pub fallbacks: u64,
+    /// `fallbacks / steps_with_state`, 0 without such steps.
+    pub fallback_ratio: f64,
+    /// Steps in the window whose solve did not end `solved` (failed, or hit a limit).
+    pub solver_failures: u64,
+    /// `solver_failures / steps_with_state`, 0 without such steps.
+    pub solver_failure_ratio: f64,
+}
+
+/// Exact quantiles of a distance over the window, in metres.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+pub struct DistanceSummary {
+    pub samples: u64,
+    pub p50_m: Option<f64>,
+    pub p99_m: Option<f64>,
+    pub max_m: Option<f64>,
+}
+
+impl DistanceSummary {
+    /// Summarises samples given in metres.
+    pub fn from_metres(samples: &[f64]) -> Self {
+        let mut sorted: Vec<f64> = samples.iter().copied().filter(|v| !v.is_nan()).collect();
+        sorted.sort_by(f64::total_cmp);
+        Self {
+            samples: sorted.len() as u64,
+            p50_m: nearest_rank(&sorted, 0.5),
+            p99_m: nearest_rank(&sorted, 0.99),
+            max_m: nearest_rank(&sorted, 1.0),
+        }
+    }
 }
 
 /// Exact quantiles of one delay over the window, in milliseconds.
@@ -194,6 +251,21 @@ pub struct Counters {
     /// (simulation time, an unsynchronised UAV): taken, but without a d1 sample, and aged
     /// from their arrival.
     pub unsynchronised_stamps_total: u64,
+    /// Commands seen on the command topic that this controller did not send.
+    #[serde(default)]
+    pub foreign_commands_total: u64,
+    /// Handovers in which it took command.
+    #[serde(default)]
+    pub takeovers_total: u64,
+    /// Handovers in which it gave command up.
+    #[serde(default)]
+    pub yields_total: u64,
+    /// Times it took command back after yielding because the incoming controller sent nothing.
+    #[serde(default)]
+    pub reclaims_total: u64,
+    /// Times it stopped commanding because it saw a later command of another controller.
+    #[serde(default)]
+    pub fenced_total: u64,
 }
 
 #[cfg(test)]
