@@ -29,8 +29,13 @@ spec:
       jsonPath: .status.latency.execution.p99
       name: Exec-P99
       type: string
-    - jsonPath: .status.currentRevision
+    - description: the revision whose controller commands the UAV
+      jsonPath: .status.currentRevision
       name: Revision
+      type: string
+    - description: a revision running beside it in shadow (pre-flight, or the previous one kept for a hand-back)
+      jsonPath: .status.shadowRevision
+      name: Shadow
       type: string
     - description: the last revision that met its SLOs
       jsonPath: .status.stableRevision
@@ -1003,12 +1008,13 @@ spec:
                 default:
                   analysis: 30s
                   autoRollback: true
+                  progressDeadline: 2m
                   revisionHistoryLimit: 10
                 description: How a configuration change is rolled out and rolled back.
                 properties:
                   analysis:
                     default: 30s
-                    description: How long a new revision must meet its SLOs before it becomes stable.
+                    description: How long a new revision must meet its SLOs, commanding, before it becomes stable.
                     maxLength: 32
                     pattern: ^([0-9]+(\.[0-9]+)?(ns|us|ms|s|m|h))+$
                     type: string
@@ -1016,6 +1022,30 @@ spec:
                     default: true
                     description: Put the last revision that met its SLOs back when a new one breaches them.
                     type: boolean
+                  keepPrevious:
+                    description: |-
+                      How long the previous revision keeps running in shadow after a handover, ready to
+                      take command back at once on a breach. Default: `rollout.analysis`.
+                    maxLength: 32
+                    nullable: true
+                    pattern: ^([0-9]+(\.[0-9]+)?(ns|us|ms|s|m|h))+$
+                    type: string
+                  preflight:
+                    description: |-
+                      How long a new revision flies in shadow (live state, no commands) and must meet its
+                      SLOs before it takes command. Default: `slo.window`.
+                    maxLength: 32
+                    nullable: true
+                    pattern: ^([0-9]+(\.[0-9]+)?(ns|us|ms|s|m|h))+$
+                    type: string
+                  progressDeadline:
+                    default: 2m
+                    description: |-
+                      How long a new revision's pod may take to become ready (scheduled, image pulled,
+                      registered with the ROS master) before its pre-flight fails.
+                    maxLength: 32
+                    pattern: ^([0-9]+(\.[0-9]+)?(ns|us|ms|s|m|h))+$
+                    type: string
                   revisionHistoryLimit:
                     default: 10
                     description: How many old revisions (ControllerRevisions) to keep.
@@ -1027,6 +1057,12 @@ spec:
                 x-kubernetes-validations:
                 - message: rollout.analysis must be a positive duration such as 30s
                   rule: duration(self.analysis) > duration('0s')
+                - message: rollout.preflight must be a positive duration such as 10s
+                  rule: '!has(self.preflight) || duration(self.preflight) > duration(''0s'')'
+                - message: rollout.progressDeadline must be a positive duration such as 2m
+                  rule: duration(self.progressDeadline) > duration('0s')
+                - message: rollout.keepPrevious must not be negative
+                  rule: '!has(self.keepPrevious) || duration(self.keepPrevious) >= duration(''0s'')'
               rosMaster:
                 default:
                   image: localhost/edge-mpc/rosmaster:0.1.0
@@ -1104,9 +1140,12 @@ spec:
                   deadlineMissRatio: 0.01
                   downlinkP99: 30ms
                   executionP99: 5ms
+                  fallbackRatio: 0.05
                   interval: 2s
                   minSamples: 200
                   noData: Inconclusive
+                  solverFailureRatio: 0.05
+                  trackingErrorP99: 0.5
                   uplinkP99: 30ms
                   window: 10s
                 description: Latency objectives of the controller, measured by the controller itself.
@@ -1137,6 +1176,17 @@ spec:
                     nullable: true
                     pattern: ^([0-9]+(\.[0-9]+)?(ns|us|ms|s|m|h))+$
                     type: string
+                  fallbackRatio:
+                    default: 0.05
+                    description: |-
+                      Largest allowed share of control steps that sent the previous plan's input or a
+                      hover instead of a fresh solution, from 0 to 1. Default 0.05, also when other
+                      objectives are set; 1 turns it off.
+                    format: double
+                    maximum: 1.0
+                    minimum: 0.0
+                    nullable: true
+                    type: number
                   interval:
                     default: 2s
                     description: Time between two evaluations.
@@ -1158,6 +1208,28 @@ spec:
                     - Breach
                     - Pass
                     type: string
+                  solverFailureRatio:
+                    default: 0.05
+                    description: |-
+                      Largest allowed share of control steps whose solve did not end solved (failed, or
+                      hit its iteration or time limit), from 0 to 1. Default 0.05, also when other
+                      objectives are set; 1 turns it off.
+                    format: double
+                    maximum: 1.0
+                    minimum: 0.0
+                    nullable: true
+                    type: number
+                  trackingErrorP99:
+                    default: 0.5
+                    description: |-
+                      Largest allowed p99 of the tracking error, metres: the Euclidean distance between
+                      the UAV's position and the reference at the state's time. Judged while the revision
+                      commands (a shadow measures the UAV that another controller flies). Default 0.5,
+                      also when other objectives are set (the control quality objectives are on unless
+                      turned off: a large value turns this one off).
+                    format: double
+                    nullable: true
+                    type: number
                   uplinkP99:
                     description: 'Largest allowed p99 of the uplink delay (d1: odometry stamp to arrival at the controller).'
                     maxLength: 32
@@ -1184,6 +1256,8 @@ spec:
                   rule: '!has(self.uplinkP99) || duration(self.uplinkP99) > duration(''0s'')'
                 - message: slo.downlinkP99 must be positive
                   rule: '!has(self.downlinkP99) || duration(self.downlinkP99) > duration(''0s'')'
+                - message: slo.trackingErrorP99 must be a positive distance in metres
+                  rule: '!has(self.trackingErrorP99) || self.trackingErrorP99 > 0.0'
               uav:
                 default:
                   commandTopic: command/roll_pitch_yawrate_thrust
@@ -1305,13 +1379,15 @@ spec:
                               minimum: 0.0
                               type: integer
                             slo:
-                              description: executionP99, uplinkP99, downlinkP99 or deadlineMissRatio.
+                              description: |-
+                                executionP99, uplinkP99, downlinkP99, deadlineMissRatio, trackingErrorP99,
+                                fallbackRatio or solverFailureRatio.
                               type: string
                             threshold:
                               description: The objective (a Go duration or a ratio).
                               type: string
                             verdict:
-                              description: Pass, Fail or Inconclusive.
+                              description: Pass, Fail, Inconclusive, or NotMeasured (an objective a shadow cannot measure).
                               type: string
                           required:
                           - samples
@@ -1378,6 +1454,34 @@ spec:
                 - phase
                 - revision
                 type: object
+              commanding:
+                description: 'The controller that commands: its pod, revision, term and since when.'
+                nullable: true
+                properties:
+                  pod:
+                    type: string
+                  revision:
+                    type: string
+                  since:
+                    description: When it took command.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  term:
+                    default: 0
+                    description: The term it took command at.
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  until:
+                    description: 'For the previous commander: when it is let go.'
+                    format: date-time
+                    nullable: true
+                    type: string
+                required:
+                - pod
+                - revision
+                type: object
               conditions:
                 description: Ready, Progressing and Degraded (metav1.Condition).
                 items:
@@ -1415,7 +1519,7 @@ spec:
                 - type
                 x-kubernetes-list-type: map
               controller:
-                description: The MPC pod.
+                description: The MPC pod that commands the UAV.
                 nullable: true
                 properties:
                   hostIp:
@@ -1450,7 +1554,7 @@ spec:
                 - restarts
                 type: object
               currentRevision:
-                description: The revision (configuration hash) the running MPC pod has.
+                description: The revision (configuration hash) of the controller that commands the UAV.
                 nullable: true
                 type: string
               failedRevision:
@@ -1459,6 +1563,135 @@ spec:
                   run again until the spec changes or the `edgempc.io/retry` annotation asks for it.
                 nullable: true
                 type: string
+              handover:
+                description: A handover asked for and not yet seen complete.
+                nullable: true
+                properties:
+                  attempts:
+                    default: 0
+                    description: Calls made for it, and the last refusal.
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  completedAt:
+                    description: When it completed.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  from:
+                    description: The outgoing revision and pod (none when no controller commanded).
+                    nullable: true
+                    type: string
+                  fromPod:
+                    nullable: true
+                    type: string
+                  gapMs:
+                    description: |-
+                      Time between the outgoing controller's last command and the incoming one's first,
+                      as the incoming controller measured it, milliseconds.
+                    format: double
+                    nullable: true
+                    type: number
+                  how:
+                    description: |-
+                      yielded (the outgoing controller handed over) or silence (no outgoing controller, or
+                      it could not be reached and the command topic was silent).
+                    nullable: true
+                    type: string
+                  lastError:
+                    nullable: true
+                    type: string
+                  reason:
+                    description: |-
+                      Rollout (a pre-flown revision takes command), Rollback (command back to the
+                      previous or stable revision after a breach) or Restore (no controller commanded).
+                    type: string
+                  requestedAt:
+                    description: When the operator asked for it.
+                    format: date-time
+                    type: string
+                  term:
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  to:
+                    type: string
+                  toPod:
+                    type: string
+                required:
+                - reason
+                - requestedAt
+                - term
+                - to
+                - toPod
+                type: object
+              handovers:
+                description: Handovers completed.
+                format: uint64
+                minimum: 0.0
+                type: integer
+              lastHandover:
+                description: The last completed handover.
+                nullable: true
+                properties:
+                  attempts:
+                    default: 0
+                    description: Calls made for it, and the last refusal.
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  completedAt:
+                    description: When it completed.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  from:
+                    description: The outgoing revision and pod (none when no controller commanded).
+                    nullable: true
+                    type: string
+                  fromPod:
+                    nullable: true
+                    type: string
+                  gapMs:
+                    description: |-
+                      Time between the outgoing controller's last command and the incoming one's first,
+                      as the incoming controller measured it, milliseconds.
+                    format: double
+                    nullable: true
+                    type: number
+                  how:
+                    description: |-
+                      yielded (the outgoing controller handed over) or silence (no outgoing controller, or
+                      it could not be reached and the command topic was silent).
+                    nullable: true
+                    type: string
+                  lastError:
+                    nullable: true
+                    type: string
+                  reason:
+                    description: |-
+                      Rollout (a pre-flown revision takes command), Rollback (command back to the
+                      previous or stable revision after a breach) or Restore (no controller commanded).
+                    type: string
+                  requestedAt:
+                    description: When the operator asked for it.
+                    format: date-time
+                    type: string
+                  term:
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  to:
+                    type: string
+                  toPod:
+                    type: string
+                required:
+                - reason
+                - requestedAt
+                - term
+                - to
+                - toPod
+                type: object
               lastRollback:
                 description: 'The last automatic rollback: when, from and to which revision, why, and what was measured.'
                 nullable: true
@@ -1486,13 +1719,15 @@ spec:
                           minimum: 0.0
                           type: integer
                         slo:
-                          description: executionP99, uplinkP99, downlinkP99 or deadlineMissRatio.
+                          description: |-
+                            executionP99, uplinkP99, downlinkP99, deadlineMissRatio, trackingErrorP99,
+                            fallbackRatio or solverFailureRatio.
                           type: string
                         threshold:
                           description: The objective (a Go duration or a ratio).
                           type: string
                         verdict:
-                          description: Pass, Fail or Inconclusive.
+                          description: Pass, Fail, Inconclusive, or NotMeasured (an objective a shadow cannot measure).
                           type: string
                       required:
                       - samples
@@ -1611,9 +1846,147 @@ spec:
                 nullable: true
                 type: string
               phase:
-                description: 'One word for `kubectl get`: Pending, Progressing, Analyzing, Running, Degraded or RolledBack.'
+                description: |-
+                  One word for `kubectl get`: Pending, Progressing, Preflight, HandingOver, Analyzing,
+                  Running, Degraded or RolledBack.
                 nullable: true
                 type: string
+              preflight:
+                description: The pre-flight of a revision in shadow before it may take command.
+                nullable: true
+                properties:
+                  consecutiveFailures:
+                    default: 0
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  failed:
+                    default: 0
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  inconclusive:
+                    default: 0
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  lastEvaluation:
+                    description: The most recent evaluation, with every measurement.
+                    nullable: true
+                    properties:
+                      countedAs:
+                        description: 'What it counted as after `slo.noData`: Pass, Fail or Inconclusive.'
+                        type: string
+                      measurements:
+                        description: 'Each evaluated SLO: measured against threshold.'
+                        items:
+                          description: One SLO measured against its threshold.
+                          properties:
+                            measured:
+                              description: The measured value (a Go duration or a ratio), unset without enough samples.
+                              nullable: true
+                              type: string
+                            samples:
+                              description: 'Samples (for the ratio: control steps) in the window.'
+                              format: uint64
+                              minimum: 0.0
+                              type: integer
+                            slo:
+                              description: |-
+                                executionP99, uplinkP99, downlinkP99, deadlineMissRatio, trackingErrorP99,
+                                fallbackRatio or solverFailureRatio.
+                              type: string
+                            threshold:
+                              description: The objective (a Go duration or a ratio).
+                              type: string
+                            verdict:
+                              description: Pass, Fail, Inconclusive, or NotMeasured (an objective a shadow cannot measure).
+                              type: string
+                          required:
+                          - samples
+                          - slo
+                          - threshold
+                          - verdict
+                          type: object
+                        type: array
+                      message:
+                        description: One line with the numbers.
+                        type: string
+                      time:
+                        description: When it was made.
+                        format: date-time
+                        type: string
+                      verdict:
+                        description: Pass, Fail or Inconclusive, as measured.
+                        type: string
+                    required:
+                    - countedAs
+                    - message
+                    - time
+                    - verdict
+                    type: object
+                  message:
+                    description: Why it failed, with the numbers, once it has.
+                    nullable: true
+                    type: string
+                  passed:
+                    default: 0
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  phase:
+                    description: Starting (pod not ready yet), Analyzing, Passed or Failed.
+                    type: string
+                  readyAt:
+                    description: 'When its pod became ready: the pre-flight period counts from here.'
+                    format: date-time
+                    nullable: true
+                    type: string
+                  reason:
+                    description: |-
+                      Why it flies: Rollout (a new revision), Rollback (the stable revision, known good,
+                      after a breach) or Restore.
+                    type: string
+                  revision:
+                    type: string
+                  startedAt:
+                    description: When the pre-flight began (its pod was asked for).
+                    format: date-time
+                    nullable: true
+                    type: string
+                required:
+                - phase
+                - reason
+                - revision
+                type: object
+              previous:
+                description: The previous commander, kept in shadow after a handover until `until`.
+                nullable: true
+                properties:
+                  pod:
+                    type: string
+                  revision:
+                    type: string
+                  since:
+                    description: When it took command.
+                    format: date-time
+                    nullable: true
+                    type: string
+                  term:
+                    default: 0
+                    description: The term it took command at.
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  until:
+                    description: 'For the previous commander: when it is let go.'
+                    format: date-time
+                    nullable: true
+                    type: string
+                required:
+                - pod
+                - revision
+                type: object
               rosMaster:
                 description: The ROS master pod.
                 nullable: true
@@ -1653,10 +2026,58 @@ spec:
                 description: URI of the ROS master the controller is registered with.
                 nullable: true
                 type: string
+              shadow:
+                description: The MPC pod in shadow, when there is one.
+                nullable: true
+                properties:
+                  hostIp:
+                    description: IP of the node it runs on (its own IP, with host networking).
+                    nullable: true
+                    type: string
+                  name:
+                    description: Name of the pod.
+                    type: string
+                  nodeName:
+                    description: Node it runs on.
+                    nullable: true
+                    type: string
+                  phase:
+                    description: 'Pod phase: Pending, Running, Succeeded, Failed or Unknown.'
+                    nullable: true
+                    type: string
+                  ready:
+                    description: Whether all its containers are ready.
+                    type: boolean
+                  restarts:
+                    description: Container restarts.
+                    format: int32
+                    type: integer
+                  waitingReason:
+                    description: Why it is not ready, when the kubelet says (for example ImagePullBackOff, CrashLoopBackOff).
+                    nullable: true
+                    type: string
+                required:
+                - name
+                - ready
+                - restarts
+                type: object
+              shadowRevision:
+                description: |-
+                  A revision running in shadow beside it: under pre-flight, or the previous one kept
+                  for a hand-back.
+                nullable: true
+                type: string
               stableRevision:
                 description: 'The last revision that met its SLOs for a whole analysis period: what a rollback puts back.'
                 nullable: true
                 type: string
+              term:
+                description: |-
+                  The highest command term the operator has handed out; every takeover carries a
+                  larger one, so a stale request cannot move command.
+                format: uint64
+                minimum: 0.0
+                type: integer
               updateRevision:
                 description: The revision the spec asks for.
                 nullable: true

@@ -52,7 +52,18 @@ pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0"
         json_path = ".status.latency.execution.p99",
         description = "p99 execution time of one control step"
     ),
-    printcolumn(name = "Revision", type_ = "string", json_path = ".status.currentRevision"),
+    printcolumn(
+        name = "Revision",
+        type_ = "string",
+        json_path = ".status.currentRevision",
+        description = "the revision whose controller commands the UAV"
+    ),
+    printcolumn(
+        name = "Shadow",
+        type_ = "string",
+        json_path = ".status.shadowRevision",
+        description = "a revision running beside it in shadow (pre-flight, or the previous one kept for a hand-back)"
+    ),
     printcolumn(
         name = "Stable",
         type_ = "string",
@@ -200,7 +211,8 @@ impl PullPolicy {
     {"rule": "duration(self.interval) <= duration(self.window)", "message": "slo.interval must not be longer than slo.window"},
     {"rule": "!has(self.executionP99) || duration(self.executionP99) > duration('0s')", "message": "slo.executionP99 must be positive"},
     {"rule": "!has(self.uplinkP99) || duration(self.uplinkP99) > duration('0s')", "message": "slo.uplinkP99 must be positive"},
-    {"rule": "!has(self.downlinkP99) || duration(self.downlinkP99) > duration('0s')", "message": "slo.downlinkP99 must be positive"}
+    {"rule": "!has(self.downlinkP99) || duration(self.downlinkP99) > duration('0s')", "message": "slo.downlinkP99 must be positive"},
+    {"rule": "!has(self.trackingErrorP99) || self.trackingErrorP99 > 0.0", "message": "slo.trackingErrorP99 must be a positive distance in metres"}
 ]))]
 pub struct SloSpec {
     /// Largest allowed p99 of the execution time of one control step (d2: step start to publish).
@@ -216,6 +228,31 @@ pub struct SloSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub deadline_miss_ratio: Option<f64>,
+    /// Largest allowed p99 of the tracking error, metres: the Euclidean distance between
+    /// the UAV's position and the reference at the state's time. Judged while the revision
+    /// commands (a shadow measures the UAV that another controller flies). Default 0.5,
+    /// also when other objectives are set (the control quality objectives are on unless
+    /// turned off: a large value turns this one off).
+    #[serde(
+        default = "SloSpec::default_tracking_error_p99",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub tracking_error_p99: Option<f64>,
+    /// Largest allowed share of control steps that sent the previous plan's input or a
+    /// hover instead of a fresh solution, from 0 to 1. Default 0.05, also when other
+    /// objectives are set; 1 turns it off.
+    #[serde(default = "SloSpec::default_fallback_ratio", skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub fallback_ratio: Option<f64>,
+    /// Largest allowed share of control steps whose solve did not end solved (failed, or
+    /// hit its iteration or time limit), from 0 to 1. Default 0.05, also when other
+    /// objectives are set; 1 turns it off.
+    #[serde(
+        default = "SloSpec::default_solver_failure_ratio",
+        skip_serializing_if = "Option::is_none"
+    )]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub solver_failure_ratio: Option<f64>,
     /// Window over which the quantiles of one evaluation are computed.
     #[serde(default = "SloSpec::default_window")]
     pub window: Duration,
@@ -236,6 +273,18 @@ pub struct SloSpec {
 }
 
 impl SloSpec {
+    fn default_tracking_error_p99() -> Option<f64> {
+        Some(0.5)
+    }
+
+    fn default_fallback_ratio() -> Option<f64> {
+        Some(0.05)
+    }
+
+    fn default_solver_failure_ratio() -> Option<f64> {
+        Some(0.05)
+    }
+
     fn default_window() -> Duration {
         Duration::from_secs(10)
     }
@@ -258,6 +307,11 @@ impl Default for SloSpec {
             uplink_p99: Some(Duration::from_millis(30)),
             downlink_p99: Some(Duration::from_millis(30)),
             deadline_miss_ratio: Some(0.01),
+            // The paper's flights stay within 0.4 m per axis; the simulated ones track
+            // within centimetres, with no fallback and no failed solve.
+            tracking_error_p99: Self::default_tracking_error_p99(),
+            fallback_ratio: Self::default_fallback_ratio(),
+            solver_failure_ratio: Self::default_solver_failure_ratio(),
             window: Self::default_window(),
             min_samples: Self::default_min_samples(),
             consecutive_breaches: Self::default_consecutive_breaches(),
@@ -283,16 +337,42 @@ pub enum NoDataPolicy {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
 #[serde(rename_all = "camelCase", default)]
 #[schemars(extend("x-kubernetes-validations" = [
-    {"rule": "duration(self.analysis) > duration('0s')", "message": "rollout.analysis must be a positive duration such as 30s"}
+    {"rule": "duration(self.analysis) > duration('0s')", "message": "rollout.analysis must be a positive duration such as 30s"},
+    {"rule": "!has(self.preflight) || duration(self.preflight) > duration('0s')", "message": "rollout.preflight must be a positive duration such as 10s"},
+    {"rule": "duration(self.progressDeadline) > duration('0s')", "message": "rollout.progressDeadline must be a positive duration such as 2m"},
+    {"rule": "!has(self.keepPrevious) || duration(self.keepPrevious) >= duration('0s')", "message": "rollout.keepPrevious must not be negative"}
 ]))]
 pub struct RolloutSpec {
     /// Put the last revision that met its SLOs back when a new one breaches them.
     pub auto_rollback: bool,
-    /// How long a new revision must meet its SLOs before it becomes stable.
+    /// How long a new revision must meet its SLOs, commanding, before it becomes stable.
     pub analysis: Duration,
     /// How many old revisions (ControllerRevisions) to keep.
     #[schemars(range(min = 1, max = 100))]
     pub revision_history_limit: u32,
+    /// How long a new revision flies in shadow (live state, no commands) and must meet its
+    /// SLOs before it takes command. Default: `slo.window`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preflight: Option<Duration>,
+    /// How long a new revision's pod may take to become ready (scheduled, image pulled,
+    /// registered with the ROS master) before its pre-flight fails.
+    pub progress_deadline: Duration,
+    /// How long the previous revision keeps running in shadow after a handover, ready to
+    /// take command back at once on a breach. Default: `rollout.analysis`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub keep_previous: Option<Duration>,
+}
+
+impl RolloutSpec {
+    /// The pre-flight period under `slo`.
+    pub fn preflight_for(&self, slo: &SloSpec) -> Duration {
+        self.preflight.unwrap_or(slo.window)
+    }
+
+    /// How long the previous revision is kept in shadow after a handover.
+    pub fn keep_previous(&self) -> Duration {
+        self.keep_previous.unwrap_or(self.analysis)
+    }
 }
 
 impl Default for RolloutSpec {
@@ -301,6 +381,9 @@ impl Default for RolloutSpec {
             auto_rollback: true,
             analysis: Duration::from_secs(30),
             revision_history_limit: 10,
+            preflight: None,
+            progress_deadline: Duration::from_secs(120),
+            keep_previous: None,
         }
     }
 }
@@ -316,24 +399,32 @@ pub struct MpcControllerStatus {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     #[schemars(extend("x-kubernetes-list-type" = "map", "x-kubernetes-list-map-keys" = ["type"]))]
     pub conditions: Vec<Condition>,
-    /// One word for `kubectl get`: Pending, Progressing, Analyzing, Running, Degraded or RolledBack.
+    /// One word for `kubectl get`: Pending, Progressing, Preflight, HandingOver, Analyzing,
+    /// Running, Degraded or RolledBack.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub phase: Option<String>,
     /// URI of the ROS master the controller is registered with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ros_master_uri: Option<String>,
-    /// The revision (configuration hash) the running MPC pod has.
+    /// The revision (configuration hash) of the controller that commands the UAV.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub current_revision: Option<String>,
+    /// A revision running in shadow beside it: under pre-flight, or the previous one kept
+    /// for a hand-back.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shadow_revision: Option<String>,
     /// The revision the spec asks for.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub update_revision: Option<String>,
     /// The ROS master pod.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ros_master: Option<PodStatusSummary>,
-    /// The MPC pod.
+    /// The MPC pod that commands the UAV.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub controller: Option<PodStatusSummary>,
+    /// The MPC pod in shadow, when there is one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shadow: Option<PodStatusSummary>,
     /// Live latency summary of the controller.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub latency: Option<LatencySummary>,
@@ -353,6 +444,117 @@ pub struct MpcControllerStatus {
     /// The value of the `edgempc.io/retry` annotation the operator last acted on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observed_retry: Option<String>,
+    /// The highest command term the operator has handed out; every takeover carries a
+    /// larger one, so a stale request cannot move command.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub term: u64,
+    /// The controller that commands: its pod, revision, term and since when.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commanding: Option<CommanderStatus>,
+    /// The pre-flight of a revision in shadow before it may take command.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preflight: Option<PreflightStatus>,
+    /// The previous commander, kept in shadow after a handover until `until`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub previous: Option<CommanderStatus>,
+    /// A handover asked for and not yet seen complete.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub handover: Option<HandoverStatus>,
+    /// The last completed handover.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_handover: Option<HandoverStatus>,
+    /// Handovers completed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub handovers: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
+}
+
+/// One controller in command (or kept after it).
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct CommanderStatus {
+    pub revision: String,
+    pub pod: String,
+    /// The term it took command at.
+    #[serde(default)]
+    pub term: u64,
+    /// When it took command.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub since: Option<Time>,
+    /// For the previous commander: when it is let go.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub until: Option<Time>,
+}
+
+/// The pre-flight of one revision.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct PreflightStatus {
+    pub revision: String,
+    /// Why it flies: Rollout (a new revision), Rollback (the stable revision, known good,
+    /// after a breach) or Restore.
+    pub reason: String,
+    /// Starting (pod not ready yet), Analyzing, Passed or Failed.
+    pub phase: String,
+    /// When the pre-flight began (its pod was asked for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_at: Option<Time>,
+    /// When its pod became ready: the pre-flight period counts from here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ready_at: Option<Time>,
+    #[serde(default)]
+    pub consecutive_failures: u32,
+    #[serde(default)]
+    pub passed: u64,
+    #[serde(default)]
+    pub failed: u64,
+    #[serde(default)]
+    pub inconclusive: u64,
+    /// The most recent evaluation, with every measurement.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_evaluation: Option<SloEvaluation>,
+    /// Why it failed, with the numbers, once it has.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
+}
+
+/// One handover: who gave command to whom, at which term, and what the incoming
+/// controller measured.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct HandoverStatus {
+    /// The outgoing revision and pod (none when no controller commanded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from_pod: Option<String>,
+    pub to: String,
+    pub to_pod: String,
+    pub term: u64,
+    /// Rollout (a pre-flown revision takes command), Rollback (command back to the
+    /// previous or stable revision after a breach) or Restore (no controller commanded).
+    pub reason: String,
+    /// When the operator asked for it.
+    pub requested_at: Time,
+    /// When it completed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub completed_at: Option<Time>,
+    /// Time between the outgoing controller's last command and the incoming one's first,
+    /// as the incoming controller measured it, milliseconds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gap_ms: Option<f64>,
+    /// yielded (the outgoing controller handed over) or silence (no outgoing controller, or
+    /// it could not be reached and the command topic was silent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub how: Option<String>,
+    /// Calls made for it, and the last refusal.
+    #[serde(default)]
+    pub attempts: u32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_error: Option<String>,
 }
 
 /// The SLO analysis of one revision.
@@ -425,7 +627,8 @@ pub struct SloEvaluation {
 #[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
 #[serde(rename_all = "camelCase")]
 pub struct SloMeasurement {
-    /// executionP99, uplinkP99, downlinkP99 or deadlineMissRatio.
+    /// executionP99, uplinkP99, downlinkP99, deadlineMissRatio, trackingErrorP99,
+    /// fallbackRatio or solverFailureRatio.
     pub slo: String,
     /// The measured value (a Go duration or a ratio), unset without enough samples.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -434,7 +637,7 @@ pub struct SloMeasurement {
     pub threshold: String,
     /// Samples (for the ratio: control steps) in the window.
     pub samples: u64,
-    /// Pass, Fail or Inconclusive.
+    /// Pass, Fail, Inconclusive, or NotMeasured (an objective a shadow cannot measure).
     pub verdict: String,
 }
 

@@ -24,12 +24,21 @@ pub const LABEL_CONTROLLER: &str = "edgempc.io/mpccontroller";
 pub const LABEL_COMPONENT: &str = "app.kubernetes.io/component";
 /// Label and annotation on the MPC pod and its ConfigMap: the configuration hash (the revision).
 pub const LABEL_REVISION: &str = "edgempc.io/revision";
+/// Label on an MPC pod: its slot, which gives it its HTTP port (`metricsPort + slot`).
+pub const LABEL_SLOT: &str = "edgempc.io/slot";
+/// Slots of MPC pods of one MpcController: the commanding pod, a shadow under pre-flight
+/// and the previous commander kept for a hand-back can run at once.
+pub const SLOTS: u16 = 3;
 /// Annotation on the ROS master pod: hash of its spec, to tell when it must be replaced.
 pub const ANNOTATION_SPEC_HASH: &str = "edgempc.io/spec-hash";
 /// Key of the controller's config file in its ConfigMap.
 pub const CONFIG_KEY: &str = "controller.yaml";
 /// Where the MPC pod mounts its config.
 pub const CONFIG_DIR: &str = "/etc/edge-mpc";
+/// Annotation for fault-injection tests: pods made while it is set abort at that point of
+/// the handover protocol (the controller's `EDGE_MPC_FAILPOINT`, see
+/// controller-image/controller/README.md). Only pods created after it is set get it.
+pub const FAILPOINT_ANNOTATION: &str = "edgempc.io/failpoint";
 /// Numeric non-root user the pods run as.
 pub const RUN_AS_USER: i64 = 65532;
 
@@ -40,9 +49,25 @@ pub fn rosmaster_pod_name(mpc: &MpcController) -> String {
     format!("{}-rosmaster", mpc.name_any())
 }
 
-/// Name of the MPC pod of an MpcController.
-pub fn controller_pod_name(mpc: &MpcController) -> String {
-    format!("{}-mpc", mpc.name_any())
+/// Name of the MPC pod of one revision of an MpcController.
+pub fn controller_pod_name(mpc: &MpcController, revision: &str) -> String {
+    format!("{}-mpc-{revision}", mpc.name_any())
+}
+
+/// ROS node name of the controller of one revision: a second ROS1 node of the same name
+/// would shut the first one down.
+pub fn controller_node_name(revision: &str) -> String {
+    format!("edge_mpc_controller_{revision}")
+}
+
+/// The HTTP port of the MPC pod in `slot`.
+pub fn slot_port(mpc: &MpcController, slot: u16) -> u16 {
+    mpc.spec.controller.metrics_port.saturating_add(slot)
+}
+
+/// The lowest slot no pod in `used` has, if any is free.
+pub fn free_slot(used: &[u16]) -> Option<u16> {
+    (0..SLOTS).find(|s| !used.contains(s))
 }
 
 /// Name of the ConfigMap that holds one revision's config.
@@ -254,14 +279,15 @@ pub fn ros_master_uri(mpc: &MpcController, master_host_ip: Option<&str>) -> Opti
     })
 }
 
-/// The controller's config file, rendered from the spec.
-pub fn controller_config(mpc: &MpcController, master_uri: &str) -> ControllerConfig {
+/// The controller's config file, rendered from the spec. Where the ROS master is and which
+/// port the pod listens on are not part of it: they are the pod's (`ROS_MASTER_URI`,
+/// `--listen`), filled in when a pod is made, so a revision is what the user asked for.
+pub fn controller_config(mpc: &MpcController) -> ControllerConfig {
     let spec = &mpc.spec;
     ControllerConfig {
         uav: spec.uav.clone(),
         mpc: spec.mpc.clone(),
         runtime: RuntimeSettings {
-            ros_master_uri: master_uri.to_owned(),
             metrics_port: spec.controller.metrics_port,
             stale_state_after: spec.controller.stale_state_after,
             status_window: spec.slo.window,
@@ -283,11 +309,11 @@ pub struct Revision {
     pub pod_spec: PodSpec,
 }
 
-/// The revision the spec asks for, given where the ROS master is.
-pub fn revision(mpc: &MpcController, master_uri: &str) -> Revision {
-    let config = controller_config(mpc, master_uri);
+/// The revision the spec asks for.
+pub fn revision(mpc: &MpcController) -> Revision {
+    let config = controller_config(mpc);
     let config_yaml = serde_yaml_ng::to_string(&config).unwrap_or_default();
-    let pod_spec = controller_pod_spec(mpc, master_uri);
+    let pod_spec = controller_pod_spec(mpc);
     let hash = short_hash(&(&config, &pod_spec));
     Revision {
         hash,
@@ -297,7 +323,7 @@ pub fn revision(mpc: &MpcController, master_uri: &str) -> Revision {
     }
 }
 
-fn controller_pod_spec(mpc: &MpcController, master_uri: &str) -> PodSpec {
+fn controller_pod_spec(mpc: &MpcController) -> PodSpec {
     let c = &mpc.spec.controller;
     let port = c.metrics_port;
     let container = Container {
@@ -306,7 +332,6 @@ fn controller_pod_spec(mpc: &MpcController, master_uri: &str) -> PodSpec {
         image_pull_policy: Some(c.image_pull_policy.as_str().into()),
         args: Some(vec!["--config".into(), format!("{CONFIG_DIR}/{CONFIG_KEY}")]),
         env: Some(vec![
-            env("ROS_MASTER_URI", master_uri),
             env_from_field("ROS_IP", "status.hostIP"),
             env("RUST_LOG", c.log_level.clone()),
             env_from_field("EDGE_MPC_POD_NAME", "metadata.name"),
@@ -359,9 +384,21 @@ pub fn config_map(mpc: &MpcController, rev: &Revision) -> ConfigMap {
     }
 }
 
-/// The MPC pod of one revision.
-pub fn controller_pod(mpc: &MpcController, rev: &Revision) -> Pod {
+/// Where and how one MPC pod runs, beyond its revision.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Placement<'a> {
+    /// Its slot (see [`slot_port`]).
+    pub slot: u16,
+    /// The ROS master's URI now.
+    pub master_uri: &'a str,
+}
+
+/// The MPC pod of one revision in one slot. It starts in shadow: it runs every control
+/// step and publishes nothing until the operator hands it command (README, "Handover
+/// protocol"), also when its container restarts.
+pub fn controller_pod(mpc: &MpcController, rev: &Revision, place: &Placement<'_>) -> Pod {
     let mut spec = rev.pod_spec.clone();
+    let port = slot_port(mpc, place.slot);
     spec.volumes = Some(vec![Volume {
         name: "config".into(),
         config_map: Some(ConfigMapVolumeSource {
@@ -371,15 +408,36 @@ pub fn controller_pod(mpc: &MpcController, rev: &Revision) -> Pod {
         ..Volume::default()
     }]);
     if let Some(container) = spec.containers.first_mut() {
-        container
-            .env
-            .get_or_insert_with(Vec::new)
-            .push(env("EDGE_MPC_REVISION", rev.hash.clone()));
+        let envs = container.env.get_or_insert_with(Vec::new);
+        // A revision recorded before the master's URI left it still carries one: the
+        // master's URI is the pod's, now.
+        envs.retain(|e| e.name != "ROS_MASTER_URI" && e.name != "EDGE_MPC_REVISION");
+        envs.insert(0, env("ROS_MASTER_URI", place.master_uri));
+        envs.push(env("EDGE_MPC_REVISION", rev.hash.clone()));
+        if let Some(point) = mpc.annotations().get(FAILPOINT_ANNOTATION).filter(|p| !p.is_empty()) {
+            envs.push(env("EDGE_MPC_FAILPOINT", point.clone()));
+        }
+        container.args = Some(vec![
+            "--config".into(),
+            format!("{CONFIG_DIR}/{CONFIG_KEY}"),
+            "--listen".into(),
+            format!("0.0.0.0:{port}"),
+            "--node-name".into(),
+            controller_node_name(&rev.hash),
+            "--role".into(),
+            "shadow".into(),
+        ]);
+        container.ports = Some(vec![tcp_port("http", port)]);
+        container.readiness_probe = Some(http_probe("/readyz", port, 1, 3));
+        container.liveness_probe = Some(Probe {
+            initial_delay_seconds: Some(5),
+            ..http_probe("/healthz", port, 5, 3)
+        });
     }
-    let mut meta = metadata(mpc, controller_pod_name(mpc), "mpc");
-    meta.labels
-        .get_or_insert_with(BTreeMap::new)
-        .insert(LABEL_REVISION.into(), rev.hash.clone());
+    let mut meta = metadata(mpc, controller_pod_name(mpc, &rev.hash), "mpc");
+    let labels = meta.labels.get_or_insert_with(BTreeMap::new);
+    labels.insert(LABEL_REVISION.into(), rev.hash.clone());
+    labels.insert(LABEL_SLOT.into(), place.slot.to_string());
     Pod {
         metadata: meta,
         spec: Some(spec),
@@ -390,6 +448,11 @@ pub fn controller_pod(mpc: &MpcController, rev: &Revision) -> Pod {
 /// The revision a live MPC pod runs, from its label.
 pub fn pod_revision(pod: &Pod) -> Option<&str> {
     pod.metadata.labels.as_ref()?.get(LABEL_REVISION).map(String::as_str)
+}
+
+/// The slot of a live MPC pod, from its label.
+pub fn pod_slot(pod: &Pod) -> Option<u16> {
+    pod.metadata.labels.as_ref()?.get(LABEL_SLOT)?.parse().ok()
 }
 
 /// The spec hash a live ROS master pod was made from.

@@ -21,6 +21,12 @@ pub struct VerdictLabel {
     pub verdict: String,
 }
 
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ReasonLabel {
+    /// Rollout, Rollback or Restore.
+    pub reason: String,
+}
+
 /// The operator's metrics, registered once.
 #[derive(Debug)]
 pub struct Metrics {
@@ -34,6 +40,10 @@ pub struct Metrics {
     pub promotions: Counter,
     pub slo_breaches: Counter,
     pub rollback_recovery: Histogram,
+    pub handovers: Family<ReasonLabel, Counter>,
+    pub handover_gap: Histogram,
+    pub handover_refusals: Counter,
+    pub preflights: Family<ResultLabel, Counter>,
 }
 
 impl Default for Metrics {
@@ -85,7 +95,35 @@ impl Default for Metrics {
             "Time from the first failed evaluation of a breach to the stable revision's pod being ready",
             rollback_recovery.clone(),
         );
+        let handovers = Family::<ReasonLabel, Counter>::default();
+        registry.register(
+            "handovers",
+            "Handovers of command between MPC pods, by reason",
+            handovers.clone(),
+        );
+        let handover_gap = Histogram::new(exponential_buckets(0.001, 1.5, 16));
+        registry.register(
+            "handover_gap_seconds",
+            "Time between the outgoing controller's last command and the incoming one's first, as the incoming controller measured it",
+            handover_gap.clone(),
+        );
+        let handover_refusals = Counter::default();
+        registry.register(
+            "handover_refusals",
+            "Takeover calls that failed or were refused (asked again)",
+            handover_refusals.clone(),
+        );
+        let preflights = Family::<ResultLabel, Counter>::default();
+        registry.register(
+            "preflights",
+            "Pre-flights of revisions in shadow by result (passed, failed)",
+            preflights.clone(),
+        );
         Self {
+            handovers,
+            handover_gap,
+            handover_refusals,
+            preflights,
             registry,
             reconciles,
             reconcile_failures,

@@ -1,9 +1,11 @@
-//! Reads the controller's JSON status (`GET /status`) for the SLO analysis.
+//! Reads the controller's JSON status (`GET /status`) for the SLO analysis, and asks a
+//! controller to take command (`POST /v1/takeover`, README "Handover protocol").
 
 use std::time::Duration;
 
-use edge_mpc_controller::status::StatusReport;
-use http_body_util::{BodyExt, Empty};
+use edge_mpc_api::handover::{Refusal, TAKEOVER_PATH, TakeoverRequest, TakeoverResponse};
+use edge_mpc_api::status::StatusReport;
+use http_body_util::{BodyExt, Empty, Full};
 use hyper::body::Bytes;
 use hyper_util::client::legacy::Client;
 use hyper_util::client::legacy::connect::HttpConnector;
@@ -18,6 +20,7 @@ const MAX_BODY: usize = 1 << 20;
 #[derive(Clone, Debug)]
 pub struct StatusProbe {
     client: Client<HttpConnector, Empty<Bytes>>,
+    post: Client<HttpConnector, Full<Bytes>>,
 }
 
 impl Default for StatusProbe {
@@ -26,18 +29,45 @@ impl Default for StatusProbe {
         connector.set_nodelay(true);
         connector.set_connect_timeout(Some(Duration::from_secs(1)));
         Self {
-            client: Client::builder(TokioExecutor::new()).build(connector),
+            client: Client::builder(TokioExecutor::new()).build(connector.clone()),
+            post: Client::builder(TokioExecutor::new()).build(connector),
         }
+    }
+}
+
+/// The base URL of a controller listening on `host:port` (an IPv6 host is bracketed).
+pub fn base_url(host: &str, port: u16) -> String {
+    if host.contains(':') {
+        format!("http://[{host}]:{port}")
+    } else {
+        format!("http://{host}:{port}")
     }
 }
 
 /// The status URL of a controller listening on `host:port` (an IPv6 host is bracketed).
 pub fn status_url(host: &str, port: u16) -> String {
-    if host.contains(':') {
-        format!("http://[{host}]:{port}/status")
-    } else {
-        format!("http://{host}:{port}/status")
-    }
+    format!("{}/status", base_url(host, port))
+}
+
+/// Sends `req` and reads the whole answer: its status and body.
+async fn exchange<B>(
+    client: &Client<HttpConnector, B>,
+    req: hyper::Request<B>,
+) -> Result<(hyper::StatusCode, Bytes), String>
+where
+    B: hyper::body::Body + Send + Unpin + 'static,
+    B::Data: Send,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    let response = client.request(req).await.map_err(|e| error_chain(&e))?;
+    let status = response.status();
+    let body = response
+        .into_body()
+        .collect()
+        .await
+        .map_err(|e| error_chain(&e))?
+        .to_bytes();
+    Ok((status, body))
 }
 
 impl StatusProbe {
@@ -50,16 +80,42 @@ impl StatusProbe {
         }
     }
 
+    /// Asks the controller at `base` to take command; the answer comes after its first
+    /// command (or its refusal, in words).
+    pub async fn takeover(
+        &self,
+        base: &str,
+        request: &TakeoverRequest,
+        timeout: Duration,
+    ) -> Result<TakeoverResponse, String> {
+        let url = format!("{base}{TAKEOVER_PATH}");
+        let call = async {
+            let body = serde_json::to_vec(request).map_err(|e| e.to_string())?;
+            let req = hyper::Request::post(url.as_str())
+                .header(hyper::header::CONTENT_TYPE, "application/json")
+                .body(Full::new(Bytes::from(body)))
+                .map_err(|e| e.to_string())?;
+            let (status, body) = exchange(&self.post, req).await?;
+            if status.is_success() {
+                serde_json::from_slice::<TakeoverResponse>(&body).map_err(|e| format!("not a takeover answer: {e}"))
+            } else {
+                let why = serde_json::from_slice::<Refusal>(&body)
+                    .map(|r| r.error)
+                    .unwrap_or_else(|_| String::from_utf8_lossy(&body).into_owned());
+                Err(format!("HTTP {status}: {why}"))
+            }
+        };
+        match tokio::time::timeout(timeout, call).await {
+            Ok(r) => r.map_err(|e| format!("{url}: {e}")),
+            Err(_) => Err(format!("{url}: no answer within {timeout:?}")),
+        }
+    }
+
     async fn fetch(&self, url: &str) -> Result<StatusReport, String> {
-        let uri: hyper::Uri = url.parse().map_err(|e| format!("bad URL: {e}"))?;
-        let response = self.client.get(uri).await.map_err(|e| error_chain(&e))?;
-        let status = response.status();
-        let body = response
-            .into_body()
-            .collect()
-            .await
-            .map_err(|e| error_chain(&e))?
-            .to_bytes();
+        let req = hyper::Request::get(url)
+            .body(Empty::new())
+            .map_err(|e| format!("bad URL: {e}"))?;
+        let (status, body) = exchange(&self.client, req).await?;
         if !status.is_success() {
             return Err(format!("HTTP {status}"));
         }

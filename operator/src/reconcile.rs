@@ -16,13 +16,15 @@ use serde_json::json;
 use tracing::{debug, info, warn};
 
 use crate::crd::{MpcController, MpcControllerStatus};
-use crate::desired::{self, LABEL_CONTROLLER, LABEL_REVISION};
+use crate::desired::{self, LABEL_COMPONENT, LABEL_CONTROLLER, LABEL_REVISION};
 use crate::metrics::Metrics;
 use crate::probe::{self, StatusProbe};
 use crate::revisions;
 use crate::rollout::{self, RolloutState};
-use crate::slo;
 use crate::status::{self, Observed};
+use crate::{plan, pods, slo};
+use edge_mpc_api::handover::TakeoverRequest;
+use std::collections::BTreeMap;
 
 /// The one field manager of every write of this operator.
 pub const FIELD_MANAGER: &str = "edge-mpc-operator";
@@ -170,19 +172,20 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     let master_ip = master.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
     let master_uri = desired::ros_master_uri(mpc, master_ip.as_deref());
 
-    // 2. The revision the spec asks for, the one to run, and its SLO analysis.
-    let mut controller = pods.get_opt(&desired::controller_pod_name(mpc)).await?;
-    let mut update_revision = None;
+    // 2. The revision the spec asks for, the MPC pods, what each says it does, the plan.
     let mut target_revision = None;
     let mut rollout_state = None;
     let mut latency = None;
+    let mut commander_pod = None;
+    let mut shadow_pod = None;
+    let mut soon = false;
     let mut next_evaluation = None;
+    let update = desired::revision(mpc);
+    let update_revision = Some(update.hash.clone());
+    let mut history = list_history(mpc, &history_api).await?;
+    record_revision(mpc, &history_api, &mut history, &update).await?;
+    let live_pods = list_mpc_pods(mpc, &pods).await?;
     if let (Some(uri), true) = (&master_uri, master_ready) {
-        let update = desired::revision(mpc, uri);
-        update_revision = Some(update.hash.clone());
-        let mut history = list_history(mpc, &history_api).await?;
-        record_revision(mpc, &history_api, &mut history, &update).await?;
-
         let mut state = RolloutState::from_status(mpc.status.as_ref());
         if let Some(stable) = state.stable.clone()
             && revision_for(&update, &history, &stable).is_none()
@@ -200,129 +203,90 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         }
         let retry = mpc.annotations().get(status::RETRY_ANNOTATION).map(String::as_str);
         let slo_spec = &mpc.spec.slo;
-        let target = rollout::target(&state, &update.hash, retry);
-        let pod_view = rollout::pod_view(controller.as_ref());
         let now = jiff::Timestamp::now();
-        let mut evaluation = None;
-        if rollout::evaluable(&state, &target, &pod_view) {
-            match rollout::evaluation_due(&state, &target, slo_spec, now) {
-                Ok(()) => {
-                    let port = revision_for(&update, &history, &target)
-                        .map_or(update.config.runtime.metrics_port, |r| r.config.runtime.metrics_port);
-                    let host = controller.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
-                    let reading = match host {
-                        _ if !pod_view.ready => slo::Reading::Unreachable("the MPC pod is not ready".into()),
-                        Some(host) => {
-                            let timeout = slo_spec.interval.std().min(Duration::from_secs(2));
-                            ctx.probe.read(&probe::status_url(&host, port), timeout).await
-                        }
-                        None => slo::Reading::Unreachable("the MPC pod has no host IP".into()),
-                    };
-                    let e = slo::evaluate(slo_spec, &reading, &target);
-                    ctx.metrics.observe_evaluation(e.verdict.as_str());
-                    debug!(mpccontroller = %mpc.name_any(), revision = %target, verdict = %e.verdict, measured = %e.message(), "SLO evaluation");
-                    latency = status::latency_summary(&reading, &target);
-                    evaluation = Some(e);
-                    next_evaluation = Some(slo_spec.interval.std());
-                }
-                Err(wait) => next_evaluation = Some(Duration::from_secs_f64(wait.max(0.05))),
-            }
-        }
-        let inputs = rollout::Inputs {
+
+        // What every MPC pod says it does, and the evaluations due this pass.
+        let (observed, readings) = observe_mpc_pods(mpc, ctx, &live_pods).await;
+        let (evaluations, read_latency) = evaluate_due(mpc, ctx, &state, &observed, &readings, now);
+        latency = read_latency;
+
+        let world = plan::World {
             update: &update.hash,
             retry,
-            pod: &pod_view,
-            evaluation: evaluation.as_ref(),
+            pods: &observed,
+            evaluations: &evaluations,
+            can_create: true,
             now,
         };
-        let decision = rollout::step(&state, &inputs, slo_spec, &mpc.spec.rollout);
-        let rolling_back = decision
-            .effects
-            .iter()
-            .any(|e| matches!(e, rollout::Effect::RolledBack(_)));
-        if rolling_back {
-            // Record the decision before acting on it: an operator that stops between the
-            // two finds the rollback in the status and completes it.
+        let mut planned = plan::plan(&state, &world, slo_spec, &mpc.spec.rollout);
+        // Record the decision before acting on it: an operator that stops between the
+        // two finds it in the status (a takeover's term, a rollback) and carries on.
+        let decisive = planned.takeover.is_some()
+            || planned
+                .effects
+                .iter()
+                .any(|e| matches!(e, plan::Effect::Rollout(rollout::Effect::RolledBack(_))));
+        if decisive {
+            let (commander, shadow) = named_pods(&live_pods, &planned);
             let observed = Observed {
                 master: master.as_ref(),
-                controller: controller.as_ref(),
+                controller: commander,
+                shadow,
                 master_uri: master_uri.clone(),
                 update_revision: update_revision.clone(),
                 error: None,
-                target_revision: Some(decision.target.clone()),
-                rollout: Some(decision.state.clone()),
+                target_revision: Some(planned.target.clone()),
+                rollout: Some(planned.state.clone()),
                 latency: latency.clone(),
             };
             write_status(mpc, ctx, &api, &observed).await?;
+            if planned.takeover.is_some() {
+                failpoint("handover-recorded");
+            }
         }
-        for effect in &decision.effects {
+        for effect in &planned.effects {
             report_effect(mpc, ctx, effect).await;
         }
-        let target = decision.target.clone();
-        let target_rev = revision_for(&update, &history, &target).unwrap_or_else(|| {
-            observed_error = Some(format!("the ControllerRevision of revision {target} cannot be read"));
-            update.clone()
-        });
-        target_revision = Some(target_rev.hash.clone());
 
-        let cm = desired::config_map(mpc, &target_rev);
-        config_maps
-            .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
-            .await?;
-        let want = desired::controller_pod(mpc, &target_rev);
-        controller = match controller {
-            Some(live) if live.metadata.deletion_timestamp.is_some() => Some(live),
-            Some(live) if desired::pod_revision(&live) != Some(target_rev.hash.as_str()) => {
-                let from = desired::pod_revision(&live).unwrap_or("none").to_owned();
-                let params = if rolling_back || decision.state.failed.as_deref() == Some(from.as_str()) {
-                    // The breaching pod is already commanding the UAV badly: no grace.
-                    DeleteParams {
-                        grace_period_seconds: Some(1),
-                        ..DeleteParams::default()
-                    }
-                } else {
-                    DeleteParams::default()
-                };
-                pods.delete(&live.name_any(), &params).await?;
-                ctx.event_about(
-                    mpc,
-                    revision_ref(mpc, &target_rev.hash),
-                    EventType::Normal,
-                    "Replacing",
-                    "Replace",
-                    format!("replacing MPC pod: revision {from} -> {}", target_rev.hash),
-                )
-                .await;
-                pods.get_opt(&live.name_any()).await?
-            }
-            Some(_) => Some(
-                pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
-                    .await?,
-            ),
-            None => {
-                let created = pods
-                    .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
-                    .await?;
-                ctx.event_about(
-                    mpc,
-                    Some(created.object_ref(&())),
-                    EventType::Normal,
-                    "Created",
-                    "Create",
-                    format!("created MPC pod {} at revision {}", want.name_any(), target_rev.hash),
-                )
-                .await;
-                Some(created)
-            }
-        };
-        let mut keep: Vec<&str> = vec![&update.hash, &target_rev.hash];
-        keep.extend(decision.state.stable.as_deref());
-        keep.extend(controller.as_ref().and_then(desired::pod_revision));
-        prune_config_maps(mpc, &config_maps, &[&target_rev.hash]).await?;
+        // New pods, each with its revision's ConfigMap.
+        let mut keep_configs: Vec<String> = live_pods
+            .iter()
+            .filter_map(|p| desired::pod_revision(p).map(str::to_owned))
+            .collect();
+        let made = create_pods(mpc, ctx, &planned.create, &update, &history, uri).await?;
+        repair_pods(mpc, &pods, &live_pods, &update, &history).await?;
+        observed_error = observed_error.or(made.error);
+        keep_configs.extend(made.revisions);
+
+        // The takeover: the incoming controller yields the outgoing one and answers
+        // after its first command.
+        if planned.takeover.is_some() {
+            hand_over(mpc, ctx, &mut planned).await;
+            soon = true;
+        }
+
+        delete_pods(mpc, ctx, &pods, &planned.delete).await?;
+
+        let (commander, shadow) = named_pods(&live_pods, &planned);
+        commander_pod = commander.cloned();
+        shadow_pod = shadow.cloned();
+        target_revision = Some(planned.target.clone());
+        let mut keep: Vec<&str> = vec![&update.hash, &planned.target];
+        keep.extend(planned.state.stable.as_deref());
+        keep.extend(live_pods.iter().filter_map(desired::pod_revision));
+        keep.extend(planned.create.iter().map(|n| n.revision.as_str()));
+        let keep_configs: Vec<&str> = keep_configs.iter().map(String::as_str).collect();
+        prune_config_maps(mpc, &config_maps, &keep_configs).await?;
         for old in revisions::to_prune(&history, &keep, mpc.spec.rollout.revision_history_limit) {
             history_api.delete(&old.name_any(), &DeleteParams::default()).await?;
         }
-        rollout_state = Some(decision.state);
+        soon |= planned.soon;
+        next_evaluation = Some(Duration::from_secs_f64(plan::next_evaluation_in(
+            &planned.state,
+            slo_spec,
+            jiff::Timestamp::now(),
+        )));
+        rollout_state = Some(planned.state);
     } else if master_uri.is_none() && !mpc.spec.ros_master.managed {
         observed_error = Some("rosMaster.uri is not set".to_owned());
     }
@@ -330,7 +294,8 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     // 3. Status.
     let observed = Observed {
         master: master.as_ref(),
-        controller: controller.as_ref(),
+        controller: commander_pod.as_ref(),
+        shadow: shadow_pod.as_ref(),
         master_uri,
         update_revision,
         error: observed_error,
@@ -342,12 +307,358 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
 
     // Pods and ConfigMaps are watched; the SLOs are evaluated on a timer.
     let ready = status::find(&new_status.conditions, status::READY).is_some_and(|c| c.status == "True");
-    let fallback = if ready {
+    let fallback = if soon {
+        Duration::from_secs(1)
+    } else if ready {
         Duration::from_secs(300)
     } else {
         Duration::from_secs(5)
     };
     Ok(Action::requeue(next_evaluation.map_or(fallback, |d| d.min(fallback))))
+}
+
+/// Each MPC pod as the plan sees it, with what its `/status` said (read from every
+/// running pod that has a host IP), and the readings by pod name.
+async fn observe_mpc_pods(
+    mpc: &MpcController,
+    ctx: &Context,
+    live_pods: &[Pod],
+) -> (Vec<plan::MpcPod>, BTreeMap<String, slo::Reading>) {
+    let timeout = mpc.spec.slo.interval.std().min(Duration::from_secs(2));
+    let mut observed = Vec::with_capacity(live_pods.len());
+    let mut readings = BTreeMap::new();
+    for pod in live_pods {
+        let (mut view, url) = pod_facts(mpc, pod);
+        if url.is_some() && pod.status.as_ref().and_then(|s| s.phase.as_deref()) == Some("Running") {
+            let reading = ctx
+                .probe
+                .read(&format!("{}/status", url.as_deref().unwrap_or_default()), timeout)
+                .await;
+            if let slo::Reading::Report(r) = &reading {
+                view.report = Some(plan::RoleReport {
+                    role: r.role,
+                    term: r.term,
+                    revision: r.revision.clone(),
+                    last_handover: r.last_handover.clone(),
+                });
+            }
+            readings.insert(view.name.clone(), reading);
+        }
+        observed.push(view);
+    }
+    (observed, readings)
+}
+
+/// The evaluations due this pass (the commander's as commanding, a pre-flight shadow's
+/// in shadow mode), by pod name, and the commander's latency summary for the status.
+fn evaluate_due(
+    mpc: &MpcController,
+    ctx: &Context,
+    state: &RolloutState,
+    observed: &[plan::MpcPod],
+    readings: &BTreeMap<String, slo::Reading>,
+    now: jiff::Timestamp,
+) -> (BTreeMap<String, slo::Evaluation>, Option<crate::crd::LatencySummary>) {
+    let slo_spec = &mpc.spec.slo;
+    let mut evaluations = BTreeMap::new();
+    let mut latency = None;
+    for (name, mode) in plan::evaluations_due(state, observed, slo_spec, now) {
+        let Some(pod) = observed.iter().find(|p| p.name == name) else {
+            continue;
+        };
+        let reading = match readings.get(&name) {
+            _ if !pod.ready => slo::Reading::Unreachable(format!("MPC pod {name} is not ready")),
+            Some(r) => r.clone(),
+            None => slo::Reading::Unreachable(format!("MPC pod {name} has no status endpoint yet")),
+        };
+        let e = slo::evaluate_as(slo_spec, &reading, &pod.revision, mode);
+        ctx.metrics.observe_evaluation(e.verdict.as_str());
+        debug!(mpccontroller = %mpc.name_any(), pod = %name, ?mode, verdict = %e.verdict, measured = %e.message(), "SLO evaluation");
+        if mode == slo::Mode::Commanding {
+            latency = status::latency_summary(&reading, &pod.revision);
+        }
+        evaluations.insert(name, e);
+    }
+    (evaluations, latency)
+}
+
+/// Asks the plan's takeover and records its outcome in the plan.
+async fn hand_over(mpc: &MpcController, ctx: &Context, planned: &mut plan::Plan) {
+    let Some(order) = planned.takeover.clone() else {
+        return;
+    };
+    let request = TakeoverRequest {
+        term: order.term,
+        from: order.from_url.clone(),
+        from_revision: order.from_revision.clone(),
+        silence_periods: 0,
+    };
+    info!(mpccontroller = %mpc.name_any(), to = %order.pod, from = ?order.from_pod, term = order.term, reason = order.reason, "asking for a takeover");
+    let started = Instant::now();
+    if failpoint_is("takeover-sent") {
+        // The call goes out and the operator dies before it hears the answer.
+        let probe = ctx.probe.clone();
+        let (url, request) = (order.url.clone(), request.clone());
+        tokio::spawn(async move { probe.takeover(&url, &request, TAKEOVER_TIMEOUT).await });
+        tokio::time::sleep(Duration::from_millis(2)).await;
+        failpoint("takeover-sent");
+    }
+    let result = ctx.probe.takeover(&order.url, &request, TAKEOVER_TIMEOUT).await;
+    debug!(mpccontroller = %mpc.name_any(), elapsed = ?started.elapsed(), ?result, "takeover answered");
+    let (state, effects) = plan::record_takeover(
+        &planned.state,
+        &order,
+        result,
+        &mpc.spec.rollout,
+        jiff::Timestamp::now(),
+    );
+    planned.state = state;
+    if planned.state.commanding.as_ref().is_some_and(|c| c.pod == order.pod) {
+        planned.commander = Some(order.pod.clone());
+        planned.shadow = order.from_pod.clone();
+    }
+    for effect in &effects {
+        report_effect(mpc, ctx, effect).await;
+    }
+}
+
+/// Deletes the MPC pods the plan lets go (each reports shadow or does not run).
+async fn delete_pods(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, names: &[String]) -> Result<(), Error> {
+    for name in names {
+        info!(mpccontroller = %mpc.name_any(), pod = %name, "deleting an MPC pod in shadow");
+        match pods.delete(name, &DeleteParams::default()).await {
+            Ok(_) => {}
+            Err(kube::Error::Api(e)) if e.code == 404 => {}
+            Err(e) => return Err(e.into()),
+        }
+        ctx.event(
+            mpc,
+            EventType::Normal,
+            "Deleted",
+            "Delete",
+            format!("deleted MPC pod {name}: it commands nothing and is not needed"),
+        )
+        .await;
+    }
+    Ok(())
+}
+
+/// What [`create_pods`] made.
+struct Made {
+    revisions: Vec<String>,
+    error: Option<String>,
+}
+
+/// Creates the plan's new MPC pods, each with its revision's ConfigMap, in shadow.
+async fn create_pods(
+    mpc: &MpcController,
+    ctx: &Context,
+    new: &[plan::NewPod],
+    update: &desired::Revision,
+    history: &[ControllerRevision],
+    master_uri: &str,
+) -> Result<Made, Error> {
+    let ns = mpc.namespace().ok_or(Error::NoNamespace)?;
+    let pods: Api<Pod> = Api::namespaced(ctx.client.clone(), &ns);
+    let config_maps: Api<ConfigMap> = Api::namespaced(ctx.client.clone(), &ns);
+    let mut made = Made {
+        revisions: Vec::new(),
+        error: None,
+    };
+    for new in new {
+        let Some(rev) = revision_for(update, history, &new.revision) else {
+            made.error = Some(format!(
+                "the ControllerRevision of revision {} cannot be read",
+                new.revision
+            ));
+            continue;
+        };
+        let cm = desired::config_map(mpc, &rev);
+        config_maps
+            .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
+            .await?;
+        let place = desired::Placement {
+            slot: new.slot,
+            master_uri,
+        };
+        let want = desired::controller_pod(mpc, &rev, &place);
+        let created = pods
+            .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+            .await?;
+        made.revisions.push(rev.hash.clone());
+        ctx.event_about(
+            mpc,
+            Some(created.object_ref(&())),
+            EventType::Normal,
+            "Created",
+            "Create",
+            format!(
+                "created MPC pod {} at revision {} (slot {}, port {}), in shadow",
+                want.name_any(),
+                rev.hash,
+                new.slot,
+                desired::slot_port(mpc, new.slot)
+            ),
+        )
+        .await;
+    }
+    Ok(made)
+}
+
+/// Puts back what was changed by hand in the running MPC pods (labels, annotations): each
+/// is applied again as it was made. Its environment is taken from the live pod (a pod's
+/// containers cannot change; where the master was when it was made is the pod's own).
+async fn repair_pods(
+    mpc: &MpcController,
+    pods: &Api<Pod>,
+    live: &[Pod],
+    update: &desired::Revision,
+    history: &[ControllerRevision],
+) -> Result<(), Error> {
+    for pod in live.iter().filter(|p| p.metadata.deletion_timestamp.is_none()) {
+        let (Some(hash), Some(slot)) = (desired::pod_revision(pod), desired::pod_slot(pod)) else {
+            continue;
+        };
+        let Some(rev) = revision_for(update, history, hash) else {
+            continue;
+        };
+        let live_env = pod
+            .spec
+            .as_ref()
+            .and_then(|s| s.containers.first())
+            .and_then(|c| c.env.clone());
+        let master_uri = live_env
+            .iter()
+            .flatten()
+            .find(|e| e.name == "ROS_MASTER_URI")
+            .and_then(|e| e.value.clone())
+            .unwrap_or_default();
+        let mut want = desired::controller_pod(
+            mpc,
+            &rev,
+            &desired::Placement {
+                slot,
+                master_uri: &master_uri,
+            },
+        );
+        if let Some(c) = want.spec.as_mut().and_then(|s| s.containers.first_mut()) {
+            c.env = live_env;
+        }
+        let drifted = want
+            .metadata
+            .labels
+            .iter()
+            .flatten()
+            .any(|(k, v)| pod.labels().get(k) != Some(v));
+        if drifted {
+            pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+                .await?;
+        }
+    }
+    Ok(())
+}
+
+/// `EDGE_MPC_OPERATOR_FAILPOINT`: the point of a handover at which the operator aborts
+/// (like SIGKILL: no cleanup), for the crash-safety tests: `handover-recorded` (the
+/// takeover's term is in the status, the call not made), `takeover-sent` (the call is
+/// made, its answer never read).
+fn failpoint_is(name: &str) -> bool {
+    std::env::var("EDGE_MPC_OPERATOR_FAILPOINT").is_ok_and(|v| v == name)
+}
+
+fn failpoint(name: &str) {
+    if failpoint_is(name) {
+        warn!(failpoint = name, "failpoint: aborting");
+        std::process::abort();
+    }
+}
+
+/// How long the operator waits for a takeover's answer: the incoming controller's yield
+/// call, its first command, and slack.
+const TAKEOVER_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// The commanding and the shadow pod the plan names.
+fn named_pods<'a>(live: &'a [Pod], planned: &plan::Plan) -> (Option<&'a Pod>, Option<&'a Pod>) {
+    let find = |name: &Option<String>| {
+        name.as_ref()
+            .and_then(|n| live.iter().find(|p| p.metadata.name.as_ref() == Some(n)))
+    };
+    (find(&planned.commander), find(&planned.shadow))
+}
+
+/// What the plan needs of one MPC pod, and its base URL.
+fn pod_facts(mpc: &MpcController, pod: &Pod) -> (plan::MpcPod, Option<String>) {
+    let slot = desired::pod_slot(pod);
+    let port = match slot {
+        Some(s) => desired::slot_port(mpc, s),
+        None => mpc.spec.controller.metrics_port,
+    };
+    let url = pod
+        .status
+        .as_ref()
+        .and_then(|s| s.host_ip.as_deref())
+        .map(|h| probe::base_url(h, port));
+    let view = plan::MpcPod {
+        name: pod.name_any(),
+        revision: desired::pod_revision(pod).unwrap_or_default().to_owned(),
+        slot,
+        terminating: pod.metadata.deletion_timestamp.is_some(),
+        ready: pods::is_ready(pod),
+        ready_since: pods::ready_since(pod),
+        failure: pods::failure(pod).or_else(|| crashed(pod)),
+        report: None,
+        url: url.clone(),
+    };
+    (view, url)
+}
+
+/// A container that exited with an error and was restarted, between the waiting states
+/// [`pods::failure`] names (a crash loop seen while its container runs again, or just
+/// exited): what it last exited with. Without it a pre-flight that ends on
+/// `rollout.progressDeadline` at such a moment would say only that the pod is not ready.
+fn crashed(pod: &Pod) -> Option<String> {
+    let containers = pod.status.as_ref()?.container_statuses.as_deref()?;
+    containers.iter().find_map(|c| {
+        let now = c.state.as_ref().and_then(|s| s.terminated.as_ref());
+        let last = c.last_state.as_ref().and_then(|s| s.terminated.as_ref());
+        let t = now.or(last).filter(|t| t.exit_code != 0)?;
+        let msg = t.message.as_deref().unwrap_or("").trim();
+        let msg = msg.lines().last().unwrap_or("");
+        Some(format!(
+            "the container keeps exiting ({} restarts; last exit code {}{})",
+            c.restart_count,
+            t.exit_code,
+            if msg.is_empty() {
+                String::new()
+            } else {
+                format!(": {msg}")
+            }
+        ))
+    })
+}
+
+/// The MPC pods of an MpcController.
+async fn list_mpc_pods(mpc: &MpcController, api: &Api<Pod>) -> Result<Vec<Pod>, Error> {
+    list_owned(
+        mpc,
+        api,
+        &format!("{LABEL_CONTROLLER}={},{LABEL_COMPONENT}=mpc", mpc.name_any()),
+    )
+    .await
+}
+
+/// The objects `selector` finds that `mpc` owns.
+async fn list_owned<K>(mpc: &MpcController, api: &Api<K>, selector: &str) -> Result<Vec<K>, Error>
+where
+    K: Resource + Clone + serde::de::DeserializeOwned + std::fmt::Debug,
+{
+    Ok(api
+        .list(&ListParams::default().labels(selector))
+        .await?
+        .items
+        .into_iter()
+        .filter(|o| owned_by(o, mpc))
+        .collect())
 }
 
 /// Computes the status from what was observed, publishes a Degraded transition caused by a
@@ -382,8 +693,116 @@ async fn write_status(
     Ok(new_status)
 }
 
+/// Events, metrics and logs of what the plan did.
+async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &plan::Effect) {
+    use plan::Effect;
+    let name = mpc.name_any();
+    match effect {
+        Effect::Rollout(e) => report_rollout_effect(mpc, ctx, e).await,
+        Effect::PreflightStarted { revision, reason } => {
+            info!(mpccontroller = %name, %revision, %reason, "pre-flight started");
+            ctx.event_about(
+                mpc,
+                revision_ref(mpc, revision),
+                EventType::Normal,
+                "PreflightStarted",
+                "Preflight",
+                format!("revision {revision} flies in shadow before it may take command ({reason})"),
+            )
+            .await;
+        }
+        Effect::PreflightPassed {
+            revision,
+            seconds,
+            message,
+        } => {
+            ctx.metrics
+                .preflights
+                .get_or_create(&crate::metrics::ResultLabel {
+                    result: "passed".into(),
+                })
+                .inc();
+            info!(mpccontroller = %name, %revision, seconds, "pre-flight passed");
+            ctx.event_about(
+                mpc,
+                revision_ref(mpc, revision),
+                EventType::Normal,
+                "PreflightPassed",
+                "Preflight",
+                format!(
+                    "revision {revision} met its SLOs in shadow for {seconds:.0}s ({message}); handing command to it"
+                ),
+            )
+            .await;
+        }
+        Effect::PreflightFailed { revision, message } => {
+            ctx.metrics
+                .preflights
+                .get_or_create(&crate::metrics::ResultLabel {
+                    result: "failed".into(),
+                })
+                .inc();
+            warn!(mpccontroller = %name, %revision, %message, "pre-flight failed");
+            ctx.event_about(
+                mpc,
+                revision_ref(mpc, revision),
+                EventType::Warning,
+                crate::names::PREFLIGHT_FAILED,
+                "Preflight",
+                format!("{message}; it never commanded, the commanding revision flies on"),
+            )
+            .await;
+        }
+        Effect::HandedOver(h) => {
+            ctx.metrics
+                .handovers
+                .get_or_create(&crate::metrics::ReasonLabel {
+                    reason: h.reason.clone(),
+                })
+                .inc();
+            if let Some(gap) = h.gap_ms {
+                ctx.metrics.handover_gap.observe(gap / 1e3);
+            }
+            let gap = h.gap_ms.map_or_else(|| "unknown".to_owned(), |g| format!("{g:.1}ms"));
+            info!(mpccontroller = %name, from = ?h.from, to = %h.to, term = h.term, %gap, "handed over");
+            ctx.event_about(
+                mpc,
+                revision_ref(mpc, &h.to),
+                EventType::Normal,
+                "HandedOver",
+                "Handover",
+                format!(
+                    "command handed from revision {} to {} (term {}, {}, {}): gap between their commands {gap}",
+                    h.from.as_deref().unwrap_or("none"),
+                    h.to,
+                    h.term,
+                    h.reason,
+                    h.how.as_deref().unwrap_or("yielded"),
+                ),
+            )
+            .await;
+        }
+        Effect::HandoverRefused { to, error } => {
+            ctx.metrics.handover_refusals.inc();
+            warn!(mpccontroller = %name, %to, %error, "takeover refused; asked again");
+            ctx.event_about(
+                mpc,
+                revision_ref(mpc, to),
+                EventType::Warning,
+                "HandoverRefused",
+                "Handover",
+                format!("revision {to} did not take command: {error}; the commanding controller flies on"),
+            )
+            .await;
+        }
+        Effect::CommanderChanged { from, to } => {
+            info!(mpccontroller = %name, ?from, %to, "commanding controller observed");
+        }
+    }
+}
+
 /// Events, metrics and logs of what the rollout machine did.
-async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Effect) {
+async fn report_rollout_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Effect) {
     use rollout::Effect;
     let name = mpc.name_any();
     match effect {
@@ -430,7 +849,7 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &rollout::Eff
                 "RolledBack",
                 "Rollback",
                 format!(
-                    "revision {} breached its latency SLOs ({}); rolled back to stable revision {}",
+                    "revision {} breached its SLOs ({}); command goes back to stable revision {}",
                     record.from, record.message, record.to
                 ),
             )
@@ -505,14 +924,7 @@ fn revision_ref(mpc: &MpcController, hash: &str) -> Option<ObjectReference> {
 
 /// The ControllerRevisions of an MpcController.
 async fn list_history(mpc: &MpcController, api: &Api<ControllerRevision>) -> Result<Vec<ControllerRevision>, Error> {
-    let selector = format!("{LABEL_CONTROLLER}={}", mpc.name_any());
-    Ok(api
-        .list(&ListParams::default().labels(&selector))
-        .await?
-        .items
-        .into_iter()
-        .filter(|cr| owned_by(cr, mpc))
-        .collect())
+    list_owned(mpc, api, &format!("{LABEL_CONTROLLER}={}", mpc.name_any())).await
 }
 
 /// The revision of `hash`: the spec's own, or the one its ControllerRevision holds.

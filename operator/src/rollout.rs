@@ -23,21 +23,16 @@ use k8s_openapi::api::core::v1::Pod;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 
 use crate::crd::{
-    AnalysisStatus, EvaluationRecord, MpcControllerStatus, RollbackRecord, RolloutSpec, SloEvaluation, SloSpec,
+    AnalysisStatus, CommanderStatus, EvaluationRecord, HandoverStatus, MpcControllerStatus, PreflightStatus,
+    RollbackRecord, RolloutSpec, SloEvaluation, SloSpec,
 };
+pub use crate::names::{ANALYZING, LATENCY_SLO_BREACHED, RECENT_EVALUATIONS, WATCHING};
 use crate::slo::{self, Evaluation, Verdict};
-use crate::{desired, status};
+use crate::{desired, pods};
 
-/// `analysis.phase` of a revision that is not stable yet.
-pub const ANALYZING: &str = "Analyzing";
-/// `analysis.phase` of the stable revision.
-pub const WATCHING: &str = "Watching";
-/// Earlier evaluations kept in `analysis.recentEvaluations`.
-pub const RECENT_EVALUATIONS: usize = 10;
-/// The reason of a rollback, and of the conditions it sets.
-pub const LATENCY_SLO_BREACHED: &str = "LatencySLOBreached";
-
-/// The part of the status this machine owns.
+/// The part of the status the rollout owns: the SLO analysis and rollback of the
+/// commanding revision (this machine), and who commands, the pre-flight and the
+/// handovers ([`crate::plan`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RolloutState {
     pub stable: Option<String>,
@@ -45,6 +40,13 @@ pub struct RolloutState {
     pub analysis: Option<AnalysisStatus>,
     pub last_rollback: Option<RollbackRecord>,
     pub observed_retry: Option<String>,
+    pub term: u64,
+    pub commanding: Option<CommanderStatus>,
+    pub preflight: Option<PreflightStatus>,
+    pub previous: Option<CommanderStatus>,
+    pub handover: Option<HandoverStatus>,
+    pub last_handover: Option<HandoverStatus>,
+    pub handovers: u64,
 }
 
 impl RolloutState {
@@ -55,6 +57,13 @@ impl RolloutState {
             analysis: s.analysis.clone(),
             last_rollback: s.last_rollback.clone(),
             observed_retry: s.observed_retry.clone(),
+            term: s.term,
+            commanding: s.commanding.clone(),
+            preflight: s.preflight.clone(),
+            previous: s.previous.clone(),
+            handover: s.handover.clone(),
+            last_handover: s.last_handover.clone(),
+            handovers: s.handovers,
         })
     }
 
@@ -65,6 +74,13 @@ impl RolloutState {
         status.analysis = self.analysis;
         status.last_rollback = self.last_rollback;
         status.observed_retry = self.observed_retry;
+        status.term = self.term;
+        status.commanding = self.commanding;
+        status.preflight = self.preflight;
+        status.previous = self.previous;
+        status.handover = self.handover;
+        status.last_handover = self.last_handover;
+        status.handovers = self.handovers;
     }
 }
 
@@ -92,7 +108,7 @@ pub fn pod_view(pod: Option<&Pod>) -> PodView {
         .map(|t| t.0);
     PodView {
         revision: desired::pod_revision(pod).map(str::to_owned),
-        ready: status::is_ready(pod),
+        ready: pods::is_ready(pod),
         ready_since,
     }
 }
@@ -132,16 +148,20 @@ pub struct Decision {
     pub effects: Vec<Effect>,
 }
 
-/// The revision the MPC pod should run given the stored state and the spec's revision,
+/// The revision that should command given the stored state and the spec's revision,
 /// after the spec or the retry annotation has released a failed revision.
 pub fn target(state: &RolloutState, update: &str, retry: Option<&str>) -> String {
     let (state, _) = release_failed(state.clone(), update, retry);
-    target_of(&state, update)
+    target_of(&state, update, None)
 }
 
-fn target_of(state: &RolloutState, update: &str) -> String {
-    match (&state.failed, &state.stable) {
-        (Some(failed), Some(stable)) if failed == update => stable.clone(),
+/// The spec's revision, unless it failed: then the stable one, or without one the
+/// revision that commands now (a failed pre-flight of a first change leaves the first
+/// revision flying).
+fn target_of(state: &RolloutState, update: &str, commanding: Option<&str>) -> String {
+    match (&state.failed, &state.stable, commanding) {
+        (Some(failed), Some(stable), _) if failed == update => stable.clone(),
+        (Some(failed), None, Some(now)) if failed == update => now.to_owned(),
         _ => update.to_owned(),
     }
 }
@@ -217,8 +237,11 @@ pub struct Inputs<'a> {
     pub update: &'a str,
     /// The `edgempc.io/retry` annotation.
     pub retry: Option<&'a str>,
-    /// The MPC pod.
+    /// The MPC pod analysed: the commanding one.
     pub pod: &'a PodView,
+    /// The revision that commands now, when it is known: it is the one analysed, while
+    /// another (the target) may be under pre-flight. `None`: the target's pod is analysed.
+    pub commanding: Option<&'a str>,
     /// The evaluation made in this reconcile, if one was due and the pod of the target
     /// revision was ready.
     pub evaluation: Option<&'a Evaluation>,
@@ -231,13 +254,16 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
         update,
         retry,
         pod,
+        commanding,
         evaluation,
         now,
     } = *inputs;
     let mut effects = Vec::new();
     let (mut state, retried) = release_failed(state.clone(), update, retry);
     effects.extend(retried);
-    let mut target = target_of(&state, update);
+    let wanted = target_of(&state, update, commanding);
+    // The revision analysed is the one that flies the UAV.
+    let mut target = commanding.map_or_else(|| wanted.clone(), str::to_owned);
     let is_stable = state.stable.as_deref() == Some(target.as_str());
 
     let mut analysis = match state.analysis.take() {
@@ -270,6 +296,7 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
     // Once the analysis has started, a pod of the target that is not ready (crashed,
     // restarting) is evaluated too: as no data, which `slo.noData` governs.
     let evaluable = pod.revision.as_deref() == Some(target.as_str()) && analysis.started_at.is_some();
+    let mut rolled_back_to = None;
     if let (Some(eval), true) = (evaluation, evaluable) {
         let counted = slo::counted_as(eval.verdict, slo_spec.no_data);
         if let Some(previous) = analysis.last_evaluation.take() {
@@ -303,14 +330,20 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
                 analysis.consecutive_passes = 0;
                 analysis.failing_since.get_or_insert(Time(now));
             }
-            Verdict::Inconclusive => analysis.inconclusive += 1,
+            Verdict::Inconclusive | Verdict::NotMeasured => analysis.inconclusive += 1,
         }
         let needed = slo_spec.consecutive_breaches.max(1);
         let stable = state.stable.clone().filter(|s| *s != target);
         let can_roll_back = !is_stable && rollout.auto_rollback && stable.is_some();
         // A revision still failing in breach is rolled back once that becomes possible
         // (autoRollback switched on, say).
-        let breach = analysis.consecutive_failures >= needed && (analysis.breached_since.is_none() || can_roll_back);
+        // A revision still failing in breach is rolled back once that becomes possible
+        // (autoRollback switched on, say), once: a rolled-back revision that still
+        // commands while the stable one comes back is not rolled back again.
+        let already_rolled_back = state.failed.as_deref() == Some(target.as_str());
+        let breach = analysis.consecutive_failures >= needed
+            && !already_rolled_back
+            && (analysis.breached_since.is_none() || can_roll_back);
         if breach {
             match stable {
                 Some(stable) if can_roll_back => {
@@ -327,8 +360,11 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
                     state.failed = Some(target.clone());
                     state.last_rollback = Some(record.clone());
                     effects.push(Effect::RolledBack(Box::new(record)));
-                    target = stable;
-                    analysis = fresh_analysis(&target, true);
+                    rolled_back_to = Some(stable.clone());
+                    if commanding.is_none() {
+                        target = stable;
+                        analysis = fresh_analysis(&target, true);
+                    }
                 }
                 _ => {
                     analysis.breached_since = Some(Time(now));
@@ -380,5 +416,10 @@ pub fn step(state: &RolloutState, inputs: &Inputs<'_>, slo_spec: &SloSpec, rollo
     }
 
     state.analysis = Some(analysis);
+    let target = match (commanding, rolled_back_to) {
+        (None, _) => target,
+        (Some(_), Some(stable)) => stable,
+        (Some(_), None) => wanted,
+    };
     Decision { state, target, effects }
 }

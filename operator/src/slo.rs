@@ -11,10 +11,13 @@
 //! missing one), is inconclusive when none fails but one lacks data (or the endpoint could
 //! not be read, or it reports another revision), and passes when every objective passes.
 //! [`counted_as`] then applies `slo.noData` to an inconclusive verdict.
+//!
+//! A shadow controller (in pre-flight, [`Mode::Shadow`]) sends no command and flies no
+//! UAV: its downlink and tracking error are `NotMeasured` and do not enter the verdict.
 
 use std::fmt;
 
-use edge_mpc_controller::status::{DelaySummary, StatusReport};
+use edge_mpc_api::status::{DelaySummary, StatusReport};
 
 use crate::crd::{NoDataPolicy, SloMeasurement, SloSpec};
 
@@ -24,6 +27,19 @@ pub enum Verdict {
     Pass,
     Fail,
     Inconclusive,
+    /// Of one objective only: a shadow cannot measure it.
+    NotMeasured,
+}
+
+/// Whose measurements are judged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Mode {
+    /// The controller that commands the UAV: every objective.
+    #[default]
+    Commanding,
+    /// A controller in shadow: no downlink (it sends nothing), no tracking error (the UAV
+    /// is flown by another controller).
+    Shadow,
 }
 
 impl Verdict {
@@ -32,6 +48,7 @@ impl Verdict {
             Self::Pass => "Pass",
             Self::Fail => "Fail",
             Self::Inconclusive => "Inconclusive",
+            Self::NotMeasured => "NotMeasured",
         }
     }
 
@@ -41,6 +58,7 @@ impl Verdict {
             "Pass" => Some(Self::Pass),
             "Fail" => Some(Self::Fail),
             "Inconclusive" => Some(Self::Inconclusive),
+            "NotMeasured" => Some(Self::NotMeasured),
             _ => None,
         }
     }
@@ -68,15 +86,26 @@ pub enum Objective {
     UplinkP99,
     DownlinkP99,
     DeadlineMissRatio,
+    TrackingErrorP99,
+    FallbackRatio,
+    SolverFailureRatio,
 }
 
 impl Objective {
-    pub const ALL: [Objective; 4] = [
+    pub const ALL: [Objective; 7] = [
         Self::ExecutionP99,
         Self::UplinkP99,
         Self::DownlinkP99,
         Self::DeadlineMissRatio,
+        Self::TrackingErrorP99,
+        Self::FallbackRatio,
+        Self::SolverFailureRatio,
     ];
+
+    /// Whether a controller in `mode` measures it.
+    pub fn measured_in(self, mode: Mode) -> bool {
+        mode == Mode::Commanding || !matches!(self, Self::DownlinkP99 | Self::TrackingErrorP99)
+    }
 
     /// The field name in `spec.slo`.
     pub fn field(self) -> &'static str {
@@ -85,6 +114,9 @@ impl Objective {
             Self::UplinkP99 => "uplinkP99",
             Self::DownlinkP99 => "downlinkP99",
             Self::DeadlineMissRatio => "deadlineMissRatio",
+            Self::TrackingErrorP99 => "trackingErrorP99",
+            Self::FallbackRatio => "fallbackRatio",
+            Self::SolverFailureRatio => "solverFailureRatio",
         }
     }
 
@@ -95,10 +127,14 @@ impl Objective {
             Self::UplinkP99 => "uplink p99",
             Self::DownlinkP99 => "downlink p99",
             Self::DeadlineMissRatio => "deadline-miss ratio",
+            Self::TrackingErrorP99 => "tracking error p99",
+            Self::FallbackRatio => "fallback ratio",
+            Self::SolverFailureRatio => "solver-failure ratio",
         }
     }
 
-    /// The threshold: milliseconds for the delays, a ratio for the misses; `None` when unset.
+    /// The threshold: milliseconds for the delays, metres for the tracking error, a ratio
+    /// for the rest; `None` when unset.
     fn threshold(self, slo: &SloSpec) -> Option<f64> {
         // From whole nanoseconds, so that 1001ms is 1001.0 and not 1000.9999999999999.
         let ms = |d: &Option<edge_mpc_config::Duration>| d.map(|d| d.std().as_nanos() as f64 / 1e6);
@@ -107,6 +143,9 @@ impl Objective {
             Self::UplinkP99 => ms(&slo.uplink_p99),
             Self::DownlinkP99 => ms(&slo.downlink_p99),
             Self::DeadlineMissRatio => slo.deadline_miss_ratio,
+            Self::TrackingErrorP99 => slo.tracking_error_p99,
+            Self::FallbackRatio => slo.fallback_ratio,
+            Self::SolverFailureRatio => slo.solver_failure_ratio,
         }
     }
 
@@ -118,12 +157,22 @@ impl Objective {
             Self::UplinkP99 => p99(&report.uplink),
             Self::DownlinkP99 => p99(&report.downlink),
             Self::DeadlineMissRatio => (Some(report.deadline_miss_ratio), report.steps),
+            Self::TrackingErrorP99 => (
+                report.quality.tracking_error.p99_m,
+                report.quality.tracking_error.samples,
+            ),
+            Self::FallbackRatio => (Some(report.quality.fallback_ratio), report.quality.steps_with_state),
+            Self::SolverFailureRatio => (
+                Some(report.quality.solver_failure_ratio),
+                report.quality.steps_with_state,
+            ),
         }
     }
 
     fn format(self, value: f64) -> String {
         match self {
-            Self::DeadlineMissRatio => format_ratio(value),
+            Self::DeadlineMissRatio | Self::FallbackRatio | Self::SolverFailureRatio => format_ratio(value),
+            Self::TrackingErrorP99 => format_metres(value),
             _ => format_ms(value),
         }
     }
@@ -159,6 +208,7 @@ impl fmt::Display for Measurement {
         let o = self.objective;
         let threshold = o.format(self.threshold);
         match (self.verdict, self.measured) {
+            (Verdict::NotMeasured, _) => write!(f, "{} not measured in shadow, objective {threshold}", o.label()),
             (Verdict::Inconclusive, _) | (_, None) => write!(
                 f,
                 "{} has {} samples (< minSamples), objective {threshold}",
@@ -212,6 +262,7 @@ impl Evaluation {
         let parts: Vec<String> = self
             .measurements
             .iter()
+            .filter(|m| m.verdict != Verdict::NotMeasured || wanted.is_none())
             .filter(|m| wanted.is_none_or(|v| m.verdict == v))
             .map(Measurement::to_string)
             .collect();
@@ -223,8 +274,13 @@ impl Evaluation {
     }
 }
 
-/// Evaluates the SLOs against one reading of the controller of `revision`.
+/// Evaluates the SLOs against one reading of the commanding controller of `revision`.
 pub fn evaluate(slo: &SloSpec, reading: &Reading, revision: &str) -> Evaluation {
+    evaluate_as(slo, reading, revision, Mode::Commanding)
+}
+
+/// Evaluates the SLOs against one reading of the controller of `revision`, in `mode`.
+pub fn evaluate_as(slo: &SloSpec, reading: &Reading, revision: &str, mode: Mode) -> Evaluation {
     let report = match reading {
         Reading::Unreachable(why) => {
             return Evaluation {
@@ -250,6 +306,15 @@ pub fn evaluate(slo: &SloSpec, reading: &Reading, revision: &str) -> Evaluation 
         .into_iter()
         .filter_map(|objective| {
             let threshold = objective.threshold(slo)?;
+            if !objective.measured_in(mode) {
+                return Some(Measurement {
+                    objective,
+                    measured: None,
+                    threshold,
+                    samples: 0,
+                    verdict: Verdict::NotMeasured,
+                });
+            }
             let (measured, samples) = objective.measure(report);
             let measured = measured.filter(|v| v.is_finite() && samples >= min_samples);
             let verdict = match measured {
@@ -319,6 +384,21 @@ pub fn format_ms(ms: f64) -> String {
         text
     };
     format!("{text}{unit}")
+}
+
+/// Metres with three significant decimals where they matter: `0.012m`, `1.25m`, `12m`.
+pub fn format_metres(m: f64) -> String {
+    let text = if m.abs() >= 10.0 {
+        format!("{m:.1}")
+    } else {
+        format!("{m:.3}")
+    };
+    let text = if text.contains('.') {
+        text.trim_end_matches('0').trim_end_matches('.').to_owned()
+    } else {
+        text
+    };
+    format!("{text}m")
 }
 
 /// A ratio with four decimals, trailing zeros dropped: `0.0213`, `0.01`, `0`.

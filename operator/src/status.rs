@@ -4,40 +4,26 @@ use k8s_openapi::api::core::v1::Pod;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::{Condition, Time};
 use kube::ResourceExt;
 
-use edge_mpc_controller::status::DelaySummary;
+use edge_mpc_api::status::DelaySummary;
 
 use crate::crd::{LatencySummary, MpcController, MpcControllerStatus, PodStatusSummary, Quantiles};
-use crate::desired;
 use crate::rollout::{self, RolloutState};
 use crate::slo::{self, Reading, Verdict};
+use crate::{desired, names};
 
-pub const READY: &str = "Ready";
-pub const PROGRESSING: &str = "Progressing";
-pub const DEGRADED: &str = "Degraded";
-pub const ROLLED_BACK: &str = "RolledBack";
-pub const SLOS_MET: &str = "SLOsMet";
-/// The annotation whose change asks the operator to run a failed revision again.
-pub const RETRY_ANNOTATION: &str = "edgempc.io/retry";
-
-/// Container waiting reasons that mean the pod will not become ready by itself.
-const FAILING_REASONS: &[&str] = &[
-    "CrashLoopBackOff",
-    "ImagePullBackOff",
-    "ErrImagePull",
-    "ErrImageNeverPull",
-    "InvalidImageName",
-    "CreateContainerConfigError",
-    "CreateContainerError",
-    "RunContainerError",
-];
+pub use crate::names::{DEGRADED, PROGRESSING, READY, RETRY_ANNOTATION, ROLLED_BACK, SLOS_MET};
+use crate::pods::FAILING_REASONS;
+pub use crate::pods::is_ready;
 
 /// What the reconciler saw and did in one pass.
 #[derive(Debug, Clone, Default)]
 pub struct Observed<'a> {
     /// The ROS master pod, when one exists.
     pub master: Option<&'a Pod>,
-    /// The MPC pod, when one exists.
+    /// The MPC pod that commands, when one does.
     pub controller: Option<&'a Pod>,
+    /// The MPC pod in shadow the status shows (pre-flight, or the previous commander).
+    pub shadow: Option<&'a Pod>,
     /// The master URI, once known.
     pub master_uri: Option<String>,
     /// The revision the spec asks for, once the master URI is known.
@@ -69,16 +55,6 @@ pub fn summarize(pod: &Pod) -> PodStatusSummary {
             .find_map(|c| c.state.as_ref()?.waiting.as_ref()?.reason.clone())
             .filter(|r| r != "ContainerCreating" && r != "PodInitializing"),
     }
-}
-
-/// Whether the pod's Ready condition is True (and it is not being deleted).
-pub fn is_ready(pod: &Pod) -> bool {
-    pod.metadata.deletion_timestamp.is_none()
-        && pod
-            .status
-            .as_ref()
-            .and_then(|s| s.conditions.as_ref())
-            .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Ready" && c.status == "True"))
 }
 
 fn failing(summary: &PodStatusSummary) -> Option<String> {
@@ -116,7 +92,9 @@ pub fn compute(
     let managed = mpc.spec.ros_master.managed;
     let master = observed.master.map(summarize);
     let controller = observed.controller.map(summarize);
+    let shadow = observed.shadow.map(summarize);
     let current_revision = observed.controller.and_then(desired::pod_revision).map(str::to_owned);
+    let shadow_revision = observed.shadow.and_then(desired::pod_revision).map(str::to_owned);
     let rollout = observed
         .rollout
         .clone()
@@ -126,11 +104,20 @@ pub fn compute(
     let master_ready = !managed || master.as_ref().is_some_and(|m| m.ready);
     let controller_ready = controller.as_ref().is_some_and(|c| c.ready);
     let at_target = target.is_some() && current_revision == target;
-    let rolled_back = update.is_some() && rollout.failed == update && target != update;
+    let preflight_failed = rollout
+        .preflight
+        .as_ref()
+        .filter(|p| p.phase == names::PREFLIGHT_FAILED_PHASE && update.as_deref() == Some(p.revision.as_str()))
+        .filter(|_| rollout.failed == update);
+    let rolled_back = update.is_some() && rollout.failed == update && target != update && preflight_failed.is_none();
+    let preflight = rollout
+        .preflight
+        .as_ref()
+        .filter(|p| p.phase != names::PREFLIGHT_FAILED_PHASE && target.as_deref() == Some(p.revision.as_str()));
     let analysis = rollout
         .analysis
         .as_ref()
-        .filter(|a| target.as_deref() == Some(a.revision.as_str()));
+        .filter(|a| current_revision.as_deref() == Some(a.revision.as_str()));
     let breached = analysis.filter(|a| a.breached_since.is_some());
     let last_eval = analysis.and_then(|a| a.last_evaluation.as_ref());
     let rev = |r: &Option<String>| r.clone().unwrap_or_else(|| "?".into());
@@ -141,7 +128,24 @@ pub fn compute(
         .or_else(|| master.as_ref().and_then(failing))
         .or_else(|| controller.as_ref().and_then(failing));
 
-    let (ready_reason, ready_message) = if controller_ready && master_ready && at_target {
+    let (ready_reason, ready_message) = if controller_ready && master_ready && !at_target {
+        (
+            "ControllerReady",
+            match (preflight, &rollout.handover) {
+                (_, Some(h)) => format!(
+                    "revision {} commands the UAV; command is being handed to revision {}",
+                    rev(&current_revision),
+                    h.to
+                ),
+                (Some(p), None) => format!(
+                    "revision {} commands the UAV; revision {} flies in shadow (pre-flight)",
+                    rev(&current_revision),
+                    p.revision
+                ),
+                (None, None) => format!("revision {} commands the UAV", rev(&current_revision)),
+            },
+        )
+    } else if controller_ready && master_ready && at_target {
         if rolled_back {
             (
                 "ControllerReady",
@@ -160,15 +164,9 @@ pub fn compute(
     } else if !master_ready {
         ("WaitingForRosMaster", "the ROS master pod is not ready yet".to_owned())
     } else if controller.is_none() {
-        ("ControllerPodMissing", "the MPC pod is being created".to_owned())
-    } else if !at_target {
         (
-            "Replacing",
-            format!(
-                "the MPC pod is being replaced: revision {} -> {}",
-                rev(&current_revision),
-                rev(&target)
-            ),
+            "NoCommander",
+            "no MPC pod commands the UAV yet: one is being started or handed command".to_owned(),
         )
     } else {
         ("ControllerNotReady", "the MPC pod is not ready yet".to_owned())
@@ -184,6 +182,43 @@ pub fn compute(
         )
     } else if !ready {
         (true, ready_reason, ready_message.clone())
+    } else if let Some(h) = &rollout.handover {
+        (
+            true,
+            "HandingOver",
+            format!(
+                "handing command from revision {} to {} (term {}, {})",
+                h.from.as_deref().unwrap_or("none"),
+                h.to,
+                h.term,
+                h.reason
+            ),
+        )
+    } else if let Some(p) = preflight {
+        let since = p
+            .ready_at
+            .as_ref()
+            .map_or_else(|| "its pod is ready".to_owned(), |t| format!("since {}", t.0));
+        (
+            true,
+            "Preflight",
+            format!(
+                "revision {} flies in shadow ({}), {since}: it takes command once it has met its SLOs for {}",
+                p.revision,
+                p.reason,
+                mpc.spec.rollout.preflight_for(&mpc.spec.slo)
+            ),
+        )
+    } else if let Some(p) = preflight_failed {
+        (
+            false,
+            names::PREFLIGHT_FAILED,
+            format!(
+                "{}; revision {} commands on. Change the spec, or set the {RETRY_ANNOTATION} annotation to a new value to try it again",
+                p.message.as_deref().unwrap_or("the pre-flight failed"),
+                rev(&current_revision)
+            ),
+        )
     } else if rolled_back {
         (
             false,
@@ -247,7 +282,13 @@ pub fn compute(
                     },
                 ),
         ),
-        (None, None, false) => ("AsExpected", "no failure observed".to_owned()),
+        (None, None, false) => match preflight_failed {
+            Some(p) => (
+                names::PREFLIGHT_FAILED,
+                p.message.clone().unwrap_or_else(|| "the pre-flight failed".into()),
+            ),
+            None => ("AsExpected", "no failure observed".to_owned()),
+        },
     };
     let degraded = degraded_reason != "AsExpected";
 
@@ -326,6 +367,10 @@ pub fn compute(
     let old_conditions = previous.map(|p| p.conditions.as_slice()).unwrap_or_default();
     let phase = if failure.is_some() || breached.is_some() {
         "Degraded"
+    } else if rollout.handover.is_some() {
+        "HandingOver"
+    } else if preflight.is_some() {
+        "Preflight"
     } else if rolled_back {
         "RolledBack"
     } else if analyzing {
@@ -344,9 +389,11 @@ pub fn compute(
         phase: Some(phase.into()),
         ros_master_uri: observed.master_uri.clone(),
         current_revision,
+        shadow_revision,
         update_revision: update,
         ros_master: master,
         controller,
+        shadow,
         latency: observed
             .latency
             .clone()

@@ -50,6 +50,13 @@ fn env_field(c: &Container, name: &str) -> Option<String> {
 
 const MASTER: &str = "http://10.0.0.5:11311";
 
+fn place() -> desired::Placement<'static> {
+    desired::Placement {
+        slot: 0,
+        master_uri: MASTER,
+    }
+}
+
 #[test]
 fn rosmaster_pod_runs_rosmaster_core_on_the_host_network() {
     let mpc = default_mpc();
@@ -78,10 +85,10 @@ fn rosmaster_pod_runs_rosmaster_core_on_the_host_network() {
 #[test]
 fn every_child_is_owned_by_its_mpccontroller() {
     let mpc = default_mpc();
-    let rev = desired::revision(&mpc, MASTER);
+    let rev = desired::revision(&mpc);
     let owners = [
         desired::rosmaster_pod(&mpc).expect("master").metadata.owner_references,
-        desired::controller_pod(&mpc, &rev).metadata.owner_references,
+        desired::controller_pod(&mpc, &rev, &place()).metadata.owner_references,
         desired::config_map(&mpc, &rev).metadata.owner_references,
     ];
     for refs in owners {
@@ -98,10 +105,10 @@ fn every_child_is_owned_by_its_mpccontroller() {
 #[test]
 fn pods_run_unprivileged() {
     let mpc = default_mpc();
-    let rev = desired::revision(&mpc, MASTER);
+    let rev = desired::revision(&mpc);
     for pod in [
         desired::rosmaster_pod(&mpc).expect("master"),
-        desired::controller_pod(&mpc, &rev),
+        desired::controller_pod(&mpc, &rev, &place()),
     ] {
         let sc = container(&pod).security_context.clone().expect("security context");
         assert_eq!(sc.run_as_non_root, Some(true));
@@ -146,8 +153,8 @@ fn managed_master_uri_comes_from_its_host_ip() {
 #[test]
 fn controller_pod_talks_to_the_master_from_the_host_network() {
     let mpc = default_mpc();
-    let rev = desired::revision(&mpc, MASTER);
-    let pod = desired::controller_pod(&mpc, &rev);
+    let rev = desired::revision(&mpc);
+    let pod = desired::controller_pod(&mpc, &rev, &place());
     let spec = pod.spec.as_ref().expect("spec");
     assert_eq!(spec.host_network, Some(true));
     assert_eq!(spec.dns_policy.as_deref(), Some("ClusterFirstWithHostNet"));
@@ -155,9 +162,25 @@ fn controller_pod_talks_to_the_master_from_the_host_network() {
     assert_eq!(env_value(c, "ROS_MASTER_URI").as_deref(), Some(MASTER));
     assert_eq!(env_field(c, "ROS_IP").as_deref(), Some("status.hostIP"));
     assert_eq!(env_value(c, "EDGE_MPC_REVISION"), Some(rev.hash.clone()));
+    let args: Vec<&str> = c.args.iter().flatten().map(String::as_str).collect();
+    let node_name = format!("edge_mpc_controller_{}", rev.hash);
     assert_eq!(
-        c.args.as_deref(),
-        Some(&["--config".to_owned(), "/etc/edge-mpc/controller.yaml".into()][..])
+        args,
+        [
+            "--config",
+            "/etc/edge-mpc/controller.yaml",
+            "--listen",
+            "0.0.0.0:9100",
+            "--node-name",
+            node_name.as_str(),
+            "--role",
+            "shadow"
+        ],
+        "every pod starts in shadow, with its own port and ROS name"
+    );
+    assert_eq!(
+        pod.metadata.name.as_deref(),
+        Some(format!("hb-mpc-{}", rev.hash).as_str())
     );
     let port = &c.ports.as_ref().expect("ports")[0];
     assert_eq!((port.container_port, port.host_port), (9100, Some(9100)));
@@ -185,6 +208,61 @@ fn controller_pod_talks_to_the_master_from_the_host_network() {
 }
 
 #[test]
+fn a_slot_gives_a_pod_its_port_and_probes() {
+    let mpc = default_mpc();
+    let rev = desired::revision(&mpc);
+    let pod = desired::controller_pod(
+        &mpc,
+        &rev,
+        &desired::Placement {
+            slot: 2,
+            master_uri: "http://10.0.0.6:11311",
+        },
+    );
+    let c = container(&pod);
+    let port = &c.ports.as_ref().expect("ports")[0];
+    assert_eq!((port.container_port, port.host_port), (9102, Some(9102)));
+    let probe_port = |p: &Option<k8s_openapi::api::core::v1::Probe>| {
+        p.as_ref().and_then(|p| p.http_get.as_ref()).map(|h| h.port.clone())
+    };
+    let want = Some(k8s_openapi::apimachinery::pkg::util::intstr::IntOrString::Int(9102));
+    assert_eq!(probe_port(&c.readiness_probe), want);
+    assert_eq!(probe_port(&c.liveness_probe), want);
+    assert!(c.args.iter().flatten().any(|a| a == "0.0.0.0:9102"));
+    assert_eq!(env_value(c, "ROS_MASTER_URI").as_deref(), Some("http://10.0.0.6:11311"));
+    assert_eq!(
+        pod.metadata
+            .labels
+            .as_ref()
+            .and_then(|l| l.get(desired::LABEL_SLOT))
+            .map(String::as_str),
+        Some("2")
+    );
+    assert_eq!(desired::free_slot(&[0, 2]), Some(1));
+    assert_eq!(desired::free_slot(&[0, 1, 2]), None);
+    // A revision recorded with the master in its pod spec gets the master of now.
+    let mut old = rev.clone();
+    if let Some(c) = old.pod_spec.containers.first_mut() {
+        c.env
+            .get_or_insert_with(Vec::new)
+            .push(k8s_openapi::api::core::v1::EnvVar {
+                name: "ROS_MASTER_URI".into(),
+                value: Some("http://10.9.9.9:11311".into()),
+                value_from: None,
+            });
+    }
+    let pod = desired::controller_pod(&mpc, &old, &place());
+    let envs: Vec<_> = container(&pod)
+        .env
+        .iter()
+        .flatten()
+        .filter(|e| e.name == "ROS_MASTER_URI")
+        .collect();
+    assert_eq!(envs.len(), 1);
+    assert_eq!(envs[0].value.as_deref(), Some(MASTER));
+}
+
+#[test]
 fn resources_and_placement_come_from_the_spec() {
     let mut spec = example_spec("helix");
     spec.controller.node_selector = Some(BTreeMap::from([("edge".to_owned(), "true".to_owned())]));
@@ -195,7 +273,7 @@ fn resources_and_placement_come_from_the_spec() {
         ..Toleration::default()
     }]);
     let mpc = mk_mpc(spec);
-    let pod = desired::controller_pod(&mpc, &desired::revision(&mpc, MASTER));
+    let pod = desired::controller_pod(&mpc, &desired::revision(&mpc), &place());
     let s = pod.spec.as_ref().expect("spec");
     assert_eq!(
         s.node_selector.as_ref().and_then(|n| n.get("edge")).map(String::as_str),
@@ -221,7 +299,7 @@ fn resources_and_placement_come_from_the_spec() {
 #[test]
 fn config_map_holds_the_spec_as_a_valid_controller_config() {
     let mpc = mk_mpc(example_spec("spiral"));
-    let rev = desired::revision(&mpc, MASTER);
+    let rev = desired::revision(&mpc);
     let cm = desired::config_map(&mpc, &rev);
     assert_eq!(cm.immutable, Some(true));
     let text = cm.data.as_ref().and_then(|d| d.get(CONFIG_KEY)).expect("config key");
@@ -229,7 +307,11 @@ fn config_map_holds_the_spec_as_a_valid_controller_config() {
     config.validate().unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(config.mpc, mpc.spec.mpc);
     assert_eq!(config.uav, mpc.spec.uav);
-    assert_eq!(config.runtime.ros_master_uri, MASTER);
+    // Where the master is belongs to the pod (its ROS_MASTER_URI), not to the revision.
+    assert_eq!(
+        config.runtime.ros_master_uri,
+        edge_mpc_config::RuntimeSettings::default().ros_master_uri
+    );
     assert_eq!(config.runtime.metrics_port, 9101);
     assert_eq!(config.mpc.solver.time_budget, Some(Duration::from_millis(8)));
 }
@@ -237,7 +319,7 @@ fn config_map_holds_the_spec_as_a_valid_controller_config() {
 #[test]
 fn the_revision_hash_follows_what_ends_up_in_the_pod() {
     let base = default_mpc();
-    let hash = |m: &MpcController, uri: &str| desired::revision(m, uri).hash;
+    let hash = |m: &MpcController, _uri: &str| desired::revision(m).hash;
     let h0 = hash(&base, MASTER);
     assert_eq!(h0.len(), 10);
     assert_eq!(h0, hash(&base.clone(), MASTER), "same spec, same hash");
@@ -250,10 +332,10 @@ fn the_revision_hash_follows_what_ends_up_in_the_pod() {
     image.spec.controller.image = "registry.example/edge-mpc/controller:0.2.0".into();
     assert_ne!(hash(&image, MASTER), h0, "the image is in the pod");
 
-    assert_ne!(
+    assert_eq!(
         hash(&base, "http://10.0.0.6:11311"),
         h0,
-        "a moved master needs a new pod"
+        "where the master is is not part of a revision"
     );
 
     let mut slo = base.clone();
@@ -273,7 +355,7 @@ fn the_revision_hash_follows_what_ends_up_in_the_pod() {
 fn every_example_renders_a_valid_config() {
     for name in ["circle", "spiral", "helix"] {
         let mpc = mk_mpc(example_spec(name));
-        desired::revision(&mpc, MASTER)
+        desired::revision(&mpc)
             .config
             .validate()
             .unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -377,6 +459,7 @@ fn status_is_ready_when_both_pods_are_ready_at_the_update_revision() {
     let observed = Observed {
         master: Some(&master),
         controller: Some(&ctl),
+        shadow: None,
         master_uri: Some(MASTER.into()),
         update_revision: Some("abc".into()),
         error: None,
@@ -419,16 +502,46 @@ fn status_is_progressing_while_the_master_or_the_new_revision_is_not_ready() {
     let observed = Observed {
         master: Some(&master),
         controller: Some(&old),
+        shadow: None,
         master_uri: Some(MASTER.into()),
         update_revision: Some("new".into()),
         error: None,
         ..Observed::default()
     };
     let s = status::compute(&mpc, &observed, None, now(1));
-    assert_eq!(cond(&s, "Ready").status, "False");
-    assert_eq!(cond(&s, "Ready").reason, "Replacing");
+    // The old revision still commands the UAV: the controller is ready.
+    assert_eq!(cond(&s, "Ready").status, "True");
+    assert!(
+        cond(&s, "Ready").message.contains("revision old commands the UAV"),
+        "{s:#?}"
+    );
     assert_eq!(s.current_revision.as_deref(), Some("old"));
     assert_eq!(s.update_revision.as_deref(), Some("new"));
+
+    // The new revision flies in shadow: Progressing says so, kubectl shows both.
+    let shadow = mk_pod("hb-mpc-new", "Running", true, Some("new"), None);
+    let rollout = edge_mpc_operator::rollout::RolloutState {
+        preflight: Some(edge_mpc_operator::crd::PreflightStatus {
+            revision: "new".into(),
+            reason: "Rollout".into(),
+            phase: "Analyzing".into(),
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    let observed = Observed {
+        shadow: Some(&shadow),
+        rollout: Some(rollout),
+        ..observed
+    };
+    let s = status::compute(&mpc, &observed, None, now(1));
+    assert_eq!(cond(&s, "Ready").status, "True");
+    assert!(cond(&s, "Ready").message.contains("flies in shadow"), "{s:#?}");
+    assert_eq!(cond(&s, "Progressing").status, "True");
+    assert_eq!(cond(&s, "Progressing").reason, "Preflight");
+    assert_eq!(s.phase.as_deref(), Some("Preflight"));
+    assert_eq!(s.shadow_revision.as_deref(), Some("new"));
+    assert_eq!(s.shadow.as_ref().map(|p| p.name.as_str()), Some("hb-mpc-new"));
 }
 
 #[test]
@@ -439,6 +552,7 @@ fn a_crash_looping_pod_degrades_with_its_reason() {
     let observed = Observed {
         master: Some(&master),
         controller: Some(&ctl),
+        shadow: None,
         master_uri: Some(MASTER.into()),
         update_revision: Some("abc".into()),
         error: None,
@@ -465,6 +579,7 @@ fn unchanged_conditions_keep_their_transition_time() {
     let observed = Observed {
         master: Some(&master),
         controller: Some(&ctl),
+        shadow: None,
         master_uri: Some(MASTER.into()),
         update_revision: Some("abc".into()),
         error: None,
@@ -479,6 +594,7 @@ fn unchanged_conditions_keep_their_transition_time() {
         &mpc,
         &Observed {
             controller: Some(&broken),
+            shadow: None,
             ..observed.clone()
         },
         Some(&second),

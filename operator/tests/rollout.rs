@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use edge_mpc_controller::status::{DelaySummary, StatusReport};
+use edge_mpc_api::status::{DelaySummary, StatusReport};
 use edge_mpc_operator::crd::{MpcController, MpcControllerSpec, MpcControllerStatus, NoDataPolicy, RollbackRecord};
 use edge_mpc_operator::desired::{self, LABEL_CONTROLLER, LABEL_REVISION};
 use edge_mpc_operator::revisions;
@@ -24,7 +24,9 @@ const MASTER: &str = "http://10.0.0.5:11311";
 
 const FAIL_MESSAGE: &str = "execution p99 12.3ms > 5ms (1000 samples)";
 const PASS_MESSAGE: &str = "execution p99 0.61ms <= 5ms (1000 samples), uplink p99 0.48ms <= 30ms (1000 samples), \
-                            downlink p99 2.5ms <= 30ms (1000 samples), deadline-miss ratio 0.002 <= 0.01 (1000 samples)";
+                            downlink p99 2.5ms <= 30ms (1000 samples), deadline-miss ratio 0.002 <= 0.01 (1000 samples), \
+                            tracking error p99 0.012m <= 0.5m (1000 samples), fallback ratio 0 <= 0.05 (1000 samples), \
+                            solver-failure ratio 0 <= 0.05 (1000 samples)";
 const UNREACHABLE_MESSAGE: &str = "status endpoint unreachable: connection refused";
 
 fn ts(s: i64) -> Timestamp {
@@ -58,6 +60,16 @@ fn report(rev: &str, execution_p99_ms: f64, execution_samples: u64) -> StatusRep
         steps: 1000,
         deadline_misses: 2,
         deadline_miss_ratio: 0.002,
+        quality: edge_mpc_api::status::Quality {
+            steps_with_state: 1000,
+            tracking_error: edge_mpc_api::status::DistanceSummary {
+                samples: 1000,
+                p50_m: Some(0.004),
+                p99_m: Some(0.012),
+                max_m: Some(0.02),
+            },
+            ..Default::default()
+        },
         ..StatusReport::default()
     }
 }
@@ -142,6 +154,7 @@ impl Rig {
             update: &self.update,
             retry: self.retry.as_deref(),
             pod: &self.pod,
+            commanding: None,
             evaluation: evaluation.as_ref(),
             now: ts(t),
         };
@@ -258,7 +271,7 @@ fn first_revision_is_promoted_after_passing_for_the_analysis_period() {
     assert_eq!(last.time, time(130));
     assert_eq!((last.verdict.as_str(), last.counted_as.as_str()), ("Pass", "Pass"));
     assert_eq!(last.message, PASS_MESSAGE);
-    assert_eq!(last.measurements.len(), 4);
+    assert_eq!(last.measurements.len(), 7);
 
     // Promoted once: the next passes are watched.
     let d = rig.step(132, Some(pass(A)));
@@ -1030,6 +1043,7 @@ fn run_script(mut carry: impl FnMut(&RolloutState) -> RolloutState) -> Vec<Decis
                 update: e.update,
                 retry: e.retry,
                 pod: &e.pod,
+                commanding: None,
                 evaluation: e.evaluation.as_ref(),
                 now: ts(e.t),
             };
@@ -1193,7 +1207,7 @@ fn a_controller_revision_holds_its_revision() {
     let mut hashes = Vec::new();
     for example in ["circle", "helix", "spiral"] {
         let mpc = mk_mpc(example_spec(example));
-        let rev = desired::revision(&mpc, MASTER);
+        let rev = desired::revision(&mpc);
         let cr = revisions::controller_revision(&mpc, &rev, 4);
         assert_eq!(cr.revision, 4);
         assert_eq!(cr.metadata.name, Some(format!("hb-{}", rev.hash)));
@@ -1369,6 +1383,7 @@ fn compute(rig: &Rig, d: &Decision, pod_rev: &str, now: i64) -> MpcControllerSta
     let observed = Observed {
         master: Some(&master),
         controller: Some(&controller),
+        shadow: None,
         master_uri: Some(MASTER.into()),
         update_revision: Some(rig.update.clone()),
         error: None,
@@ -1423,16 +1438,17 @@ fn status_after_a_rollback_reports_it() {
 }
 
 #[test]
-fn status_while_the_breaching_pod_is_replaced() {
+fn status_while_the_breaching_revision_still_commands() {
+    // Command goes back to the stable revision by a handover: until then the breaching
+    // revision flies the UAV, and the status says so.
     let (rig, d) = Rig::rolled_back();
     let s = compute(&rig, &d, B, 110);
     assert_eq!(s.phase.as_deref(), Some("RolledBack"));
-    assert_eq!(cond_of(&s, status::READY), pair("False", "Replacing"));
+    assert_eq!(cond_of(&s, status::READY), pair("True", "ControllerReady"));
     assert_eq!(
         cond(&s, status::READY).message,
-        format!("the MPC pod is being replaced: revision {B} -> {A}")
+        format!("revision {B} commands the UAV")
     );
-    assert_eq!(cond_of(&s, status::PROGRESSING), pair("True", "Replacing"));
     assert_eq!(cond_of(&s, status::ROLLED_BACK), pair("True", "LatencySLOBreached"));
     assert_eq!(cond_of(&s, status::DEGRADED), pair("True", "LatencySLOBreached"));
 }

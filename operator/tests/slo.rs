@@ -3,8 +3,8 @@
 
 use std::time::{Duration as StdDuration, Instant};
 
+use edge_mpc_api::status::{DelaySummary, StatusReport};
 use edge_mpc_config::Duration;
-use edge_mpc_controller::status::{DelaySummary, StatusReport};
 use edge_mpc_operator::crd::{NoDataPolicy, SloMeasurement, SloSpec};
 use edge_mpc_operator::probe::{self, StatusProbe};
 use edge_mpc_operator::slo::{self, Evaluation, Measurement, Objective, Reading, Verdict};
@@ -40,6 +40,16 @@ fn good_report() -> StatusReport {
     }
 }
 
+/// The default latency objectives, without the control-quality ones (tested on their own below).
+fn timing() -> SloSpec {
+    SloSpec {
+        tracking_error_p99: None,
+        fallback_ratio: None,
+        solver_failure_ratio: None,
+        ..SloSpec::default()
+    }
+}
+
 fn reading(report: StatusReport) -> Reading {
     Reading::Report(Box::new(report))
 }
@@ -60,7 +70,7 @@ fn execution_only(min_samples: u32) -> SloSpec {
         downlink_p99: None,
         deadline_miss_ratio: None,
         min_samples,
-        ..SloSpec::default()
+        ..timing()
     }
 }
 
@@ -69,7 +79,7 @@ fn execution_only(min_samples: u32) -> SloSpec {
 
 #[test]
 fn every_objective_met_passes_and_lists_them_all() {
-    let e = eval(&SloSpec::default(), good_report());
+    let e = eval(&timing(), good_report());
     assert_eq!(e.verdict, Verdict::Pass);
     assert_eq!(e.no_reading, None);
     assert_eq!(
@@ -101,7 +111,7 @@ fn every_objective_met_passes_and_lists_them_all() {
 fn execution_p99_above_its_objective_fails() {
     let mut r = good_report();
     r.execution = delay(812, Some(12.3));
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(e.measurements[0].verdict, Verdict::Fail);
     assert!(e.measurements[1..].iter().all(|m| m.verdict == Verdict::Pass));
@@ -112,7 +122,7 @@ fn execution_p99_above_its_objective_fails() {
 fn uplink_p99_above_its_objective_fails() {
     let mut r = good_report();
     r.uplink = delay(1000, Some(41.7));
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(e.measurements[1].verdict, Verdict::Fail);
     assert_eq!(e.message(), "uplink p99 41.7ms > 30ms (1000 samples)");
@@ -122,7 +132,7 @@ fn uplink_p99_above_its_objective_fails() {
 fn downlink_p99_above_its_objective_fails() {
     let mut r = good_report();
     r.downlink = delay(640, Some(1250.0));
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(e.measurements[2].verdict, Verdict::Fail);
     assert_eq!(e.message(), "downlink p99 1.25s > 30ms (640 samples)");
@@ -134,7 +144,7 @@ fn deadline_miss_ratio_above_its_objective_fails_counting_steps_as_samples() {
     r.steps = 1500;
     r.deadline_misses = 32;
     r.deadline_miss_ratio = 0.0213;
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     let m = &e.measurements[3];
     assert_eq!((m.verdict, m.samples), (Verdict::Fail, 1500));
@@ -146,7 +156,7 @@ fn several_failures_are_all_named_in_order() {
     let mut r = good_report();
     r.execution = delay(1000, Some(7.5));
     r.deadline_miss_ratio = 0.5;
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(
         e.message(),
@@ -161,7 +171,7 @@ fn a_measurement_equal_to_its_objective_passes() {
     r.uplink = delay(1000, Some(30.0));
     r.downlink = delay(1000, Some(30.0));
     r.deadline_miss_ratio = 0.01;
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Pass, "{}", e.message());
     assert_eq!(
         e.message(),
@@ -192,7 +202,7 @@ fn a_failure_wins_over_an_inconclusive_objective() {
     let mut r = good_report();
     r.execution = delay(1000, Some(12.3));
     r.downlink = delay(0, None);
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(
         verdicts(&e),
@@ -212,7 +222,7 @@ fn fewer_samples_than_min_samples_is_inconclusive() {
     let mut r = good_report();
     // Far above the objective, but too few samples to judge.
     r.execution = delay(199, Some(50.0));
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Inconclusive);
     let m = &e.measurements[0];
     assert_eq!((m.verdict, m.measured, m.samples), (Verdict::Inconclusive, None, 199));
@@ -228,14 +238,14 @@ fn fewer_samples_than_min_samples_is_inconclusive() {
 fn exactly_min_samples_is_judged() {
     let mut r = good_report();
     r.execution = delay(200, Some(50.0));
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(e.measurements[0].measured, Some(50.0));
     assert_eq!(e.message(), "execution p99 50ms > 5ms (200 samples)");
 
     let mut r = good_report();
     r.execution = delay(200, Some(1.0));
-    assert_eq!(eval(&SloSpec::default(), r).verdict, Verdict::Pass);
+    assert_eq!(eval(&timing(), r).verdict, Verdict::Pass);
 }
 
 #[test]
@@ -246,7 +256,7 @@ fn min_samples_applies_to_the_steps_of_the_deadline_miss_ratio() {
         downlink_p99: None,
         deadline_miss_ratio: Some(0.01),
         min_samples: 500,
-        ..SloSpec::default()
+        ..timing()
     };
     let mut r = good_report();
     r.steps = 499;
@@ -266,7 +276,7 @@ fn a_missing_or_non_finite_p99_is_inconclusive() {
     for p99 in [None, Some(f64::NAN), Some(f64::INFINITY), Some(f64::NEG_INFINITY)] {
         let mut r = good_report();
         r.uplink = delay(1000, p99);
-        let e = eval(&SloSpec::default(), r);
+        let e = eval(&timing(), r);
         assert_eq!(e.verdict, Verdict::Inconclusive, "p99 {p99:?}");
         let m = &e.measurements[1];
         assert_eq!(
@@ -297,7 +307,7 @@ fn no_objective_at_all_passes_with_a_message_saying_so() {
         uplink_p99: None,
         downlink_p99: None,
         deadline_miss_ratio: None,
-        ..SloSpec::default()
+        ..timing()
     };
     let e = eval(
         &slo,
@@ -314,11 +324,7 @@ fn no_objective_at_all_passes_with_a_message_saying_so() {
 
 #[test]
 fn an_unreachable_endpoint_is_inconclusive_without_measurements() {
-    let e = slo::evaluate(
-        &SloSpec::default(),
-        &Reading::Unreachable("connection refused".into()),
-        REV,
-    );
+    let e = slo::evaluate(&timing(), &Reading::Unreachable("connection refused".into()), REV);
     assert_eq!(e.verdict, Verdict::Inconclusive);
     assert!(e.measurements.is_empty());
     assert_eq!(
@@ -335,7 +341,7 @@ fn a_report_of_another_revision_is_inconclusive_without_measurements() {
     // Even a report that would fail does not count against the wrong revision.
     r.execution = delay(1000, Some(99.0));
     r.revision = "0000000000".into();
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Inconclusive);
     assert!(e.measurements.is_empty());
     assert_eq!(
@@ -346,7 +352,7 @@ fn a_report_of_another_revision_is_inconclusive_without_measurements() {
     // A pod without EDGE_MPC_REVISION reports "".
     let mut r = good_report();
     r.revision = String::new();
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(e.verdict, Verdict::Inconclusive);
     assert_eq!(
         e.no_reading,
@@ -454,7 +460,7 @@ fn measurement_records_are_the_status_strings() {
     r.execution = delay(812, Some(12.3));
     r.downlink = delay(3, Some(2.0));
     r.deadline_miss_ratio = 0.0213;
-    let e = eval(&SloSpec::default(), r);
+    let e = eval(&timing(), r);
     assert_eq!(
         e.records(),
         vec![
@@ -517,12 +523,28 @@ fn objective_fields_and_labels() {
     let fields: Vec<&str> = Objective::ALL.iter().map(|o| o.field()).collect();
     assert_eq!(
         fields,
-        ["executionP99", "uplinkP99", "downlinkP99", "deadlineMissRatio"]
+        [
+            "executionP99",
+            "uplinkP99",
+            "downlinkP99",
+            "deadlineMissRatio",
+            "trackingErrorP99",
+            "fallbackRatio",
+            "solverFailureRatio"
+        ]
     );
     let labels: Vec<&str> = Objective::ALL.iter().map(|o| o.label()).collect();
     assert_eq!(
         labels,
-        ["execution p99", "uplink p99", "downlink p99", "deadline-miss ratio"]
+        [
+            "execution p99",
+            "uplink p99",
+            "downlink p99",
+            "deadline-miss ratio",
+            "tracking error p99",
+            "fallback ratio",
+            "solver-failure ratio"
+        ]
     );
 }
 
@@ -597,7 +619,7 @@ async fn probe_reading_feeds_the_evaluation() {
     let body = serde_json::to_vec(&report).expect("json");
     let (url, _server) = serve_once(http_response("200 OK", "application/json", &body)).await;
     let reading = StatusProbe::default().read(&url, TIMEOUT).await;
-    let e = slo::evaluate(&SloSpec::default(), &reading, REV);
+    let e = slo::evaluate(&timing(), &reading, REV);
     assert_eq!(e.verdict, Verdict::Fail);
     assert_eq!(e.message(), "execution p99 12.3ms > 5ms (1000 samples)");
 }
@@ -671,4 +693,93 @@ async fn probe_a_server_that_never_answers_is_unreachable_within_the_timeout() {
     assert!(elapsed >= StdDuration::from_millis(290), "{elapsed:?}");
     assert!(elapsed < StdDuration::from_secs(2), "{elapsed:?}");
     server.abort();
+}
+
+// ---------------------------------------------------------------------------------------
+// Control quality, and what a shadow is judged on
+
+fn with_quality(mut r: StatusReport, tracking_p99: Option<f64>, fallbacks: f64, failures: f64) -> StatusReport {
+    r.quality = edge_mpc_api::status::Quality {
+        steps_with_state: 1000,
+        tracking_error: edge_mpc_api::status::DistanceSummary {
+            samples: if tracking_p99.is_some() { 1000 } else { 0 },
+            p50_m: tracking_p99.map(|v| v / 3.0),
+            p99_m: tracking_p99,
+            max_m: tracking_p99.map(|v| v * 1.5),
+        },
+        fallbacks: (fallbacks * 1000.0) as u64,
+        fallback_ratio: fallbacks,
+        solver_failures: (failures * 1000.0) as u64,
+        solver_failure_ratio: failures,
+    };
+    r
+}
+
+#[test]
+fn the_default_objectives_include_control_quality_that_good_flights_meet() {
+    let slo = SloSpec::default();
+    let e = eval(&slo, with_quality(good_report(), Some(0.012), 0.0, 0.0));
+    assert_eq!(e.verdict, Verdict::Pass, "{}", e.message());
+    // Every objective is measured by default (their names are pinned above).
+    let measured: Vec<Objective> = e.measurements.iter().map(|m| m.objective).collect();
+    assert_eq!(measured, Objective::ALL);
+}
+
+#[test]
+fn fast_but_useless_fails_on_fallbacks_and_solver_failures() {
+    // Every solve hits its time limit: every step sends a fallback, the timing is fine.
+    let slo = SloSpec::default();
+    let e = eval(&slo, with_quality(good_report(), Some(0.03), 1.0, 1.0));
+    assert_eq!(e.verdict, Verdict::Fail);
+    assert_eq!(
+        e.message(),
+        "fallback ratio 1 > 0.05 (1000 samples), solver-failure ratio 1 > 0.05 (1000 samples)"
+    );
+    let e = eval(&slo, with_quality(good_report(), Some(2.5), 0.0, 0.0));
+    assert_eq!(e.message(), "tracking error p99 2.5m > 0.5m (1000 samples)");
+}
+
+#[test]
+fn a_shadow_is_not_judged_on_what_it_cannot_measure() {
+    let slo = SloSpec::default();
+    // Nothing on the downlink (it sends nothing), the tracking error of another's flight.
+    let mut r = with_quality(good_report(), Some(3.0), 0.0, 0.0);
+    r.downlink = delay(0, None);
+    let commanding = slo::evaluate_as(&slo, &reading(r.clone()), REV, slo::Mode::Commanding);
+    assert_eq!(commanding.verdict, Verdict::Fail);
+    let shadow = slo::evaluate_as(&slo, &reading(r), REV, slo::Mode::Shadow);
+    assert_eq!(shadow.verdict, Verdict::Pass, "{}", shadow.message());
+    let not_measured: Vec<&str> = shadow
+        .measurements
+        .iter()
+        .filter(|m| m.verdict == Verdict::NotMeasured)
+        .map(|m| m.objective.field())
+        .collect();
+    assert_eq!(not_measured, ["downlinkP99", "trackingErrorP99"]);
+    let record = shadow.records();
+    let downlink = record.iter().find(|m| m.slo == "downlinkP99").expect("downlink record");
+    assert_eq!(
+        (downlink.verdict.as_str(), downlink.measured.as_ref()),
+        ("NotMeasured", None)
+    );
+    assert!(
+        shadow.message().contains("downlink p99 not measured in shadow"),
+        "{}",
+        shadow.message()
+    );
+}
+
+#[test]
+fn a_partial_slo_block_keeps_the_control_quality_objectives() {
+    // The e2e's and the examples' slo blocks set only timing objectives: the quality
+    // objectives stay on at their defaults (a ratio of 1 turns one off).
+    let slo: SloSpec = serde_json::from_value(serde_json::json!({"executionP99": "5ms", "window": "10s"}))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(
+        (slo.tracking_error_p99, slo.fallback_ratio, slo.solver_failure_ratio),
+        (Some(0.5), Some(0.05), Some(0.05))
+    );
+    let off: SloSpec =
+        serde_json::from_value(serde_json::json!({"fallbackRatio": 1.0})).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(off.fallback_ratio, Some(1.0));
 }
