@@ -11,7 +11,8 @@
 //! | `heavy:MEDIAN,SIGMA,P_TAIL,TAIL_SCALE,TAIL_SHAPE,MAX` | lognormal body, Pareto tail, capped ([`mpc::sim::DelayModel::HeavyTail`]) |
 //!
 //! Durations take `s`, `ms` or `us`. Links deliver in order, as TCP does: a late message
-//! holds back the ones behind it.
+//! holds back the ones behind it. A link's delay can start later ([`Link::delayed_from`]):
+//! messages sent before that time go through without one.
 
 use std::collections::VecDeque;
 use std::fmt;
@@ -183,6 +184,8 @@ pub struct Link<T> {
     rng: Rng,
     queue: VecDeque<(f64, f64, T)>,
     last_release: f64,
+    /// Messages sent before this time get no delay.
+    delay_from: f64,
 }
 
 impl<T> Link<T> {
@@ -192,12 +195,26 @@ impl<T> Link<T> {
             rng: Rng::new(seed),
             queue: VecDeque::new(),
             last_release: f64::NEG_INFINITY,
+            delay_from: f64::NEG_INFINITY,
         }
+    }
+
+    /// The delay applies only to messages sent at or after `t` (on the clock of
+    /// [`Link::send`]); before it, none. The delays after `t` are the ones the link would
+    /// have had from the start.
+    pub fn delayed_from(mut self, t: f64) -> Self {
+        self.delay_from = t;
+        self
     }
 
     /// Sends `msg` at time `now` (s, any monotonic clock); returns when it will be released.
     pub fn send(&mut self, now: f64, msg: T) -> f64 {
-        let release = (now + self.delay.sample(&mut self.rng)).max(self.last_release);
+        let delay = if now >= self.delay_from {
+            self.delay.sample(&mut self.rng)
+        } else {
+            0.0
+        };
+        let release = (now + delay).max(self.last_release);
         self.last_release = release;
         self.queue.push_back((now, release, msg));
         release
@@ -329,5 +346,52 @@ mod tests {
         let mut none = Link::new(DelaySpec::None.model(Direction::Downlink), 3);
         none.send(1.0, ());
         assert!(none.due(1.0).is_some() && none.is_empty());
+    }
+
+    #[test]
+    fn a_delay_that_starts_later_leaves_the_messages_before_it_alone() {
+        let spec = DelaySpec::Uniform(0.02, 0.05);
+        let mut later = Link::new(spec.model(Direction::Downlink), 5).delayed_from(2.995);
+        let mut always = Link::new(spec.model(Direction::Downlink), 5);
+        let mut held = Vec::new();
+        for k in 0..600 {
+            let now = k as f64 * 0.01;
+            let release = later.send(now, k);
+            held.push((now, release - now, always.send(now, k) - now));
+        }
+        for &(now, d, _) in held.iter().filter(|h| h.0 < 2.995) {
+            assert_eq!(d, 0.0, "delayed at {now} s");
+        }
+        let after: Vec<_> = held.iter().filter(|h| h.0 >= 2.995).collect();
+        assert_eq!(after.len(), 300);
+        assert!(
+            after.iter().all(|h| (0.02..0.05 + 1e-9).contains(&h.1)),
+            "not delayed after 3 s"
+        );
+        // the delays after the start are the link's own: the same sequence as from the
+        // start, held back where messages ahead were released later
+        let k0 = 300;
+        assert!(
+            (held[k0].1 - held[0].2).abs() < 1e-12,
+            "{} vs {}",
+            held[k0].1,
+            held[0].2
+        );
+        // still in order, nothing lost, every message released at or after its send time
+        let mut out = Vec::new();
+        for k in 0..700 {
+            while let Some((sent, at, m)) = later.due(k as f64 * 0.01) {
+                assert!(at >= sent);
+                out.push(m);
+            }
+        }
+        assert_eq!(out, (0..600).collect::<Vec<_>>());
+        // from 0 (or before) it is the plain link
+        let mut zero = Link::new(spec.model(Direction::Uplink), 5).delayed_from(0.0);
+        let mut plain = Link::new(spec.model(Direction::Uplink), 5);
+        for k in 0..100 {
+            let now = k as f64 * 0.01;
+            assert_eq!(zero.send(now, ()), plain.send(now, ()));
+        }
     }
 }

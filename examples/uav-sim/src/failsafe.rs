@@ -28,13 +28,18 @@ pub struct Failsafe {
 impl Failsafe {
     /// The failsafe of a plant: hover thrust `mass * gravity`.
     pub fn new(timeout: f64, params: &PlantParams) -> Self {
+        Self::with_hover_thrust(timeout, params.mass_kg * params.gravity)
+    }
+
+    /// The failsafe holding `thrust_n` (the plant's hover thrust, N).
+    pub fn with_hover_thrust(timeout: f64, thrust_n: f64) -> Self {
         Self {
             timeout,
             hover: Command {
                 roll: 0.0,
                 pitch: 0.0,
                 yaw_rate: 0.0,
-                thrust_n: params.mass_kg * params.gravity,
+                thrust_n,
             },
         }
     }
@@ -101,6 +106,11 @@ impl CommandInput {
         }
         self.engaged = engaged;
         (cmd, engaged)
+    }
+
+    /// Whether a command has arrived (before the first the motors are off).
+    pub fn received_any(&self) -> bool {
+        self.last.is_some()
     }
 
     /// Whether the failsafe was engaged at the last step.

@@ -7,6 +7,10 @@
 //! clock and sends it over the uplink, which holds it for the injected uplink delay.
 //! When no command has arrived for `command_timeout`, the UAV's command-loss failsafe
 //! holds it level with hover thrust until the next one ([`crate::failsafe`]).
+//!
+//! The command subscription takes commands from every publisher of the topic (as ROS
+//! subscribers do; one that registers mid-flight is connected too), so during a handover
+//! between two controllers the UAV records what both sent ([`crate::commands`]).
 
 use std::io::{IsTerminal as _, Read as _, Write as _};
 use std::net::{Ipv4Addr, TcpStream, ToSocketAddrs as _};
@@ -22,13 +26,15 @@ use edge_mpc_controller::ros::{NodeOptions, RosNode};
 use edge_mpc_controller::status::StatusReport;
 use mpc::sim::Rng;
 
+use crate::commands::CommandArrival;
 use crate::delay::{DelaySpec, Direction, Link};
 use crate::failsafe::{CommandInput, Failsafe};
-use crate::plant::{Command, Plant, PlantParams, PlantState, SensorNoise, Wind, measure};
+use crate::plant::{Command, Wind};
 use crate::recorder::{
     DownlinkSample, Extras, FlightLog, FlightMeta, HostCpu, Sample, StatusPoll, histogram_delta, parse_histograms,
 };
 use crate::reference::{TrajectoryParams, window_message};
+use crate::uav::{PlantConfig, Uav};
 
 /// Everything a flight needs.
 #[derive(Debug, Clone)]
@@ -51,12 +57,18 @@ pub struct FlightOptions {
     pub tolerance: f64,
     pub uplink: DelaySpec,
     pub downlink: DelaySpec,
+    /// The injected delays apply from these flight times on, s (before, none).
+    pub uplink_delay_after: f64,
+    pub downlink_delay_after: f64,
+    /// The controller's command period (1 / its `mpc.rateHz`), s: command gaps are
+    /// counted against it.
+    pub command_period: f64,
     pub seed: u64,
-    pub plant: PlantParams,
+    /// Which plant flies, its parameters and its odometry noise.
+    pub plant: PlantConfig,
     pub wind_mean: [f64; 3],
     pub gust_sigma: f64,
     pub gust_tau: f64,
-    pub noise: SensorNoise,
     pub odometry_rate: f64,
     pub plant_step: f64,
     /// Command-loss failsafe: after this long without a command (s) the UAV's autopilot
@@ -89,12 +101,14 @@ impl Default for FlightOptions {
             tolerance: 0.4,
             uplink: DelaySpec::None,
             downlink: DelaySpec::None,
+            uplink_delay_after: 0.0,
+            downlink_delay_after: 0.0,
+            command_period: crate::recorder::DEFAULT_COMMAND_PERIOD_S,
             seed: 1,
-            plant: PlantParams::default(),
+            plant: PlantConfig::default(),
             wind_mean: [0.0; 3],
             gust_sigma: 0.0,
             gust_tau: 2.0,
-            noise: SensorNoise::default(),
             odometry_rate: 100.0,
             plant_step: 0.001,
             command_timeout: 0.5,
@@ -160,6 +174,7 @@ fn host_jiffies() -> Option<(f64, f64, f64)> {
 struct Shared {
     samples: Vec<Sample>,
     downlink: Vec<DownlinkSample>,
+    commands: Vec<CommandArrival>,
     polls: Vec<StatusPoll>,
     host: Vec<HostCpu>,
     odometry_sent: u64,
@@ -288,6 +303,11 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         .unwrap_or(0.0);
 
     // the UAV
+    let uav = {
+        let first = traj.state_at(0.0);
+        let [x0, y0] = opts.start_xy.unwrap_or([first[0], first[1]]);
+        Uav::on_ground(&opts.plant, x0, y0)?
+    };
     let sim = if let (Some(odom_pub), Some(feedback_pub)) = (odom_pub, feedback_pub) {
         let (opts, shared, done, traj) = (opts.clone(), shared.clone(), done.clone(), traj.clone());
         let rt = tokio::runtime::Handle::current();
@@ -295,15 +315,18 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             let _rt = rt.enter();
             let dt = opts.plant_step;
             let odom_period = 1.0 / opts.odometry_rate;
-            let first = traj.state_at(0.0);
-            let [x0, y0] = opts.start_xy.unwrap_or([first[0], first[1]]);
-            let mut plant = Plant::new(opts.plant.clone(), PlantState::on_ground(x0, y0), Command::default());
-            let mut input = CommandInput::new(Failsafe::new(opts.command_timeout, &opts.plant));
+            let mut plant = uav;
+            let mut input = CommandInput::new(Failsafe::with_hover_thrust(
+                opts.command_timeout,
+                opts.plant.hover_thrust(),
+            ));
             let mut wind = Wind::new(opts.wind_mean, opts.gust_sigma, opts.gust_tau);
             let mut rng = Rng::new(opts.seed.wrapping_mul(3).wrapping_add(1));
-            let mut up: Link<(usize, Odometry)> = Link::new(opts.uplink.model(Direction::Uplink), opts.seed);
+            let mut up: Link<(usize, Odometry)> =
+                Link::new(opts.uplink.model(Direction::Uplink), opts.seed).delayed_from(opts.uplink_delay_after);
             let mut down: Link<RollPitchYawrateThrust> =
-                Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17));
+                Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17))
+                    .delayed_from(opts.downlink_delay_after);
             let mut sim_t = 0.0f64;
             let mut steps = 0u64;
             let mut next_odom = 0.0f64;
@@ -343,10 +366,15 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                             t: t_next,
                             delay: received.seconds_since(cmd.header.stamp),
                         });
+                        s.commands.push(CommandArrival {
+                            t: t_next,
+                            seq: cmd.header.seq,
+                            stamp_s: cmd.header.stamp.as_secs_f64(),
+                        });
                     }
                     let was_engaged = input.engaged();
                     let (command, engaged) = input.step(t_next, dt);
-                    plant.command = command;
+                    plant.set_command(input.received_any().then_some(command));
                     if engaged != was_engaged {
                         if engaged {
                             eprintln!(
@@ -366,7 +394,7 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                     sim_t = t_next;
                     if sim_t + 1e-9 >= next_odom {
                         next_odom += odom_period;
-                        let m = measure(&plant, &opts.noise, &mut rng);
+                        let m = plant.odometry(&opts.plant, &mut rng);
                         let stamp = wall(t0_wall, sim_t);
                         let odom = Odometry {
                             header: Header {
@@ -374,7 +402,8 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                                 stamp,
                                 frame_id: "world".into(),
                             },
-                            child_frame_id: "hummingbird/base_link".into(),
+                            // as RotorS' odometry sensor names its frame
+                            child_frame_id: "hummingbird/odometry_sensor1".into(),
                             position: m.position,
                             orientation: m.orientation,
                             linear: m.linear_body,
@@ -382,15 +411,16 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                             ..Odometry::default()
                         };
                         let r = traj.state_at(sim_t);
-                        let c = plant.command;
+                        let c = plant.command();
+                        let truth = plant.truth();
                         let mut s = lock(&shared);
                         let index = s.samples.len();
                         s.samples.push(Sample {
                             t: sim_t,
                             reference: [r[0], r[1], r[2], r[3], r[4], r[5]],
-                            position: plant.state.position,
-                            velocity: plant.state.velocity,
-                            rpy: plant.state.rpy,
+                            position: truth.position,
+                            velocity: truth.velocity,
+                            rpy: truth.rpy,
                             command: [c.thrust_n, c.roll, c.pitch, c.yaw_rate],
                             uplink_hold: f64::NAN,
                             failsafe: input.engaged(),
@@ -549,10 +579,10 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         }
     }
     let s = std::mem::take(&mut *lock(&shared));
-    let noise = opts.noise;
     Ok(FlightLog {
         samples: s.samples,
         downlink: s.downlink,
+        commands: s.commands,
         extras: Extras {
             meta: FlightMeta {
                 trajectory: opts.trajectory.kind.name().into(),
@@ -568,16 +598,18 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
                     "mean {:?} m/s, gusts {} m/s over {} s",
                     opts.wind_mean, opts.gust_sigma, opts.gust_tau
                 ),
-                noise: format!(
-                    "position {} m, velocity {} m/s, attitude {} rad",
-                    noise.position, noise.velocity, noise.attitude
-                ),
+                noise: opts.plant.noise_description(),
+                plant: opts.plant.kind.name().into(),
+                mass_kg: opts.plant.mass_kg(),
                 started_unix_s,
                 odometry_sent: s.odometry_sent,
                 commands_received: s.commands_received,
                 command_timeout_s: opts.command_timeout.max(0.0),
                 failsafe_engagements: s.failsafe_engagements,
                 failsafe_s: s.failsafe_s,
+                command_period_s: opts.command_period,
+                uplink_delay_after_s: opts.uplink_delay_after.max(0.0),
+                downlink_delay_after_s: opts.downlink_delay_after.max(0.0),
             },
             polls: s.polls,
             host_cpu: s.host,

@@ -5,8 +5,9 @@
 //! command) and what the controller reported (its `/status` polled twice a second, its
 //! Prometheus delay histograms at the start and the end of the flight), and the edge
 //! machine's CPU load, and when the UAV's command-loss failsafe held it level (see
-//! [`crate::failsafe`]). A report directory holds it as `flight.csv`, `downlink.csv` and
-//! `log.json`; [`summarize`] computes the summary from those alone.
+//! [`crate::failsafe`]), and every command's arrival with its `header.seq` and stamp (see
+//! [`crate::commands`]). A report directory holds it as `flight.csv`, `downlink.csv`,
+//! `commands.csv` and `log.json`; [`summarize`] computes the summary from those alone.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -15,6 +16,8 @@ use std::path::Path;
 use anyhow::Context as _;
 use edge_mpc_controller::status::{StatusReport, nearest_rank};
 use serde::{Deserialize, Serialize};
+
+use crate::commands::{CommandArrival, CommandGaps, command_gaps};
 
 /// One odometry tick (100 Hz): reference, truth and the command held.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -139,6 +142,35 @@ pub struct FlightMeta {
     /// Total time the failsafe was engaged, s, counted every plant step.
     #[serde(default)]
     pub failsafe_s: f64,
+    /// The controller's command period, s, that command gaps are counted against
+    /// (0 in logs written before it: [`DEFAULT_COMMAND_PERIOD_S`]).
+    #[serde(default)]
+    pub command_period_s: f64,
+    /// The injected delays apply from these flight times on, s (0: from the start).
+    #[serde(default)]
+    pub uplink_delay_after_s: f64,
+    #[serde(default)]
+    pub downlink_delay_after_s: f64,
+    /// The plant flown: `paper-model` or `rotors` (empty in logs written before the choice).
+    #[serde(default)]
+    pub plant: String,
+    /// The plant's mass, kg (0 in logs written before it).
+    #[serde(default)]
+    pub mass_kg: f64,
+}
+
+/// The controller's default command period (`mpc.rateHz` 100), s.
+pub const DEFAULT_COMMAND_PERIOD_S: f64 = 0.01;
+
+impl FlightMeta {
+    /// The command period gaps are counted against, s.
+    pub fn command_period(&self) -> f64 {
+        if self.command_period_s > 0.0 {
+            self.command_period_s
+        } else {
+            DEFAULT_COMMAND_PERIOD_S
+        }
+    }
 }
 
 /// The part of the log that is not a table.
@@ -156,8 +188,12 @@ pub struct Extras {
 pub struct FlightLog {
     pub samples: Vec<Sample>,
     pub downlink: Vec<DownlinkSample>,
+    /// Every command's arrival, in order (empty in logs written before `commands.csv`).
+    pub commands: Vec<CommandArrival>,
     pub extras: Extras,
 }
+
+const COMMAND_COLUMNS: &str = "t,seq,stamp_s";
 
 fn csv(header: &str, rows: impl Iterator<Item = Vec<f64>>) -> String {
     let mut out = String::from(header);
@@ -185,7 +221,7 @@ fn parse_csv(text: &str) -> anyhow::Result<Vec<Vec<f64>>> {
 }
 
 impl FlightLog {
-    /// Writes `flight.csv`, `downlink.csv` and `log.json` into `dir`.
+    /// Writes `flight.csv`, `downlink.csv`, `commands.csv` and `log.json` into `dir`.
     pub fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
         std::fs::write(
@@ -195,6 +231,13 @@ impl FlightLog {
         std::fs::write(
             dir.join("downlink.csv"),
             csv("t,downlink_s", self.downlink.iter().map(|d| vec![d.t, d.delay])),
+        )?;
+        std::fs::write(
+            dir.join("commands.csv"),
+            csv(
+                COMMAND_COLUMNS,
+                self.commands.iter().map(|c| vec![c.t, f64::from(c.seq), c.stamp_s]),
+            ),
         )?;
         std::fs::write(dir.join("log.json"), serde_json::to_string_pretty(&self.extras)?)?;
         Ok(())
@@ -218,12 +261,38 @@ impl FlightLog {
                 _ => anyhow::bail!("downlink.csv: a row without 2 columns"),
             })
             .collect::<anyhow::Result<_>>()?;
+        // logs written before commands.csv have none
+        let commands = if dir.join("commands.csv").exists() {
+            parse_csv(&read("commands.csv")?)
+                .context("commands.csv")?
+                .iter()
+                .map(|r| match r[..] {
+                    [t, seq, stamp_s] if seq >= 0.0 && seq <= f64::from(u32::MAX) && seq.fract() == 0.0 => {
+                        Ok(CommandArrival {
+                            t,
+                            seq: seq as u32,
+                            stamp_s,
+                        })
+                    }
+                    _ => anyhow::bail!("commands.csv: a row without 3 columns ({COMMAND_COLUMNS}) or a bad seq"),
+                })
+                .collect::<anyhow::Result<_>>()?
+        } else {
+            Vec::new()
+        };
         let extras = serde_json::from_str(&read("log.json")?).context("log.json")?;
         Ok(Self {
             samples,
             downlink,
+            commands,
             extras,
         })
+    }
+
+    /// The command gaps in a window of the flight (flight time, s), against the flight's
+    /// command period.
+    pub fn command_gaps(&self, from: f64, to: f64) -> CommandGaps {
+        command_gaps(&self.commands, from, to, self.extras.meta.command_period())
     }
 }
 
@@ -326,6 +395,16 @@ pub struct Summary {
     pub failsafe_engagements: u64,
     #[serde(default)]
     pub failsafe_s: f64,
+    /// The injected delays' start, flight time, s (0: from the start).
+    #[serde(default)]
+    pub uplink_delay_after_s: f64,
+    #[serde(default)]
+    pub downlink_delay_after_s: f64,
+    /// The commands as they arrived on the UAV after take-off, to the end of the flight:
+    /// gaps between them (ms) against the command period, doubled arrivals and `header.seq`
+    /// anomalies ([`command_gaps`]).
+    #[serde(default)]
+    pub command_gaps: CommandGaps,
 }
 
 /// The controller's view of one delay over the flight: the mean from its Prometheus
@@ -435,6 +514,9 @@ pub fn summarize(log: &FlightLog) -> Summary {
         command_timeout_s: meta.command_timeout_s,
         failsafe_engagements: meta.failsafe_engagements,
         failsafe_s: meta.failsafe_s,
+        uplink_delay_after_s: meta.uplink_delay_after_s,
+        downlink_delay_after_s: meta.downlink_delay_after_s,
+        command_gaps: log.command_gaps(meta.takeoff_s, meta.duration_s),
     }
 }
 
@@ -446,10 +528,22 @@ fn ms(v: Option<f64>) -> String {
 pub fn markdown(s: &Summary) -> String {
     let mut m = String::new();
     let _ = writeln!(m, "# Flight report: {}\n", s.trajectory);
+    let after = |t: f64| {
+        if t > 0.0 {
+            format!(" from {t} s on")
+        } else {
+            String::new()
+        }
+    };
     let _ = writeln!(
         m,
-        "{:.0} s flight, errors from {:.0} s on (after take-off); injected delays: uplink `{}`, downlink `{}`.\n",
-        s.duration_s, s.takeoff_s, s.uplink_delay, s.downlink_delay
+        "{:.0} s flight, errors from {:.0} s on (after take-off); injected delays: uplink `{}`{}, downlink `{}`{}.\n",
+        s.duration_s,
+        s.takeoff_s,
+        s.uplink_delay,
+        after(s.uplink_delay_after_s),
+        s.downlink_delay,
+        after(s.downlink_delay_after_s)
     );
     let _ = writeln!(m, "## Tracking\n\n| | value |\n|---|---|");
     let _ = writeln!(m, "| RMS error (Euclidean) | {:.3} m |", s.rms_error_m);
@@ -503,6 +597,34 @@ pub fn markdown(s: &Summary) -> String {
         "\nOdometry sent {}, commands received {}; controller over the flight: {} deadline misses, {} fallbacks, {} hover commands.",
         s.odometry_sent, s.commands_received, s.deadline_misses, s.fallbacks, s.hover_commands
     );
+    let g = &s.command_gaps;
+    let _ = writeln!(
+        m,
+        "\n## Commands on the UAV\n\nAs they arrived (after the injected delay), {:.1} s to {:.1} s, against a {} ms command period.\n\n| | value |\n|---|---|",
+        g.from_s, g.to_s, g.period_ms
+    );
+    let _ = writeln!(m, "| arrivals | {} |", g.arrivals);
+    let _ = writeln!(
+        m,
+        "| gap between commands: p50 / p99 / max | {} / {} / {} ms |",
+        ms(g.p50_gap_ms),
+        ms(g.p99_gap_ms),
+        ms(g.max_gap_ms)
+    );
+    if let Some(t) = g.max_gap_end_s {
+        let _ = writeln!(m, "| the largest gap ended at | {t:.3} s |");
+    }
+    let _ = writeln!(m, "| gaps over 1.5 periods | {} |", g.long_gaps);
+    let _ = writeln!(
+        m,
+        "| doubled (under half a period after the one before) | {} |",
+        g.doubled
+    );
+    let _ = writeln!(
+        m,
+        "| header.seq: duplicates / regressions / skips | {} / {} / {} |",
+        g.seq_duplicates, g.seq_regressions, g.seq_skips
+    );
     if s.command_timeout_s > 0.0 {
         let _ = writeln!(
             m,
@@ -525,8 +647,22 @@ pub fn one_line(s: &Summary) -> String {
     } else {
         String::new()
     };
+    let g = &s.command_gaps;
+    let commands = if g.arrivals > 0 {
+        format!(
+            "; command gap max {} ms, {} long, {} doubled, seq {} dup {} back {} skip",
+            ms(g.max_gap_ms),
+            g.long_gaps,
+            g.doubled,
+            g.seq_duplicates,
+            g.seq_regressions,
+            g.seq_skips
+        )
+    } else {
+        String::new()
+    };
     format!(
-        "{}: RMS {:.3} m, max {:.3} m, {:.1} % within {} m per axis; d1 p99 {} ms, d2 p99 {} ms, d3 p99 {} ms{failsafe}",
+        "{}: RMS {:.3} m, max {:.3} m, {:.1} % within {} m per axis; d1 p99 {} ms, d2 p99 {} ms, d3 p99 {} ms{commands}{failsafe}",
         s.trajectory,
         s.rms_error_m,
         s.max_error_m,
@@ -636,6 +772,23 @@ mod tests {
                 delay: k as f64 * 0.001,
             })
             .collect();
+        // commands at 100 Hz from 5 s, seq from 7: a 100 ms gap after 6 s (seq 107, then
+        // 108 at 6.1 s), and seq 300 arriving twice, 1 ms apart, at 8.02 s
+        let mut commands: Vec<CommandArrival> = (0..500)
+            .map(|k| {
+                let t = 5.0 + f64::from(k) * 0.01 + if k > 100 { 0.09 } else { 0.0 };
+                CommandArrival {
+                    t,
+                    seq: 7 + k,
+                    stamp_s: 1.7e9 + t - 0.004,
+                }
+            })
+            .collect();
+        let twice = CommandArrival {
+            t: commands[293].t + 0.001,
+            ..commands[293]
+        };
+        commands.insert(294, twice);
         let mut s0 = StatusReport::default();
         s0.cpu.user_seconds = 1.0;
         s0.counters.deadline_misses_total = 3;
@@ -660,6 +813,7 @@ mod tests {
         FlightLog {
             samples,
             downlink,
+            commands,
             extras: Extras {
                 meta: FlightMeta {
                     trajectory: "circle".into(),
@@ -754,6 +908,74 @@ mod tests {
         let json = serde_json::to_value(&s).unwrap_or_default();
         assert_eq!(json["failsafe_engagements"], 1);
         assert_eq!(json["failsafe_s"], 0.4996);
+    }
+
+    #[test]
+    fn commands_round_trip_and_their_gaps_are_in_the_summary() {
+        let dir = std::env::temp_dir().join(format!("uav-sim-commands-{}", std::process::id()));
+        known_flight().save(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        let text = std::fs::read_to_string(dir.join("commands.csv")).unwrap_or_default();
+        let log = FlightLog::load(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(text.lines().next(), Some("t,seq,stamp_s"));
+        assert_eq!(text.lines().nth(1), Some("5,7,1700000004.996"));
+        assert_eq!(log.commands, known_flight().commands, "seq and stamps exact");
+        // after take-off (5 s) to the end (10 s), 100 ms period, as the controller's default
+        let s = summarize(&log);
+        let g = &s.command_gaps;
+        assert_eq!((g.from_s, g.to_s, g.period_ms), (5.0, 10.0, 10.0));
+        assert_eq!((g.arrivals, g.gaps), (493, 493), "{g:?}");
+        assert!((g.max_gap_ms.unwrap_or(0.0) - 100.0).abs() < 1e-6, "{g:?}");
+        assert!((g.max_gap_end_s.unwrap_or(0.0) - 6.1).abs() < 1e-9);
+        assert!((g.p99_gap_ms.unwrap_or(0.0) - 10.0).abs() < 1e-6);
+        assert_eq!(
+            (g.long_gaps, g.doubled, g.seq_duplicates, g.seq_regressions, g.seq_skips),
+            (1, 1, 1, 0, 0)
+        );
+        let md = markdown(&s);
+        assert!(
+            md.contains("| gap between commands: p50 / p99 / max | 10.00 / 10.00 / 100.00 ms |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| header.seq: duplicates / regressions / skips | 1 / 0 / 0 |"),
+            "{md}"
+        );
+        assert!(
+            one_line(&s).contains("; command gap max 100.00 ms, 1 long, 1 doubled, seq 1 dup 0 back 0 skip;"),
+            "{}",
+            one_line(&s)
+        );
+        // a window: the gap alone
+        let w = log.command_gaps(6.05, 6.06);
+        assert_eq!((w.arrivals, w.gaps, w.long_gaps), (0, 1, 1), "{w:?}");
+        // a log written before commands.csv loads without commands, and so does its summary
+        std::fs::remove_file(dir.join("commands.csv")).unwrap_or_else(|e| panic!("{e}"));
+        let old = FlightLog::load(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(old.commands.is_empty());
+        assert_eq!(summarize(&old).command_gaps.arrivals, 0);
+        assert!(!one_line(&summarize(&old)).contains("command gap"));
+        let mut json = serde_json::to_value(&s).unwrap_or_default();
+        for key in ["command_gaps", "uplink_delay_after_s", "downlink_delay_after_s"] {
+            assert!(json.as_object_mut().and_then(|m| m.remove(key)).is_some(), "{key}");
+        }
+        let back: Summary = serde_json::from_value(json).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.command_gaps, CommandGaps::default());
+    }
+
+    #[test]
+    fn a_bad_commands_csv_is_refused() {
+        let dir = std::env::temp_dir().join(format!("uav-sim-bad-commands-{}", std::process::id()));
+        known_flight().save(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        for bad in [
+            "t,seq,stamp_s\n1,2\n",
+            "t,seq,stamp_s\n1,-2,3\n",
+            "t,seq,stamp_s\n1,2.5,3\n",
+        ] {
+            std::fs::write(dir.join("commands.csv"), bad).unwrap_or_else(|e| panic!("{e}"));
+            assert!(FlightLog::load(&dir).is_err(), "{bad:?} accepted");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

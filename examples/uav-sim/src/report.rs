@@ -635,6 +635,7 @@ mod tests {
                     delay: 0.0002 * (k % 5) as f64,
                 })
                 .collect(),
+            commands: Vec::new(),
             extras: Extras {
                 meta: FlightMeta {
                     trajectory: "circle".into(),
