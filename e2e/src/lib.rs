@@ -4,6 +4,9 @@
 //! The cluster is the one `KUBECONFIG` names (kind, microk8s, a real edge cluster) or,
 //! when it is unset, the single-node cluster of `e2e/cluster`, brought up on first use.
 
+pub mod uav_side;
+pub use uav_side::*;
+
 use std::net::{IpAddr, SocketAddr};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -11,7 +14,7 @@ use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail};
-use edge_mpc_operator::crd::MpcController;
+use edge_mpc_operator::crd::{MpcController, MpcControllerStatus};
 use k8s_openapi::api::core::v1::{Event, Namespace, Node, Pod};
 use k8s_openapi::apiextensions_apiserver::pkg::apis::apiextensions::v1::CustomResourceDefinition;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams, PostParams};
@@ -143,6 +146,16 @@ impl TestNamespace {
         K: kube::Resource<Scope = kube::core::NamespaceResourceScope, DynamicType = ()>,
     {
         Api::namespaced(self.client.clone(), &self.name)
+    }
+
+    /// The status of MpcController `name` (empty before the operator first wrote it).
+    pub async fn status(&self, name: &str) -> anyhow::Result<MpcControllerStatus> {
+        Ok(self
+            .api::<MpcController>()
+            .get_status(name)
+            .await?
+            .status
+            .unwrap_or_default())
     }
 
     /// Deletes the namespace (and with it everything in it).
@@ -330,27 +343,51 @@ pub async fn apply(ns: &TestNamespace, mpc: &MpcController) -> Result<MpcControl
         .await
 }
 
-/// Port pairs (master, metrics) no other test of this run uses.
+/// Port pairs (master, metrics) no other test of this run uses. The metrics port is the
+/// first of the MPC pods' slots (`metricsPort + slot`): every one of them is free.
 pub fn free_ports() -> (u16, u16) {
     static NEXT: AtomicU16 = AtomicU16::new(0);
+    let slots = edge_mpc_operator::desired::SLOTS;
     loop {
         let i = NEXT.fetch_add(1, Ordering::Relaxed);
-        let pair = (21311 + i, 29100 + i);
+        let pair = (21311 + i, 29100 + i * slots);
         let free = |p: u16| std::net::TcpListener::bind(("0.0.0.0", p)).is_ok();
-        if free(pair.0) && free(pair.1) {
+        if free(pair.0) && (0..slots).all(|s| free(pair.1 + s)) {
             return pair;
         }
     }
 }
 
+/// The MPC pods of an MpcController.
+pub async fn mpc_pods(ns: &TestNamespace, name: &str) -> anyhow::Result<Vec<k8s_openapi::api::core::v1::Pod>> {
+    let lp = kube::api::ListParams::default().labels(&format!(
+        "edgempc.io/mpccontroller={name},app.kubernetes.io/component=mpc"
+    ));
+    Ok(ns.api::<k8s_openapi::api::core::v1::Pod>().list(&lp).await?.items)
+}
+
+/// The MPC pod that commands, as the status names it.
+pub async fn commanding_pod(ns: &TestNamespace, name: &str) -> anyhow::Result<Option<k8s_openapi::api::core::v1::Pod>> {
+    let mpc = ns.api::<edge_mpc_operator::crd::MpcController>().get(name).await?;
+    let Some(pod) = mpc.status.and_then(|s| s.commanding).map(|c| c.pod) else {
+        return Ok(None);
+    };
+    Ok(ns.api::<k8s_openapi::api::core::v1::Pod>().get_opt(&pod).await?)
+}
+
 /// The node's address when it is one of this machine's (so the simulator run here reaches
 /// hostNetwork pods on it); `None`, after printing why the caller skips, when it is not.
+/// With the environment variable `CI` set, a node elsewhere is an error instead.
 pub async fn local_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
     let node = node_ip(client).await?;
     if is_local_address(node) {
         return Ok(Some(node));
     }
-    eprintln!("SKIPPED: the node's address {node} is not this machine's, so the simulator cannot reach its pods");
+    let why = format!("the node's address {node} is not this machine's, so the simulator cannot reach its pods");
+    if std::env::var_os("CI").is_some() {
+        bail!("{why}: CI is set, so this is a failure");
+    }
+    eprintln!("SKIPPED: {why}");
     Ok(None)
 }
 
@@ -452,6 +489,12 @@ pub struct OperatorProcess {
 impl OperatorProcess {
     /// Starts an operator that reconciles one namespace and holds its lease there.
     pub fn start(ns: &str, identity: &str) -> anyhow::Result<Self> {
+        Self::start_with_env(ns, identity, &[])
+    }
+
+    /// As [`OperatorProcess::start`], with extra environment variables (for example
+    /// `EDGE_MPC_OPERATOR_FAILPOINT`).
+    pub fn start_with_env(ns: &str, identity: &str, env: &[(&str, &str)]) -> anyhow::Result<Self> {
         let bin = operator_binary()?;
         let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
         let http: SocketAddr = ([127, 0, 0, 1], port).into();
@@ -474,6 +517,7 @@ impl OperatorProcess {
             ])
             .env("KUBECONFIG", kubeconfig_path()?)
             .env("RUST_LOG", "info,edge_mpc_operator=debug")
+            .envs(env.iter().copied())
             .stdout(file.try_clone()?)
             .stderr(file)
             .spawn()?;
@@ -511,6 +555,20 @@ impl OperatorProcess {
     /// Whether it is still running.
     pub fn running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Waits up to `timeout` for the process to exit by itself; its exit status, if it did.
+    pub async fn wait_exit(&mut self, timeout: Duration) -> anyhow::Result<Option<std::process::ExitStatus>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                return Ok(Some(status));
+            }
+            if Instant::now() > deadline {
+                return Ok(None);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
     }
 
     pub fn log_text(&self) -> String {
@@ -563,23 +621,7 @@ pub async fn fly_uav_sim(
     // A simulator whose ROS links to the controller did not come up is started once more,
     // loudly: the links are the ROS client's, not what the calling test is about.
     for attempt in 1..=2 {
-        let file = std::fs::File::create(&log)?;
-        let mut cmd = Command::new(&bin);
-        cmd.arg("fly")
-            .args(args)
-            .args([
-                "--master-uri",
-                master_uri,
-                "--controller-http",
-                &controller_http.to_string(),
-                "--connect-timeout",
-                "30",
-                "--quiet",
-            ])
-            .arg("--report")
-            .arg(report)
-            .stdout(file.try_clone()?)
-            .stderr(file);
+        let mut cmd = uav_sim_command(&bin, master_uri, controller_http, report, args)?;
         let status = tokio::task::spawn_blocking(move || cmd.status()).await??;
         let text = std::fs::read_to_string(&log).unwrap_or_default();
         if !status.success() {
@@ -593,4 +635,139 @@ pub async fn fly_uav_sim(
         return Ok(serde_json::from_str(&summary)?);
     }
     unreachable!("the second attempt returns or fails")
+}
+
+/// `edge-mpc-uav-sim fly ARGS` against `master_uri`, its output into `report/uav-sim.log`.
+fn uav_sim_command(
+    bin: &Path,
+    master_uri: &str,
+    controller_http: SocketAddr,
+    report: &Path,
+    args: &[&str],
+) -> anyhow::Result<Command> {
+    let file = std::fs::File::create(report.join("uav-sim.log"))?;
+    let mut cmd = Command::new(bin);
+    cmd.arg("fly")
+        .args(args)
+        .args([
+            "--master-uri",
+            master_uri,
+            "--controller-http",
+            &controller_http.to_string(),
+            "--connect-timeout",
+            "30",
+            "--quiet",
+        ])
+        .arg("--report")
+        .arg(report)
+        .stdout(file.try_clone()?)
+        .stderr(file);
+    Ok(cmd)
+}
+
+/// The simulated UAV flying in the background until [`UavFlight::stop`]
+/// (`edge-mpc-uav-sim fly --duration 0 ARGS`): a test changes the cluster while it flies
+/// and ends the flight when it is done.
+#[derive(Debug)]
+pub struct UavFlight {
+    child: Child,
+    /// The report directory.
+    pub report: PathBuf,
+    /// When the process was started, s since the Unix epoch (the flight's t = 0 is later:
+    /// the simulator first connects).
+    pub spawned_unix_s: f64,
+}
+
+/// Now, s since the Unix epoch.
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+impl UavFlight {
+    /// Starts the simulator against a Ready MpcController's ROS master; its output goes to
+    /// `report/uav-sim.log`.
+    pub fn start(master_uri: &str, controller_http: SocketAddr, report: &Path, args: &[&str]) -> anyhow::Result<Self> {
+        let bin = uav_sim_binary()?;
+        let _ = std::fs::remove_dir_all(report);
+        std::fs::create_dir_all(report)?;
+        let args: Vec<&str> = args.iter().copied().chain(["--duration", "0"]).collect();
+        let child = uav_sim_command(&bin, master_uri, controller_http, report, &args)?.spawn()?;
+        Ok(Self {
+            child,
+            report: report.to_owned(),
+            spawned_unix_s: unix_now(),
+        })
+    }
+
+    /// The simulator's output so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(self.report.join("uav-sim.log")).unwrap_or_default()
+    }
+
+    /// An error with the simulator's output if it has exited (it should fly until stopped).
+    pub fn check_flying(&mut self) -> anyhow::Result<()> {
+        if let Some(status) = self.child.try_wait()? {
+            bail!("edge-mpc-uav-sim exited with {status} mid-flight:\n{}", self.log_text());
+        }
+        Ok(())
+    }
+
+    /// An upper bound of the flight time now, s (from the process's start).
+    pub fn flight_time_at_most(&self) -> f64 {
+        unix_now() - self.spawned_unix_s
+    }
+
+    /// Ends the flight (SIGTERM: the simulator lands nothing, it writes its report) and
+    /// returns the report's `summary.json`.
+    pub async fn stop(mut self) -> anyhow::Result<serde_json::Value> {
+        self.check_flying()?;
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let status = loop {
+            if let Some(s) = self.child.try_wait()? {
+                break s;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                bail!("edge-mpc-uav-sim did not exit after SIGTERM:\n{}", self.log_text());
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        if !status.success() {
+            bail!("edge-mpc-uav-sim exited with {status}:\n{}", self.log_text());
+        }
+        let summary = std::fs::read_to_string(self.report.join("summary.json")).context("summary.json")?;
+        Ok(serde_json::from_str(&summary)?)
+    }
+}
+
+impl Drop for UavFlight {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// How the commands arrived on the UAV in the window `[from, to]` of a recorded flight
+/// (flight time, s): `edge-mpc-uav-sim gaps REPORT --from FROM --to TO`, its JSON.
+pub fn command_gaps(report: &Path, from: f64, to: f64) -> anyhow::Result<serde_json::Value> {
+    let out = Command::new(uav_sim_binary()?)
+        .arg("gaps")
+        .arg(report)
+        .args(["--from", &format!("{from:.3}"), "--to", &format!("{to:.3}")])
+        .output()?;
+    if !out.status.success() {
+        bail!(
+            "edge-mpc-uav-sim gaps {}: {}",
+            report.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok(serde_json::from_slice(&out.stdout)?)
 }

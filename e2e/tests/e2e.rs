@@ -54,7 +54,23 @@ async fn check_running(client: &Client, ns: &TestNamespace, mpc: &MpcController)
     let uid = live.uid().unwrap_or_default();
     let pods = ns.api::<Pod>();
     let master = pods.get(&format!("{name}-rosmaster")).await?;
-    let ctl = pods.get(&format!("{name}-mpc")).await?;
+    let ctl = commanding_pod(ns, &name).await?.ok_or_else(|| {
+        anyhow::anyhow!(
+            "no MPC pod commands\n{}",
+            serde_json::to_string(&live.status).unwrap_or_default()
+        )
+    })?;
+    assert_eq!(
+        ctl.name_any(),
+        format!(
+            "{name}-mpc-{}",
+            live.status
+                .as_ref()
+                .and_then(|s| s.current_revision.clone())
+                .unwrap_or_default()
+        ),
+        "the commanding pod is named by its revision"
+    );
     for pod in [&master, &ctl] {
         let status = pod.status.as_ref().expect("pod status");
         assert_eq!(
@@ -78,7 +94,13 @@ async fn check_running(client: &Client, ns: &TestNamespace, mpc: &MpcController)
         );
     }
     assert_eq!(host_port(&master), Some(i32::from(mpc.spec.ros_master.port)));
-    assert_eq!(host_port(&ctl), Some(i32::from(mpc.spec.controller.metrics_port)));
+    let slot: u16 = ctl
+        .labels()
+        .get("edgempc.io/slot")
+        .and_then(|s| s.parse().ok())
+        .expect("a slot label");
+    let ctl_port = mpc.spec.controller.metrics_port + slot;
+    assert_eq!(host_port(&ctl), Some(i32::from(ctl_port)));
     let host_ip = master.status.as_ref().and_then(|s| s.host_ip.clone()).expect("host IP");
     let want_uri = format!("http://{host_ip}:{}", mpc.spec.ros_master.port);
     assert_eq!(
@@ -104,15 +126,13 @@ async fn check_running(client: &Client, ns: &TestNamespace, mpc: &MpcController)
             "unexpected getSystemState reply: {reply}"
         );
         // The controller's status endpoint answers on the node's address too.
-        let (code, _) = http(
-            SocketAddr::new(node, mpc.spec.controller.metrics_port),
-            "GET",
-            "/readyz",
-            "text/plain",
-            "",
-        )
-        .await?;
+        let (code, _) = http(SocketAddr::new(node, ctl_port), "GET", "/readyz", "text/plain", "").await?;
         assert_eq!(code, 200);
+        // It is the one that commands.
+        let (code, body) = http(SocketAddr::new(node, ctl_port), "GET", "/status", "text/plain", "").await?;
+        assert_eq!(code, 200);
+        let report: serde_json::Value = serde_json::from_str(&body)?;
+        assert_eq!(report["role"], "active", "{body}");
     } else {
         eprintln!("node {node} is not an address of this machine: skipping the direct ROS master call");
     }
@@ -249,20 +269,31 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
             .collect()
     };
     let before = versions(pods_of(&ns, &name).await?);
-    // The SLO analysis rewrites its own part (the last evaluation, the live latency) every
-    // slo.interval; everything else must stay as it was.
+    // The SLO analysis rewrites its own part (the last evaluation, the live latency and the
+    // SLOsMet condition, whose verdict can move from NoData to failing while a fresh
+    // controller warms up on a busy node) every slo.interval; everything else must stay as
+    // it was.
     let settled = |s: Option<MpcControllerStatus>| {
         s.map(|mut s| {
             s.analysis = None;
             s.latency = None;
-            for c in &mut s.conditions {
-                if c.type_ == "SLOsMet" {
-                    c.message.clear();
-                }
-            }
+            s.conditions.retain(|c| c.type_ != "SLOsMet");
             s
         })
     };
+    // The first evaluation comes right after the first pod took command: wait for it, so
+    // that what is compared is the settled status.
+    wait_for(
+        Duration::from_secs(30),
+        || async {
+            let s = ns.api::<MpcController>().get_status(&name).await?.status;
+            Ok(s.and_then(|s| s.analysis)
+                .and_then(|a| a.started_at.zip(a.last_evaluation))
+                .map(|_| ()))
+        },
+        || async { format!("the first evaluation\n{}", ns.describe().await) },
+    )
+    .await?;
     let status_before = settled(ns.api::<MpcController>().get_status(&name).await?.status);
     let before_count = reconcile_count(&operator).await;
     ns.api::<MpcController>()
@@ -295,7 +326,7 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
 
     // A child changed by hand is put back.
     let pods = ns.api::<Pod>();
-    let mpc_pod = format!("{name}-mpc");
+    let mpc_pod = commanding_pod(&ns, &name).await?.expect("a commanding pod").name_any();
     pods.patch(
         &mpc_pod,
         &PatchParams::default(),
@@ -331,7 +362,9 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
     wait_condition(&ns, &name, "Ready", "True", READY_TIMEOUT).await?;
     check_running(&client, &ns, &mpc).await?;
 
-    // A configuration change replaces the MPC pod with a new revision.
+    // A configuration change flies the new revision in shadow and hands command to it.
+    // No UAV flies here: nothing measures the links, so no data counts as a pass, and
+    // the objectives a controller without a UAV fails (every step a hover) are off.
     let rev_before = ns
         .api::<MpcController>()
         .get(&name)
@@ -341,6 +374,11 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
         .expect("revision");
     let mut longer = mpc.clone();
     longer.spec.mpc.horizon = 60;
+    longer.spec.slo.no_data = edge_mpc_operator::crd::NoDataPolicy::Pass;
+    longer.spec.slo.fallback_ratio = None;
+    longer.spec.slo.tracking_error_p99 = None;
+    longer.spec.slo.deadline_miss_ratio = None;
+    longer.spec.rollout.preflight = Some(edge_mpc_config::Duration::from_secs(3));
     apply(&ns, &longer).await?;
     let replaced = wait_for(
         READY_TIMEOUT,
@@ -361,8 +399,9 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
         },
     )
     .await?;
-    let new_pod = pods.get(&mpc_pod).await?;
+    let new_pod = commanding_pod(&ns, &name).await?.expect("a commanding pod");
     assert_eq!(new_pod.labels().get(LABEL_REVISION), replaced.current_revision.as_ref());
+    assert_ne!(new_pod.name_any(), mpc_pod, "the new revision has its own pod");
     let cm_name = format!("{name}-mpc-{}", replaced.current_revision.clone().unwrap_or_default());
     let cm = ns.api::<ConfigMap>().get(&cm_name).await?;
     assert!(
@@ -375,7 +414,7 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
         ns.operator_events()
             .await
             .iter()
-            .any(|(r, n)| r == "Replacing" && n.contains(&rev_before))
+            .any(|(r, n)| r == "HandedOver" && n.contains(&rev_before))
     );
     delete_and_wait_gone(&ns, &name).await?;
     ns.delete().await

@@ -1,29 +1,63 @@
-//! SLO analysis and automatic rollback on the real cluster, with the simulated hummingbird
-//! flying: a revision that meets its SLOs becomes stable; a change the node really cannot
-//! serve at the rate is rolled back to it by the operator, which says why with the
-//! numbers; the UAV keeps tracking. An operator killed in the middle of an analysis or a
-//! rollback finishes it after restart without losing the stable revision or flapping.
+//! Make-before-break rollouts on the real cluster, with the simulated hummingbird flying
+//! and every claim about the commands measured where it matters: on the UAV
+//! (`commands.csv` of the simulator's report, the gaps in a window around each event, and
+//! `flight.csv`'s tracking error).
+//!
+//! Two flights share the work (the suite must stay short on a 2-core machine):
+//!
+//! 1. [`rollouts_fail_before_they_command_hand_over_without_a_gap_and_hand_back_on_a_breach`]:
+//!    a first revision becomes stable; a CPU-throttled revision fails its pre-flight in
+//!    shadow and never commands; a revision that never starts fails its pre-flight on
+//!    `rollout.progressDeadline`; a horizon change passes and takes command bumplessly;
+//!    a revision whose downlink breaches once it commands is handed back to the previous
+//!    revision kept in shadow.
+//! 2. [`faults_during_handovers_leave_exactly_one_commander`]: the operator SIGKILLed
+//!    mid-pre-flight, the operator aborting after recording a handover and after sending
+//!    the takeover, the incoming and the outgoing controller aborting mid-handover.
+//!
+//! Measured numbers are printed on lines starting with `HANDOVER:` and `ROLLBACK:`.
 //!
 //! The flights need the node to be this machine (the simulator reaches the pods on the
-//! node's address); on a cluster whose node is elsewhere they are skipped.
+//! node's address); elsewhere they are skipped, or fail when `CI` is set.
 
+use std::collections::BTreeMap;
 use std::net::{IpAddr, SocketAddr};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-use edge_mpc_config::Duration as GoDuration;
+use edge_mpc_config::{Duration as GoDuration, QpSolverKind};
 use edge_mpc_e2e::*;
-use edge_mpc_operator::crd::{MpcController, MpcControllerStatus, NoDataPolicy};
-use k8s_openapi::api::apps::v1::ControllerRevision;
-use k8s_openapi::api::core::v1::Pod;
-use k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition;
+use edge_mpc_operator::crd::{MpcController, MpcControllerStatus, NoDataPolicy, PullPolicy};
+use edge_mpc_operator::desired::FAILPOINT_ANNOTATION;
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::{Condition, Time};
 use kube::ResourceExt;
 use kube::api::ListParams;
 use serde_json::Value;
 
 const READY_TIMEOUT: Duration = Duration::from_secs(180);
-/// The SLO window of these tests: the rollback target is this plus 5 s.
+/// The SLO window of these tests.
 const WINDOW_SECONDS: u64 = 10;
+/// The command period at 100 Hz, ms.
+const PERIOD_MS: f64 = 10.0;
+/// The largest gap at the UAV a normal handover may leave: a period plus scheduling.
+const HANDOVER_GAP_MS: f64 = 15.0;
+/// A reclaim after the incoming aborted: `reclaim_after` (3 periods) plus scheduling.
+const RECLAIM_GAP_MS: f64 = 40.0;
+/// A takeover by silence after the outgoing aborted: 3 periods plus the yield call's
+/// timeout (20 periods), with slack (README, "Handover protocol").
+const SILENCE_GAP_MS: f64 = 250.0;
+/// The largest gap any window may hold on this loaded 2-core machine, with one
+/// publisher: measured 25-41 ms a few times a minute without any rollout, and up to 62 ms
+/// while a shadow crash-loops (each start registers a new node on the command topic).
+/// A fifth of the autopilot's failsafe timeout below.
+const JITTER_GAP_MS: f64 = 100.0;
+/// The UAV's command-loss failsafe (the simulator's `--command-timeout`): no gap may come
+/// near it, whatever the machine's load.
+const AUTOPILOT_TIMEOUT_MS: f64 = 500.0;
+/// The paper's tolerance per axis, m.
+const TOLERANCE_M: f64 = 0.4;
+/// Half the window around each event in which the UAV's command gaps are measured, s.
+const AROUND_S: f64 = 1.0;
 
 struct Setup {
     ns: TestNamespace,
@@ -48,18 +82,30 @@ async fn setup(prefix: &str) -> anyhow::Result<Option<Setup>> {
     }))
 }
 
+/// Deletes the test's namespace however the test ends (a panic too): one left behind
+/// keeps its controllers stepping, and they load the machine for every later test.
+struct DeleteOnDrop(String);
+
+impl Drop for DeleteOnDrop {
+    fn drop(&mut self) {
+        let _ = kubectl(&["delete", "namespace", &self.0, "--wait=false"]);
+    }
+}
+
 /// The circle example (N = 100 at 100 Hz) with SLOs evaluated every second over a 10 s
-/// window and a short analysis period.
-fn stable_config(s: &Setup, analysis_seconds: u64) -> anyhow::Result<MpcController> {
+/// window, and short analysis, pre-flight and keepPrevious periods.
+fn stable_config(s: &Setup, analysis: u64, preflight: u64, keep_previous: u64) -> anyhow::Result<MpcController> {
     let mut mpc = example("circle", s.master_port, s.metrics_port)?;
     let slo = &mut mpc.spec.slo;
     // Objectives a busy two-core CI machine meets at N = 100 (measured: execution p99
-    // 0.6-3.4 ms, both links' p99 under 22 ms, up to 1.8% deadline misses while other
-    // builds run) and a throttled pod misses by far (uplink p99 over 300 ms).
-    slo.execution_p99 = Some(GoDuration::from_millis(10));
+    // 0.6-3.4 ms alone, 10-12 ms at times with a shadow and a previous revision stepping
+    // beside the commander; both links' p99 under 22 ms; up to 1.8% deadline misses while
+    // other builds run, and 6% once in a pre-flight right after clarabel at N = 400 had
+    // stepped beside them) and a throttled pod misses by far (uplink p99 200-660 ms).
+    slo.execution_p99 = Some(GoDuration::from_millis(25));
     slo.uplink_p99 = Some(GoDuration::from_millis(50));
     slo.downlink_p99 = Some(GoDuration::from_millis(50));
-    slo.deadline_miss_ratio = Some(0.05);
+    slo.deadline_miss_ratio = Some(0.10);
     slo.window = GoDuration::from_secs(WINDOW_SECONDS);
     slo.interval = GoDuration::from_secs(1);
     slo.min_samples = 200;
@@ -67,8 +113,12 @@ fn stable_config(s: &Setup, analysis_seconds: u64) -> anyhow::Result<MpcControll
     slo.no_data = NoDataPolicy::Inconclusive;
     // The ROS client's connection log, for the failure output.
     mpc.spec.controller.log_level = "info,edge_mpc_controller::ros=debug".into();
-    mpc.spec.rollout.auto_rollback = true;
-    mpc.spec.rollout.analysis = GoDuration::from_secs(analysis_seconds);
+    let rollout = &mut mpc.spec.rollout;
+    rollout.auto_rollback = true;
+    rollout.analysis = GoDuration::from_secs(analysis);
+    rollout.preflight = Some(GoDuration::from_secs(preflight));
+    rollout.keep_previous = Some(GoDuration::from_secs(keep_previous));
+    rollout.progress_deadline = GoDuration::from_secs(60);
     Ok(mpc)
 }
 
@@ -77,7 +127,7 @@ fn stable_config(s: &Setup, analysis_seconds: u64) -> anyhow::Result<MpcControll
 fn breaching(stable: &MpcController) -> MpcController {
     let mut mpc = stable.clone();
     let cpu = k8s_openapi::apimachinery::pkg::api::resource::Quantity("10m".into());
-    let limits = std::collections::BTreeMap::from([("cpu".to_owned(), cpu)]);
+    let limits = BTreeMap::from([("cpu".to_owned(), cpu)]);
     mpc.spec.controller.resources = Some(k8s_openapi::api::core::v1::ResourceRequirements {
         requests: Some(limits.clone()),
         limits: Some(limits),
@@ -86,21 +136,29 @@ fn breaching(stable: &MpcController) -> MpcController {
     mpc
 }
 
+fn with_horizon(mpc: &MpcController, horizon: u32) -> MpcController {
+    let mut mpc = mpc.clone();
+    mpc.spec.mpc.horizon = horizon;
+    mpc
+}
+
+/// The same MpcController with the `edgempc.io/failpoint` annotation set (or removed).
+fn with_failpoint(mpc: &MpcController, point: Option<&str>) -> MpcController {
+    let mut mpc = mpc.clone();
+    let annotations = mpc.metadata.annotations.get_or_insert_with(BTreeMap::new);
+    match point {
+        Some(p) => annotations.insert(FAILPOINT_ANNOTATION.into(), p.into()),
+        None => annotations.remove(FAILPOINT_ANNOTATION),
+    };
+    mpc
+}
+
 fn condition<'a>(status: &'a MpcControllerStatus, type_: &str) -> Option<&'a Condition> {
     status.conditions.iter().find(|c| c.type_ == type_)
 }
 
-fn has_condition(status: &MpcControllerStatus, type_: &str, value: &str, reason: &str) -> bool {
-    condition(status, type_).is_some_and(|c| c.status == value && c.reason == reason)
-}
-
-async fn status_of(ns: &TestNamespace, name: &str) -> anyhow::Result<MpcControllerStatus> {
-    Ok(ns
-        .api::<MpcController>()
-        .get_status(name)
-        .await?
-        .status
-        .unwrap_or_default())
+fn has_condition(status: &MpcControllerStatus, type_: &str, value: &str) -> bool {
+    condition(status, type_).is_some_and(|c| c.status == value)
 }
 
 /// Waits until the status satisfies `check`.
@@ -115,46 +173,123 @@ async fn wait_status(
     wait_for(
         timeout,
         || async move {
-            let s = status_of(ns, name).await?;
+            let s = ns.status(name).await?;
             Ok(check(&s).then_some(s))
         },
-        || async move {
-            let sims: Vec<String> = std::fs::read_dir(std::env::temp_dir())
-                .into_iter()
-                .flatten()
-                .flatten()
-                .filter(|e| e.file_name().to_string_lossy().starts_with("edge-mpc-flight-"))
-                .filter_map(|e| std::fs::read_to_string(e.path().join("uav-sim.log")).ok())
-                .filter(|t| t.contains("did not connect"))
-                .collect();
-            format!("{what}\n{}\n{}", sims.join("\n"), ns.describe().await)
-        },
+        || async move { format!("{what}\n{}", ns.describe().await) },
     )
     .await
 }
 
-/// The simulator flying the circle in the background for `seconds`.
-struct Flight {
-    task: tokio::task::JoinHandle<anyhow::Result<Value>>,
-    report: PathBuf,
+/// Applies `mpc` and returns the revision it asks for, once the operator has recorded it.
+async fn apply_revision(s: &Setup, mpc: &MpcController) -> anyhow::Result<(String, f64)> {
+    let name = mpc.name_any();
+    apply(&s.ns, mpc).await?;
+    let applied = unix_now();
+    let want = edge_mpc_operator::desired::revision(mpc).hash;
+    wait_status(
+        &s.ns,
+        &name,
+        "the new revision in the status",
+        Duration::from_secs(30),
+        |st| st.update_revision.as_deref() == Some(want.as_str()),
+    )
+    .await?;
+    Ok((want, applied))
 }
 
-fn start_flight(s: &Setup, name: &str, master_uri: &str, seconds: u32) -> Flight {
-    let report = flight_report_dir(name);
-    let _ = std::fs::remove_dir_all(&report);
-    let controller = SocketAddr::new(s.node, s.metrics_port);
-    let (uri, dir) = (master_uri.to_owned(), report.clone());
-    let duration = seconds.to_string();
-    let task = tokio::spawn(async move {
-        fly_uav_sim(
-            &uri,
-            controller,
-            &dir,
-            &["--trajectory", "circle", "--duration", &duration, "--seed", "6"],
-        )
+fn unix(t: &Time) -> f64 {
+    t.0.as_millisecond() as f64 / 1e3
+}
+
+/// Checks that exactly one MPC pod reports `active`, that it is the one the status names
+/// and that the MpcController is Ready; returns the pod and its report.
+async fn exactly_one_commander(s: &Setup, name: &str, revision: &str) -> anyhow::Result<(String, Value)> {
+    // A handover just recorded settles within a second (a fenced or reclaiming peer).
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let reports = controller_reports(&s.ns, name, s.node, s.metrics_port).await?;
+        let active: Vec<&(String, String, Value)> = reports.iter().filter(|(_, _, r)| r["role"] == "active").collect();
+        let st = s.ns.status(name).await?;
+        let ok = active.len() == 1
+            && active[0].1 == revision
+            && st.current_revision.as_deref() == Some(revision)
+            && st.commanding.as_ref().is_some_and(|c| c.pod == active[0].0)
+            && has_condition(&st, "Ready", "True");
+        if ok {
+            return Ok((active[0].0.clone(), active[0].2.clone()));
+        }
+        if Instant::now() > deadline {
+            let roles: Vec<String> = reports
+                .iter()
+                .map(|(p, r, v)| format!("{p} ({r}): {} term {}", v["role"], v["term"]))
+                .collect();
+            anyhow::bail!(
+                "want exactly one active pod, of revision {revision}, named by the status: {roles:?}\n{}",
+                s.ns.describe().await
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+/// Operator Events by reason: (note, how many times it was recorded).
+async fn events_of(ns: &TestNamespace, reason: &str) -> Vec<(String, i32)> {
+    let api: kube::Api<k8s_openapi::api::events::v1::Event> = ns.api();
+    api.list(&ListParams::default())
         .await
-    });
-    Flight { task, report }
+        .map(|l| {
+            l.items
+                .into_iter()
+                .filter(|e| e.reason.as_deref() == Some(reason))
+                .map(|e| {
+                    let n = e.series.as_ref().map_or(1, |s| s.count.max(1));
+                    (e.note.unwrap_or_default(), n)
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// How many times an Event of `reason` whose note contains `text` was recorded.
+async fn event_count(ns: &TestNamespace, reason: &str, text: &str) -> i32 {
+    events_of(ns, reason)
+        .await
+        .iter()
+        .filter(|(n, _)| n.contains(text))
+        .map(|(_, c)| c)
+        .sum()
+}
+
+/// A moment of the flight to look at after it: a window of wall-clock time and the
+/// largest gap allowed in it.
+#[derive(Debug, Clone)]
+struct Window {
+    what: String,
+    from_unix: f64,
+    to_unix: f64,
+    max_gap_ms: f64,
+    /// The instant command changed hands (the first command's stamp, or a reclaim), s
+    /// since the Unix epoch, and the largest gap allowed there.
+    switch: Option<(f64, f64)>,
+    /// Print it as `HANDOVER:` or `ROLLBACK:`; with the extra text.
+    tag: &'static str,
+    note: String,
+}
+
+impl Window {
+    /// The window of `AROUND_S` either side of a change of commander at `at_unix`.
+    fn around(what: &str, at_unix: f64, switch_gap_ms: f64, tag: &'static str, note: String) -> Self {
+        Self {
+            what: what.into(),
+            from_unix: at_unix - AROUND_S,
+            to_unix: at_unix + AROUND_S,
+            max_gap_ms: JITTER_GAP_MS.max(switch_gap_ms),
+            switch: Some((at_unix, switch_gap_ms)),
+            tag,
+            note,
+        }
+    }
 }
 
 /// Each row of the flight's `flight.csv`: flight time and the largest per-axis distance
@@ -184,382 +319,840 @@ fn axis_errors(report: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
         .collect())
 }
 
-/// Largest per-axis tracking error from flight time `from` on, and the number of rows.
-fn max_axis_error_from(report: &Path, from: f64) -> anyhow::Result<(f64, usize)> {
-    let errors: Vec<f64> = axis_errors(report)?
-        .into_iter()
-        .filter(|&(t, _)| t >= from)
-        .map(|(_, e)| e)
+/// Largest per-axis tracking error in `[from, to]` (flight time), and the rows counted.
+fn max_axis_error(errors: &[(f64, f64)], from: f64, to: f64) -> (f64, usize) {
+    let inside: Vec<f64> = errors
+        .iter()
+        .filter(|&&(t, _)| t >= from && t <= to)
+        .map(|&(_, e)| e)
         .collect();
-    Ok((errors.iter().copied().fold(0.0, f64::max), errors.len()))
+    (inside.iter().copied().fold(0.0, f64::max), inside.len())
 }
 
-/// Flight time of the last row more than `tolerance` from the reference on some axis.
-fn last_time_off_track(report: &Path, tolerance: f64) -> anyhow::Result<f64> {
-    Ok(axis_errors(report)?
-        .into_iter()
-        .filter(|&(_, e)| e >= tolerance)
-        .map(|(t, _)| t)
-        .fold(0.0, f64::max))
+/// A measurement at most `bound` (a missing one, NaN, is not).
+fn within(value: f64, bound: f64) -> bool {
+    value.is_finite() && value <= bound
 }
 
-fn metric(text: &str, name: &str) -> f64 {
-    text.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
-        .unwrap_or(f64::NAN)
+fn num(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or(f64::NAN)
 }
 
-/// Applies the stable config, flies, and waits until its revision is stable.
-async fn until_stable(
+/// Measures each window's command gaps at the UAV and the tracking error in it, prints
+/// them, and checks the bounds; returns the failures.
+fn check_windows(report: &Path, windows: &[Window]) -> anyhow::Result<Vec<String>> {
+    let started = flight_start(report)?;
+    let errors = axis_errors(report)?;
+    let arrived = arrivals(report)?;
+    let mut failures = Vec::new();
+    for w in windows {
+        if let Some((at, bound)) = w.switch {
+            match switch_at(&arrived, at) {
+                Some(Switch {
+                    gap_ms: gap,
+                    seq_before: before,
+                    seq_after: after,
+                    t,
+                }) => {
+                    println!(
+                        "{}: {}: at the switch (flight time {t:.3} s): gap {gap:.1} ms (bound {bound:.0} ms), seq {before} -> {after}",
+                        w.tag, w.what
+                    );
+                    if !within(gap, bound) || after != before + 1 {
+                        failures.push(format!(
+                            "{}: at the switch a gap of {gap} ms, seq {before} -> {after}",
+                            w.what
+                        ));
+                    }
+                }
+                None => failures.push(format!("{}: no command stamped at the switch {at}", w.what)),
+            }
+        }
+        let (from, to) = (w.from_unix - started, w.to_unix - started);
+        let g = command_gaps(report, from, to)?;
+        let max = num(&g, "max_gap_ms");
+        let (track, rows) = max_axis_error(&errors, from, to);
+        let anomalies =
+            ["seq_duplicates", "seq_regressions", "seq_skips"].map(|k| (k, g[k].as_u64().unwrap_or(u64::MAX)));
+        println!(
+            "{}: {}: flight time {from:.2}-{to:.2} s: {} commands, gap p50 {:.1} ms, p99 {:.1} ms, max {max:.1} ms (at {:.2} s; bound {:.0} ms), gaps over 1.5 periods {}, doubled {}, {anomalies:?}; max axis error {track:.3} m; {}",
+            w.tag,
+            w.what,
+            g["arrivals"],
+            num(&g, "p50_gap_ms"),
+            num(&g, "p99_gap_ms"),
+            num(&g, "max_gap_end_s"),
+            w.max_gap_ms,
+            g["long_gaps"],
+            g["doubled"],
+            w.note,
+        );
+        if !within(max, w.max_gap_ms) {
+            failures.push(format!("{}: largest gap {max} ms > {} ms: {g}", w.what, w.max_gap_ms));
+        }
+        if g["arrivals"].as_u64().unwrap_or(0) < ((to - from) * 1e3 / PERIOD_MS * 0.5) as u64 {
+            failures.push(format!("{}: too few commands in the window: {g}", w.what));
+        }
+        if anomalies.iter().any(|(_, n)| *n != 0) {
+            failures.push(format!("{}: seq anomalies (two commanders): {g}", w.what));
+        }
+        if rows == 0 || track >= TOLERANCE_M {
+            failures.push(format!("{}: max axis error {track} m over {rows} rows", w.what));
+        }
+    }
+    Ok(failures)
+}
+
+/// Waits until command is handed to `revision` and returns the status.
+async fn wait_handed_over(
     s: &Setup,
+    name: &str,
+    revision: &str,
+    timeout: Duration,
+) -> anyhow::Result<MpcControllerStatus> {
+    wait_status(
+        &s.ns,
+        name,
+        &format!("command handed over to revision {revision}"),
+        timeout,
+        |st| {
+            st.last_handover
+                .as_ref()
+                .is_some_and(|h| h.to == revision && h.completed_at.is_some())
+                && st.current_revision.as_deref() == Some(revision)
+        },
+    )
+    .await
+}
+
+/// The handover just recorded: its instant as the incoming pod measured it (falls back
+/// to `lastHandover.completedAt`), the gap the controllers measured, and how.
+async fn recorded_handover(s: &Setup, name: &str, st: &MpcControllerStatus) -> anyhow::Result<(f64, String)> {
+    let h = st.last_handover.clone().expect("lastHandover");
+    let (pod, report) = exactly_one_commander(s, name, &h.to).await?;
+    assert_eq!(pod, h.to_pod, "the pod the status names commands");
+    let completed = h.completed_at.as_ref().map_or(f64::NAN, unix);
+    let at = handover_at(&report, "incoming", h.term).unwrap_or(completed);
+    assert!(
+        (completed - at).abs() < 3.0,
+        "the operator recorded the handover at {completed}, the incoming took command at {at}"
+    );
+    let note = format!(
+        "{} -> {} term {} ({}, {}), controllers' gap {} ms, completedAt (s resolution) {:+.2} s from the switch",
+        h.from.as_deref().unwrap_or("none"),
+        h.to,
+        h.term,
+        h.reason,
+        h.how.as_deref().unwrap_or("?"),
+        h.gap_ms.map_or_else(|| "?".into(), |g| format!("{g:.1}")),
+        completed - at
+    );
+    Ok((at, note))
+}
+
+/// Applies `mpc` and waits until its pre-flight has failed: (revision, applied at, failed
+/// at, the status, the pre-flight's message); the pre-flight's phase is Failed.
+async fn preflight_fails(
+    s: &Setup,
+    name: &str,
     mpc: &MpcController,
-    flight_seconds: u32,
-    label: &str,
-) -> anyhow::Result<(MpcControllerStatus, Flight)> {
-    let name = mpc.name_any();
-    apply(&s.ns, mpc).await?;
+    what: &str,
+    timeout: Duration,
+) -> anyhow::Result<(String, f64, f64, MpcControllerStatus, String)> {
+    let (rev, started) = apply_revision(s, mpc).await?;
+    let st = wait_status(
+        &s.ns,
+        name,
+        &format!("the pre-flight of {what} to fail"),
+        timeout,
+        |st| st.failed_revision.as_deref() == Some(rev.as_str()),
+    )
+    .await?;
+    let ended = unix_now();
+    let pf = st.preflight.clone().expect("the failed pre-flight");
+    assert_eq!(pf.phase, "Failed");
+    let message = pf.message.clone().unwrap_or_default();
+    Ok((rev, started, ended, st, message))
+}
+
+/// Applies `broken`, a revision whose pod never runs, and checks that its pre-flight fails
+/// on rollout.progressDeadline with a reason that names every one of `expected`, while the
+/// pod of `stable` keeps command.
+async fn never_runs(
+    s: &Setup,
+    name: &str,
+    broken: &MpcController,
+    stable: &str,
+    what: &str,
+    expected: &[&str],
+) -> anyhow::Result<Window> {
+    let (rev, started, ended, st, message) = preflight_fails(
+        s,
+        name,
+        broken,
+        &format!("the revision {what}"),
+        Duration::from_secs(90),
+    )
+    .await?;
+    assert!(
+        message.contains("progressDeadline") && expected.iter().all(|e| message.contains(e)),
+        "the reason of the revision {what} names {expected:?}: {message}"
+    );
+    assert_eq!(st.current_revision.as_deref(), Some(stable));
+    assert!(event_count(&s.ns, "PreflightFailed", &rev).await >= 1);
+    exactly_one_commander(s, name, stable).await?;
+    println!(
+        "ROLLBACK: revision {rev} {what}: pre-flight failed {:.1} s after the spec change: {message}",
+        ended - started
+    );
+    Ok(Window {
+        what: format!("revision {rev} {what}, in pre-flight"),
+        from_unix: started,
+        to_unix: ended,
+        max_gap_ms: JITTER_GAP_MS,
+        switch: None,
+        tag: "ROLLBACK",
+        note: "no handover".into(),
+    })
+}
+
+#[tokio::test]
+async fn rollouts_fail_before_they_command_hand_over_without_a_gap_and_hand_back_on_a_breach() -> anyhow::Result<()> {
+    let Some(s) = setup("rollout").await? else {
+        return Ok(());
+    };
+    let _cleanup = DeleteOnDrop(s.ns.name.clone());
+    rollouts(&s).await
+}
+
+async fn rollouts(s: &Setup) -> anyhow::Result<()> {
+    let _operator = OperatorProcess::start(&s.ns.name, "rollout")?;
+    let good = stable_config(s, 10, 6, 10)?;
+    let name = good.name_any();
+    let mut windows: Vec<Window> = Vec::new();
+    // The downlink delay that makes phase e's revision breach once it commands, and when
+    // it starts (flight time): after that revision took command, before its analysis ends.
+    const DELAY_AFTER_S: f64 = 200.0;
+    const DOWNLINK_DELAY: &str = "fixed:40ms";
+
+    // a. The first revision takes command, the UAV flies, the revision becomes stable.
+    let (good_rev, _) = apply_revision(s, &good).await?;
     let live = wait_condition(&s.ns, &name, "Ready", "True", READY_TIMEOUT).await?;
     let uri = live
         .status
-        .and_then(|st| st.ros_master_uri)
+        .as_ref()
+        .and_then(|st| st.ros_master_uri.clone())
         .unwrap_or_else(|| format!("http://{}:{}/", s.node, s.master_port));
-    let flight = start_flight(s, label, &uri, flight_seconds);
-    let stable = wait_status(
+    let mut flight = UavFlight::start(
+        &uri,
+        SocketAddr::new(s.node, s.metrics_port),
+        &flight_report_dir("rollout"),
+        &[
+            "--trajectory",
+            "circle",
+            "--seed",
+            "6",
+            "--downlink-delay",
+            DOWNLINK_DELAY,
+            "--downlink-delay-after",
+            &DELAY_AFTER_S.to_string(),
+        ],
+    )?;
+    let st = wait_status(
         &s.ns,
         &name,
         "the first revision to become stable",
         Duration::from_secs(90),
-        |st| st.stable_revision.is_some() && st.stable_revision == st.current_revision,
+        |st| st.stable_revision.as_deref() == Some(good_rev.as_str()) && st.current_revision == st.stable_revision,
     )
     .await?;
-    Ok((stable, flight))
-}
-
-#[tokio::test]
-async fn a_revision_that_breaches_its_slos_is_rolled_back_to_the_stable_one() -> anyhow::Result<()> {
-    let Some(s) = setup("rollback").await? else {
-        return Ok(());
-    };
-    let operator = OperatorProcess::start(&s.ns.name, "rollback")?;
-    let good = stable_config(&s, 10)?;
-    let name = good.name_any();
-    let (stable, flight) = until_stable(&s, &good, 75, "rollback").await?;
-    let stable_rev = stable.stable_revision.clone().expect("stable");
-
-    // Promoted with the numbers in the status, the Event, and kubectl's columns.
-    assert!(has_condition(&stable, "SLOsMet", "True", "SLOsMet"), "{stable:#?}");
-    assert_eq!(stable.phase.as_deref(), Some("Running"));
-    let latency = stable.latency.clone().expect("a latency summary");
-    assert!(latency.execution.samples >= 100, "{latency:?}");
-    let exec_p99 = latency.execution.p99.clone().expect("execution p99");
-    assert!(exec_p99.ends_with("ms") || exec_p99.ends_with("us"), "{exec_p99}");
-    let events = s.ns.operator_events().await;
-    assert!(
-        events.iter().any(|(r, n)| r == "Promoted" && n.contains(&stable_rev)),
-        "{events:?}"
-    );
+    assert!(has_condition(&st, "SLOsMet", "True"), "{st:#?}");
     let table = kubectl(&["get", "mpc", &name, "-n", &s.ns.name, "-o", "wide"])?;
     println!("{table}");
-    assert!(table.contains("EXEC-P99") && table.contains("STABLE"), "{table}");
-    let row = table.lines().nth(1).unwrap_or_default();
-    assert!(row.contains(&stable_rev), "{table}");
-    assert!(
-        row.split_whitespace().any(|w| w.ends_with("ms") || w.ends_with("us")),
-        "{table}"
-    );
+    assert!(table.lines().nth(1).unwrap_or_default().contains(&good_rev), "{table}");
+    let (good_pod, _) = exactly_one_commander(s, &name, &good_rev).await?;
+    flight.check_flying()?;
 
-    // The change the node cannot serve.
-    let bad = breaching(&good);
-    apply(&s.ns, &bad).await?;
-    let pods = s.ns.api::<Pod>();
-    let mut breaching_rev = None;
-    let mut breaching_ready: Option<Instant> = None;
-    let mut stable_ready: Option<Instant> = None;
-    let mut stable_ready_unix = 0.0;
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while stable_ready.is_none() {
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "no rollback to {stable_rev} within 120 s\n{}",
-            s.ns.describe().await
-        );
-        let st = status_of(&s.ns, &name).await?;
-        if breaching_rev.is_none() && st.update_revision.as_deref().is_some_and(|u| u != stable_rev) {
-            breaching_rev = st.update_revision.clone();
-        }
-        if let Some(pod) = pods.get_opt(&format!("{name}-mpc")).await? {
-            let rev = pod.labels().get("edgempc.io/revision").cloned();
-            let ready = edge_mpc_operator::status::is_ready(&pod);
-            if ready && breaching_rev.is_some() && rev == breaching_rev && breaching_ready.is_none() {
-                breaching_ready = Some(Instant::now());
-            }
-            if ready && breaching_ready.is_some() && rev.as_deref() == Some(&stable_rev) {
-                stable_ready = Some(Instant::now());
-                stable_ready_unix = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0.0, |d| d.as_secs_f64());
-            }
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    let breaching_rev = breaching_rev.expect("the breaching revision");
-    let recovery = stable_ready.expect("stable ready") - breaching_ready.expect("breaching pod ready");
-
+    // b. The throttled revision fails its pre-flight in shadow and never commands.
+    let (slow_rev, b_started) = apply_revision(s, &breaching(&good)).await?;
     let st = wait_status(
         &s.ns,
         &name,
-        "the rollback in the status",
+        "the throttled revision's pre-flight to fail",
+        Duration::from_secs(120),
+        |st| st.failed_revision.as_deref() == Some(slow_rev.as_str()),
+    )
+    .await?;
+    let b_ended = unix_now();
+    let pf = st.preflight.clone().expect("the failed pre-flight stays on record");
+    println!("{}", serde_json::to_string_pretty(&st)?);
+    assert_eq!(
+        (pf.revision.as_str(), pf.phase.as_str()),
+        (slow_rev.as_str(), "Failed"),
+        "{pf:#?}"
+    );
+    let message = pf.message.clone().unwrap_or_default();
+    assert!(
+        message.contains(" > "),
+        "the numbers against their thresholds: {message}"
+    );
+    assert_eq!(st.current_revision.as_deref(), Some(good_rev.as_str()));
+    assert_eq!(st.commanding.as_ref().map(|c| c.pod.as_str()), Some(good_pod.as_str()));
+    assert!(
+        event_count(&s.ns, "PreflightFailed", &slow_rev).await >= 1,
+        "{:?}",
+        events_of(&s.ns, "PreflightFailed").await
+    );
+    assert_eq!(event_count(&s.ns, "HandedOver", &format!("to {slow_rev}")).await, 0);
+    exactly_one_commander(s, &name, &good_rev).await?;
+    wait_for(
         Duration::from_secs(30),
+        || async {
+            Ok(mpc_pods(&s.ns, &name)
+                .await?
+                .iter()
+                .all(|p| !p.name_any().ends_with(&slow_rev))
+                .then_some(()))
+        },
+        || async { format!("the failed revision's pod to go\n{}", s.ns.describe().await) },
+    )
+    .await?;
+    println!(
+        "ROLLBACK: throttled revision {slow_rev}: pre-flight failed {:.1} s after the spec change: {message}",
+        b_ended - b_started
+    );
+    windows.push(Window {
+        what: format!("throttled revision {slow_rev} in pre-flight"),
+        from_unix: b_started,
+        to_unix: b_ended,
+        max_gap_ms: JITTER_GAP_MS,
+        switch: None,
+        tag: "ROLLBACK",
+        note: "no handover: the stable revision commands throughout".into(),
+    });
+
+    // b2. Fast but useless: clarabel at N = 400. Its solves run out of their time budget
+    // and the controller falls back; with timing objectives loose enough to pass it (as
+    // a user might set them for a slow solver), the control quality objectives must
+    // catch it in pre-flight, and it never commands.
+    let mut useless = good.clone();
+    useless.spec.mpc.horizon = 400;
+    useless.spec.mpc.solver.kind = QpSolverKind::Clarabel;
+    useless.spec.slo.execution_p99 = Some(GoDuration::from_millis(1000));
+    useless.spec.slo.uplink_p99 = Some(GoDuration::from_millis(1000));
+    useless.spec.slo.deadline_miss_ratio = Some(1.0);
+    let (useless_rev, u_started, u_ended, st, message) =
+        preflight_fails(s, &name, &useless, "clarabel at N = 400", Duration::from_secs(120)).await?;
+    assert!(
+        message.contains("in shadow")
+            && (message.contains("fallback ratio") || message.contains("solver-failure ratio"))
+            && !message.contains("execution p99")
+            && !message.contains("deadline-miss ratio"),
+        "the quality objectives fail it, the timing ones pass: {message}"
+    );
+    assert_eq!(st.current_revision.as_deref(), Some(good_rev.as_str()));
+    exactly_one_commander(s, &name, &good_rev).await?;
+    println!(
+        "ROLLBACK: clarabel N = 400 revision {useless_rev}: pre-flight failed {:.1} s after the spec change: {message}",
+        u_ended - u_started
+    );
+    windows.push(Window {
+        what: format!("clarabel N = 400 revision {useless_rev} in pre-flight"),
+        from_unix: u_started,
+        to_unix: u_ended,
+        max_gap_ms: JITTER_GAP_MS,
+        switch: None,
+        tag: "ROLLBACK",
+        note: "no handover: the stable revision commands throughout".into(),
+    });
+
+    // c. Revisions whose pod never runs fail on rollout.progressDeadline with the reason,
+    // and the stable revision's pod commands throughout: a controller that refuses its
+    // config (crash loop), an image the node does not have, a pod no node can take.
+    let mut crashing = good.clone();
+    crashing.spec.mpc.model.tau = [0.0, 0.0];
+    let mut no_image = good.clone();
+    no_image.spec.controller.image = "edge-mpc/controller:not-built".into();
+    no_image.spec.controller.image_pull_policy = PullPolicy::Never;
+    // (More CPU than the node has: a nodeSelector would move the ROS master pod too, which
+    // follows the controller's placement.)
+    let mut unschedulable = good.clone();
+    let cpu = k8s_openapi::apimachinery::pkg::api::resource::Quantity("64".into());
+    unschedulable.spec.controller.resources = Some(k8s_openapi::api::core::v1::ResourceRequirements {
+        requests: Some(BTreeMap::from([("cpu".to_owned(), cpu)])),
+        ..Default::default()
+    });
+    for (what, mut broken, expected) in [
+        ("that crash-loops", crashing, &["exit code 2", "tau"][..]),
+        (
+            "whose image is missing",
+            no_image,
+            &["ErrImageNeverPull", "not-built"][..],
+        ),
+        (
+            "that no node can take",
+            unschedulable,
+            &["Unschedulable", "Insufficient cpu"][..],
+        ),
+    ] {
+        broken.spec.rollout.progress_deadline = GoDuration::from_secs(15);
+        let window = never_runs(s, &name, &broken, &good_rev, what, expected).await?;
+        windows.push(window);
+    }
+
+    // d. A horizon change passes its pre-flight and takes command without a gap.
+    let shorter = with_horizon(&good, 80);
+    let (short_rev, d_started) = apply_revision(s, &shorter).await?;
+    let st = wait_handed_over(s, &name, &short_rev, Duration::from_secs(90)).await?;
+    let (at, note) = recorded_handover(s, &name, &st).await?;
+    let h = st.last_handover.clone().expect("lastHandover");
+    assert_eq!(
+        (h.from.as_deref(), h.reason.as_str()),
+        (Some(good_rev.as_str()), "Rollout")
+    );
+    let gap_event = events_of(&s.ns, "HandedOver").await;
+    assert!(
+        gap_event
+            .iter()
+            .any(|(n, _)| n.contains(&short_rev) && n.contains("gap between their commands") && n.contains("ms")),
+        "{gap_event:?}"
+    );
+    assert!(event_count(&s.ns, "PreflightPassed", &short_rev).await >= 1);
+    let previous = st.previous.clone().expect("status.previous");
+    assert_eq!(
+        (previous.revision.as_str(), previous.pod.as_str()),
+        (good_rev.as_str(), good_pod.as_str())
+    );
+    let until = previous.until.as_ref().map(unix).expect("previous.until");
+    println!(
+        "HANDOVER: horizon 100 -> 80: spec change -> handover {:.1} s; {note}",
+        at - d_started
+    );
+    windows.push(Window::around(
+        "handover on a horizon change",
+        at,
+        HANDOVER_GAP_MS,
+        "HANDOVER",
+        note,
+    ));
+    // The previous pod stays in shadow for keepPrevious, then goes; it never commands.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let gone_at = loop {
+        let reports = controller_reports(&s.ns, &name, s.node, s.metrics_port).await?;
+        match reports.iter().find(|(p, _, _)| *p == good_pod) {
+            Some((_, _, r)) => assert_ne!(r["role"], "active", "the previous pod took command: {r}"),
+            None => break unix_now(),
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "the previous pod was not deleted after keepPrevious\n{}",
+            s.ns.describe().await
+        );
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    };
+    assert!(
+        gone_at >= until - 1.0,
+        "the previous pod went at {gone_at}, before keepPrevious ended at {until}"
+    );
+    println!(
+        "HANDOVER: previous pod {good_pod} deleted {:.1} s after keepPrevious ended",
+        gone_at - until
+    );
+    let st = wait_status(
+        &s.ns,
+        &name,
+        "the new horizon to become stable",
+        Duration::from_secs(60),
+        |st| st.stable_revision.as_deref() == Some(short_rev.as_str()),
+    )
+    .await?;
+    assert!(st.previous.is_none(), "{:?}", st.previous);
+    exactly_one_commander(s, &name, &short_rev).await?;
+    flight.check_flying()?;
+    let quiet_from = unix_now();
+
+    // e. A revision that passes its pre-flight (a shadow has no downlink) and breaches a
+    // tight downlink objective once it commands and the downlink is delayed: command goes
+    // back to the previous revision, kept in shadow, at once. Its analysis and
+    // keepPrevious outlast the wait for the delay.
+    println!(
+        "ROLLBACK: phases a-d ended by flight time {:.0} s (phase e waits until {:.0} s)",
+        flight.flight_time_at_most(),
+        DELAY_AFTER_S - 35.0
+    );
+    anyhow::ensure!(
+        flight.flight_time_at_most() < DELAY_AFTER_S - 25.0,
+        "phases a-d took until flight time {:.0} s: no time for phase e's pre-flight before the downlink delay at {DELAY_AFTER_S} s",
+        flight.flight_time_at_most()
+    );
+    while flight.flight_time_at_most() < DELAY_AFTER_S - 35.0 {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    let mut tight = with_horizon(&shorter, 90);
+    tight.spec.slo.downlink_p99 = Some(GoDuration::from_millis(25));
+    tight.spec.rollout.analysis = GoDuration::from_secs(90);
+    tight.spec.rollout.keep_previous = Some(GoDuration::from_secs(90));
+    windows.push(Window {
+        what: "no rollout (for comparison)".into(),
+        from_unix: quiet_from,
+        to_unix: unix_now(),
+        max_gap_ms: JITTER_GAP_MS,
+        switch: None,
+        tag: "HANDOVER",
+        note: "one commander, nothing changes".into(),
+    });
+    let (tight_rev, e_started) = apply_revision(s, &tight).await?;
+    let st = wait_handed_over(s, &name, &tight_rev, Duration::from_secs(60)).await?;
+    let (e_at, note) = recorded_handover(s, &name, &st).await?;
+    anyhow::ensure!(
+        e_at - flight.spawned_unix_s < DELAY_AFTER_S - 1.0,
+        "revision {tight_rev} took command at flight time {:.1} s or later, after the downlink delay began",
+        e_at - flight.spawned_unix_s
+    );
+    assert!(event_count(&s.ns, "PreflightPassed", &tight_rev).await >= 1);
+    println!(
+        "HANDOVER: horizon 80 -> 90, downlinkP99 25ms: spec change -> handover {:.1} s; {note}",
+        e_at - e_started
+    );
+    windows.push(Window::around(
+        "handover to the revision that will breach",
+        e_at,
+        HANDOVER_GAP_MS,
+        "HANDOVER",
+        note,
+    ));
+    let st = wait_status(
+        &s.ns,
+        &name,
+        "the hand-back after the downlink breach",
+        Duration::from_secs(120),
         |st| {
-            st.last_rollback.as_ref().is_some_and(|r| r.stable_ready_at.is_some())
-                && st.current_revision.as_deref() == Some(&stable_rev)
+            st.last_rollback.as_ref().is_some_and(|r| r.from == tight_rev)
+                && st
+                    .last_handover
+                    .as_ref()
+                    .is_some_and(|h| h.to == short_rev && h.completed_at.is_some())
         },
     )
     .await?;
     println!("{}", serde_json::to_string_pretty(&st)?);
     let rb = st.last_rollback.clone().expect("lastRollback");
+    let h = st.last_handover.clone().expect("lastHandover");
     assert_eq!(
         (rb.from.as_str(), rb.to.as_str()),
-        (breaching_rev.as_str(), stable_rev.as_str())
+        (tight_rev.as_str(), short_rev.as_str())
     );
-    assert_eq!(rb.reason, "LatencySLOBreached");
+    assert_eq!(h.reason, "Rollback");
+    assert_eq!(h.from.as_deref(), Some(tight_rev.as_str()));
     assert!(
-        rb.measurements
-            .iter()
-            .any(|m| m.verdict == "Fail" && m.measured.is_some()),
-        "{rb:#?}"
-    );
-    assert!(
-        rb.message.contains(" > "),
-        "the message says what was measured against what: {}",
+        rb.message.contains("downlink") && rb.message.contains(" > "),
+        "{}",
         rb.message
     );
-    assert_eq!(st.failed_revision.as_deref(), Some(breaching_rev.as_str()));
-    assert_eq!(st.stable_revision.as_deref(), Some(stable_rev.as_str()));
-    assert_eq!(st.update_revision.as_deref(), Some(breaching_rev.as_str()));
+    assert_eq!(st.failed_revision.as_deref(), Some(tight_rev.as_str()));
+    assert_eq!(st.stable_revision.as_deref(), Some(short_rev.as_str()));
+    assert!(has_condition(&st, "RolledBack", "True"), "{st:#?}");
     assert!(
-        has_condition(&st, "RolledBack", "True", "LatencySLOBreached"),
-        "{st:#?}"
+        event_count(&s.ns, "RolledBack", &tight_rev).await >= 1,
+        "{:?}",
+        events_of(&s.ns, "RolledBack").await
     );
-    assert!(has_condition(&st, "Degraded", "True", "LatencySLOBreached"), "{st:#?}");
-    assert!(has_condition(&st, "Ready", "True", "ControllerReady"), "{st:#?}");
-    assert!(
-        condition(&st, "Degraded").is_some_and(|c| c.message.contains(" > ")),
-        "{st:#?}"
+    let (back_at, note) = recorded_handover(s, &name, &st).await?;
+    let breach = rb.breach_started_at.as_ref().map_or(f64::NAN, unix);
+    println!(
+        "ROLLBACK: downlink breach of {tight_rev}: first failed evaluation -> handed back {:.1} s; {note}",
+        back_at - breach
     );
-    assert_eq!(st.phase.as_deref(), Some("RolledBack"));
-    let events = s.ns.operator_events().await;
-    assert!(
-        events
-            .iter()
-            .any(|(r, n)| r == "RolledBack" && n.contains(&breaching_rev) && n.contains(" > ")),
-        "{events:?}"
-    );
-    println!("{}", kubectl(&["get", "mpc", &name, "-n", &s.ns.name, "-o", "wide"])?);
-    println!("{}", kubectl(&["describe", "mpc", &name, "-n", &s.ns.name])?);
-    // The spec is the user's: still the breaching one.
-    let live = s.ns.api::<MpcController>().get(&name).await?;
-    assert_eq!(live.spec.controller.resources, bad.spec.controller.resources);
-
-    // Both revisions are in the history, numbered in order, and hold their pods.
-    let history =
-        s.ns.api::<ControllerRevision>()
-            .list(&ListParams::default().labels(&format!("edgempc.io/mpccontroller={name}")))
-            .await?;
-    let numbered: Vec<(i64, String)> = history
-        .iter()
-        .map(|cr| {
-            (
-                cr.revision,
-                cr.labels().get("edgempc.io/revision").cloned().unwrap_or_default(),
+    windows.push(Window::around(
+        "hand-back after the downlink breach",
+        back_at,
+        HANDOVER_GAP_MS,
+        "ROLLBACK",
+        note,
+    ));
+    // The delay applies to the stable revision too: it breaches the same objective, and
+    // with nothing to roll back to the operator says so and keeps it commanding.
+    wait_for(
+        Duration::from_secs(30),
+        || async { Ok((event_count(&s.ns, "LatencySLOBreached", &short_rev).await >= 1).then_some(())) },
+        || async {
+            format!(
+                "the stable revision's own breach to be reported\n{}",
+                s.ns.describe().await
             )
-        })
-        .collect();
-    assert!(numbered.contains(&(1, stable_rev.clone())), "{numbered:?}");
-    assert!(numbered.contains(&(2, breaching_rev.clone())), "{numbered:?}");
-
-    // The failed revision is not retried while the spec asks for it.
-    tokio::time::sleep(Duration::from_secs(5)).await;
-    let pod = pods.get(&format!("{name}-mpc")).await?;
-    assert_eq!(pod.labels().get("edgempc.io/revision"), Some(&stable_rev));
-
-    let text = operator.metrics().await?;
-    assert_eq!(metric(&text, "edge_mpc_operator_rollbacks_total"), 1.0, "{text}");
+        },
+    )
+    .await?;
+    let st = s.ns.status(&name).await?;
+    assert!(has_condition(&st, "Degraded", "True"), "{st:#?}");
+    assert!(
+        condition(&st, "Degraded").is_some_and(|c| c.reason == "LatencySLOBreached"),
+        "{st:#?}"
+    );
     assert_eq!(
-        metric(&text, "edge_mpc_operator_rollback_recovery_seconds_count"),
-        1.0,
-        "{text}"
+        st.current_revision.as_deref(),
+        Some(short_rev.as_str()),
+        "the stable revision flies on"
     );
-    assert!(
-        metric(&text, "edge_mpc_operator_slo_evaluations_total{verdict=\"Fail\"}") >= 3.0,
-        "{text}"
-    );
-    let recorded = rb
-        .stable_ready_at
-        .as_ref()
-        .zip(rb.breach_started_at.as_ref())
-        .map(|(ready, breach)| ready.0.duration_since(breach.0).as_secs_f64());
-    println!(
-        "ROLLBACK: breaching pod ready (its first sample) -> stable pod ready: {:.1} s; first failed evaluation -> stable ready (operator): {:.1} s; target: window {WINDOW_SECONDS} s + 5 s",
-        recovery.as_secs_f64(),
-        recorded.unwrap_or(f64::NAN),
-    );
+    println!("{:?}", events_of(&s.ns, "LatencySLOBreached").await);
+    exactly_one_commander(s, &name, &short_rev).await?;
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let report = flight.report.clone();
+    let summary = flight.stop().await?;
+    println!("flight: {summary}");
 
-    // The UAV keeps tracking under the stable revision.
-    let summary = flight.task.await??;
-    // Flight time of the stable pod's return: the flight's t = 0 is in its log.
-    let log: Value = serde_json::from_str(&std::fs::read_to_string(flight.report.join("log.json"))?)?;
-    let started = log["meta"]["started_unix_s"].as_f64().unwrap_or(f64::NAN);
-    let back_at = stable_ready_unix - started;
-    assert!(
-        back_at.is_finite() && back_at > 0.0,
-        "the stable pod returned at flight time {back_at}"
-    );
-    // How long the UAV takes to come back depends on how far the throttled revision flew
-    // it (metres): the last 20 s of the flight, all under the stable revision, must be on
-    // the circle.
-    let end = summary["duration_s"].as_f64().unwrap_or(f64::NAN);
-    assert!(
-        back_at < end - 20.0,
-        "the stable pod returned at {back_at:.1} s of a {end:.1} s flight"
-    );
-    let (worst, rows) = max_axis_error_from(&flight.report, end - 20.0)?;
-    let settled = last_time_off_track(&flight.report, 0.4)?;
+    let mut failures = check_windows(&report, &windows)?;
+    let errors = axis_errors(&report)?;
+    let takeoff = num(&summary, "takeoff_s");
+    let (worst, rows) = max_axis_error(&errors, takeoff, f64::INFINITY);
+    println!("ROLLBACK: max axis error after take-off over the whole flight {worst:.3} m ({rows} rows)");
+    if worst >= TOLERANCE_M {
+        failures.push(format!("the UAV strayed {worst} m from the circle"));
+    }
+    let g = &summary["command_gaps"];
+    let max = num(g, "max_gap_ms");
     println!(
-        "UAV after the rollback: back within 0.4 m {:.1} s after the stable pod was ready; max axis error over the last 20 s {worst:.3} m ({rows} samples); flight {summary}",
-        settled - back_at
+        "ROLLBACK: the whole flight: largest command gap {max:.1} ms, {} gaps over 1.5 periods; the downlink delay began at flight time {DELAY_AFTER_S} s, revision {tight_rev} was handed back {:.2} s later",
+        g["long_gaps"],
+        back_at - flight_start(&report)? - DELAY_AFTER_S
     );
-    assert!(rows > 100, "too few samples at the end of the flight: {rows}");
-    assert!(
-        worst < 0.4,
-        "the UAV strays {worst:.3} m from the circle at the end of the flight"
-    );
-    drop(operator);
-    s.ns.delete().await
+    if !within(max, AUTOPILOT_TIMEOUT_MS) {
+        failures.push(format!("a command gap of {max} ms reached the autopilot's timeout"));
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    Ok(())
 }
 
 #[tokio::test]
-async fn an_operator_killed_during_analysis_and_rollback_finishes_both_after_restart() -> anyhow::Result<()> {
-    let Some(s) = setup("crash").await? else {
+async fn faults_during_handovers_leave_exactly_one_commander() -> anyhow::Result<()> {
+    let Some(s) = setup("faults").await? else {
         return Ok(());
     };
-    let mut operator = OperatorProcess::start(&s.ns.name, "crash")?;
-    let good = stable_config(&s, 20)?;
+    let _cleanup = DeleteOnDrop(s.ns.name.clone());
+    faults(&s).await
+}
+
+async fn faults(s: &Setup) -> anyhow::Result<()> {
+    let mut operator = OperatorProcess::start(&s.ns.name, "faults")?;
+    let mut good = stable_config(s, 5, 8, 5)?;
+    // This flight is about the handovers, not the SLOs: a machine loaded by other builds
+    // must neither fail a pre-flight nor roll a revision back in the middle of a case.
+    good.spec.rollout.auto_rollback = false;
+    good.spec.slo.execution_p99 = Some(GoDuration::from_millis(50));
+    good.spec.slo.uplink_p99 = Some(GoDuration::from_millis(100));
+    good.spec.slo.deadline_miss_ratio = Some(0.25);
     let name = good.name_any();
-    apply(&s.ns, &good).await?;
+    let mut windows: Vec<Window> = Vec::new();
+    let (rev0, _) = apply_revision(s, &good).await?;
     let live = wait_condition(&s.ns, &name, "Ready", "True", READY_TIMEOUT).await?;
     let uri = live
         .status
-        .and_then(|st| st.ros_master_uri)
+        .as_ref()
+        .and_then(|st| st.ros_master_uri.clone())
         .unwrap_or_else(|| format!("http://{}:{}/", s.node, s.master_port));
-    let flight = start_flight(&s, "crash", &uri, 100);
-
-    // Killed in the middle of the analysis of the first revision.
-    let mid = wait_status(
-        &s.ns,
-        &name,
-        "an analysis with passing evaluations",
-        Duration::from_secs(90),
-        |st| {
-            st.analysis
-                .as_ref()
-                .is_some_and(|a| a.passed >= 3 && a.phase == "Analyzing")
-        },
-    )
-    .await?;
-    let analysis = mid.analysis.clone().expect("analysis");
-    let pod_uid = s.ns.api::<Pod>().get(&format!("{name}-mpc")).await?.uid();
-    operator.kill()?;
-    tokio::time::sleep(Duration::from_secs(3)).await;
-    let mut operator = OperatorProcess::start(&s.ns.name, "crash")?;
-    let st = wait_status(
-        &s.ns,
-        &name,
-        "the analysis to finish after the restart",
-        Duration::from_secs(60),
-        |st| st.stable_revision.is_some(),
-    )
-    .await?;
-    let a = st.analysis.clone().expect("analysis");
-    assert_eq!(st.stable_revision.as_deref(), Some(analysis.revision.as_str()));
-    assert_eq!(
-        a.started_at, analysis.started_at,
-        "the analysis went on, it did not start again"
-    );
-    assert!(a.passed > analysis.passed, "{a:?}");
-    assert_eq!(
-        s.ns.api::<Pod>().get(&format!("{name}-mpc")).await?.uid(),
-        pod_uid,
-        "the restart replaced the MPC pod"
-    );
-    let analysed: Vec<f64> =
-        s.ns.operator_events()
-            .await
-            .into_iter()
-            .filter(|(r, _)| r == "Promoted")
-            .filter_map(|(_, note)| {
-                let seconds = note.split(" for ").nth(1)?.split('s').next()?;
-                seconds.parse().ok()
-            })
-            .collect();
-    assert_eq!(analysed.len(), 1, "one promotion");
-    assert!(
-        analysed[0] >= 20.0,
-        "promoted after {analysed:?} s of analysis, before its 20 s"
-    );
-    let stable_rev = analysis.revision.clone();
-
-    // Killed again once the breaching revision has failed its first evaluation.
-    let bad = breaching(&good);
-    apply(&s.ns, &bad).await?;
+    let flight = UavFlight::start(
+        &uri,
+        SocketAddr::new(s.node, s.metrics_port),
+        &flight_report_dir("faults"),
+        &["--trajectory", "circle", "--seed", "7"],
+    )?;
     wait_status(
         &s.ns,
         &name,
-        "a failed evaluation of the new revision",
+        "the first revision to become stable",
         Duration::from_secs(90),
-        |st| {
-            st.analysis
-                .as_ref()
-                .is_some_and(|a| a.revision != stable_rev && a.consecutive_failures >= 1)
-        },
+        |st| st.stable_revision.as_deref() == Some(rev0.as_str()),
     )
     .await?;
-    operator.kill()?;
-    tokio::time::sleep(Duration::from_secs(3)).await;
-    let operator = OperatorProcess::start(&s.ns.name, "crash")?;
-    let st = wait_status(
+    exactly_one_commander(s, &name, &rev0).await?;
+
+    // f. The operator SIGKILLed in the middle of a pre-flight: the next one carries on
+    // with it (same start), and hands over once.
+    let spec1 = with_horizon(&good, 90);
+    let (rev1, started1) = apply_revision(s, &spec1).await?;
+    let mid = wait_status(
         &s.ns,
         &name,
-        "the rollback after the second restart",
-        Duration::from_secs(90),
+        "a pre-flight with passing evaluations",
+        Duration::from_secs(60),
         |st| {
-            st.current_revision.as_deref() == Some(stable_rev.as_str())
-                && st.last_rollback.as_ref().is_some_and(|r| r.stable_ready_at.is_some())
+            st.preflight
+                .as_ref()
+                .is_some_and(|p| p.revision == rev1 && p.phase == "Analyzing" && p.passed >= 2)
         },
     )
     .await?;
-    assert_eq!(
-        st.stable_revision.as_deref(),
-        Some(stable_rev.as_str()),
-        "the stable revision was lost"
+    let pf = mid.preflight.clone().expect("preflight");
+    let handovers = mid.handovers;
+    operator.kill()?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let mut operator = OperatorProcess::start(&s.ns.name, "faults")?;
+    let after = wait_status(
+        &s.ns,
+        &name,
+        "the pre-flight to go on after the restart",
+        Duration::from_secs(60),
+        |st| {
+            st.preflight
+                .as_ref()
+                .is_some_and(|p| p.revision == rev1 && p.passed > pf.passed)
+                || st.last_handover.as_ref().is_some_and(|h| h.to == rev1)
+        },
+    )
+    .await?;
+    if let Some(p) = after.preflight.as_ref().filter(|p| p.revision == rev1) {
+        assert_eq!(
+            p.started_at, pf.started_at,
+            "the pre-flight went on, it did not start again"
+        );
+    }
+    let st = wait_handed_over(s, &name, &rev1, Duration::from_secs(60)).await?;
+    assert_eq!(st.handovers, handovers + 1, "one handover");
+    assert_eq!(event_count(&s.ns, "PreflightStarted", &rev1).await, 1, "one pre-flight");
+    assert_eq!(event_count(&s.ns, "HandedOver", &format!("to {rev1}")).await, 1);
+    let (at, note) = recorded_handover(s, &name, &st).await?;
+    println!(
+        "HANDOVER: operator SIGKILLed mid-pre-flight: spec change -> handover {:.1} s; {note}",
+        at - started1
     );
-    assert!(
-        has_condition(&st, "RolledBack", "True", "LatencySLOBreached"),
-        "{st:#?}"
+    windows.push(Window::around(
+        "handover after an operator SIGKILL mid-pre-flight",
+        at,
+        HANDOVER_GAP_MS,
+        "HANDOVER",
+        note,
+    ));
+
+    // g. The operator aborting after it recorded the handover, and after it sent the
+    // takeover: the next one finds exactly one commander and records the handover once.
+    let mut last = spec1;
+    for (point, horizon) in [("handover-recorded", 80), ("takeover-sent", 70)] {
+        anyhow::ensure!(operator.terminate()?, "the operator did not stop cleanly");
+        let mut failing =
+            OperatorProcess::start_with_env(&s.ns.name, "faults", &[("EDGE_MPC_OPERATOR_FAILPOINT", point)])?;
+        let before = s.ns.status(&name).await?;
+        let spec = with_horizon(&last, horizon);
+        let (rev, started) = apply_revision(s, &spec).await?;
+        let exit = failing.wait_exit(Duration::from_secs(90)).await?;
+        anyhow::ensure!(
+            exit.is_some_and(|e| !e.success()),
+            "the operator did not abort at {point}: {exit:?}\n{}",
+            failing.log_text()
+        );
+        let crashed = s.ns.status(&name).await?;
+        let recorded = crashed.handover.clone();
+        assert!(
+            recorded.as_ref().is_some_and(|h| h.to == rev && h.term > before.term),
+            "the handover is in the status before the call: {recorded:?}"
+        );
+        operator = OperatorProcess::start(&s.ns.name, "faults")?;
+        let st = wait_handed_over(s, &name, &rev, Duration::from_secs(60)).await?;
+        assert_eq!(st.handovers, before.handovers + 1, "the handover is recorded once");
+        assert_eq!(event_count(&s.ns, "HandedOver", &format!("to {rev}")).await, 1);
+        let (at, note) = recorded_handover(s, &name, &st).await?;
+        println!(
+            "HANDOVER: operator aborted at {point}: spec change -> handover {:.1} s; {note}",
+            at - started
+        );
+        windows.push(Window::around(
+            &format!("handover with the operator aborted at {point}"),
+            at,
+            HANDOVER_GAP_MS,
+            "HANDOVER",
+            note,
+        ));
+        last = spec;
+    }
+    let rev3 = edge_mpc_operator::desired::revision(&last).hash;
+
+    // h. The incoming controller aborts after the outgoing yielded: the outgoing reclaims.
+    let (outgoing_pod, report) = exactly_one_commander(s, &name, &rev3).await?;
+    let term_before = report["term"].as_u64().unwrap_or(0);
+    apply(&s.ns, &with_failpoint(&last, Some("takeover-after-yield"))).await?;
+    let spec4 = with_failpoint(&with_horizon(&last, 60), Some("takeover-after-yield"));
+    let (rev4, _) = apply_revision(s, &spec4).await?;
+    let reclaimed_at = wait_for(
+        Duration::from_secs(90),
+        || async {
+            let reports = controller_reports(&s.ns, &name, s.node, s.metrics_port).await?;
+            Ok(reports
+                .iter()
+                .find(|(p, _, _)| *p == outgoing_pod)
+                .and_then(|(_, _, r)| handover_at(r, "reclaimed", term_before + 1)))
+        },
+        || async { format!("the outgoing controller to reclaim command\n{}", s.ns.describe().await) },
+    )
+    .await?;
+    let st = s.ns.status(&name).await?;
+    exactly_one_commander(s, &name, &rev3).await?;
+    assert_ne!(st.current_revision.as_deref(), Some(rev4.as_str()));
+    let refused = events_of(&s.ns, "HandoverRefused").await;
+    assert!(refused.iter().any(|(n, _)| n.contains(&rev4)), "{refused:?}");
+    println!("HANDOVER: incoming {rev4} aborted after the yield: {outgoing_pod} reclaimed; {refused:?}");
+    windows.push(Window::around(
+        "reclaim after the incoming aborted",
+        reclaimed_at,
+        RECLAIM_GAP_MS,
+        "HANDOVER",
+        format!("outgoing {outgoing_pod} reclaimed"),
+    ));
+
+    // i. The outgoing controller aborts before it answers the yield: the incoming takes
+    // command by silence. The commander must have been made with the failpoint, so a
+    // normal handover to it comes first.
+    let spec5 = with_failpoint(&with_horizon(&last, 85), Some("yield-before-answer"));
+    apply(&s.ns, &with_failpoint(&last, Some("yield-before-answer"))).await?;
+    let (rev5, started5) = apply_revision(s, &spec5).await?;
+    let st = wait_handed_over(s, &name, &rev5, Duration::from_secs(90)).await?;
+    let (at, note) = recorded_handover(s, &name, &st).await?;
+    println!(
+        "HANDOVER: a normal handover (to a pod with yield-before-answer): spec change -> handover {:.1} s; {note}",
+        at - started5
     );
+    windows.push(Window::around(
+        "handover to the pod that will abort",
+        at,
+        HANDOVER_GAP_MS,
+        "HANDOVER",
+        note,
+    ));
+    let spec6 = with_failpoint(&with_horizon(&last, 95), None);
+    apply(&s.ns, &with_failpoint(&spec5, None)).await?;
+    let (rev6, started6) = apply_revision(s, &spec6).await?;
+    let st = wait_handed_over(s, &name, &rev6, Duration::from_secs(90)).await?;
+    let h = st.last_handover.clone().expect("lastHandover");
+    assert_eq!(h.how.as_deref(), Some("silence"), "{h:?}");
+    let (at, note) = recorded_handover(s, &name, &st).await?;
+    println!(
+        "HANDOVER: outgoing {rev5} aborted before its yield answer: spec change -> handover {:.1} s; {note}",
+        at - started6
+    );
+    windows.push(Window::around(
+        "takeover by silence after the outgoing aborted",
+        at,
+        SILENCE_GAP_MS,
+        "HANDOVER",
+        note,
+    ));
+    exactly_one_commander(s, &name, &rev6).await?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    exactly_one_commander(s, &name, &rev6).await?;
 
-    // No flapping: the stable pod stays, the failed revision is not tried again.
-    let pod = s.ns.api::<Pod>().get(&format!("{name}-mpc")).await?;
-    tokio::time::sleep(Duration::from_secs(8)).await;
-    let later = s.ns.api::<Pod>().get(&format!("{name}-mpc")).await?;
-    assert_eq!(later.uid(), pod.uid(), "the MPC pod was replaced again");
-    let replacing = s.ns.operator_event_count("Replacing").await;
-    assert_eq!(replacing, 2, "one replacement to the new revision, one back");
-    let rollbacks = s.ns.operator_event_count("RolledBack").await;
-    assert_eq!(rollbacks, 1, "one rollback across the three operator processes");
-    drop(operator);
-
-    let summary = flight.task.await??;
+    let report = flight.report.clone();
+    let summary = flight.stop().await?;
     println!("flight: {summary}");
-    s.ns.delete().await
+    let mut failures = check_windows(&report, &windows)?;
+    let g = &summary["command_gaps"];
+    println!(
+        "HANDOVER: fault flight: largest command gap {:.1} ms, {} gaps over 1.5 periods; max axis error per axis {} m",
+        num(g, "max_gap_ms"),
+        g["long_gaps"],
+        summary["max_error_axis_m"]
+    );
+    if !within(num(g, "max_gap_ms"), AUTOPILOT_TIMEOUT_MS) {
+        failures.push(format!("a command gap reached the autopilot's timeout: {g}"));
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    drop(operator);
+    Ok(())
 }
