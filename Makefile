@@ -6,7 +6,7 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench demo demo-local fmt
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover demo demo-local fmt
 
 all: build
 
@@ -51,6 +51,11 @@ cluster-down:
 
 bench:
 	$(CARGO) bench -p edge-mpc --bench solvers
+
+# 20 handovers and 10 rollbacks in one flight on the cluster, every command's arrival
+# recorded on the UAV side: the gap, and the time from spec change or breach to handover.
+bench-handover: images
+	$(CARGO) test -p edge-mpc-e2e --test handover_bench -- --ignored --nocapture --test-threads=1
 
 demo:
 	scripts/demo.sh

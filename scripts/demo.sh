@@ -137,6 +137,10 @@ metrics_port="$(kubectl get "mpc/$name" -o jsonpath='{.spec.controller.metricsPo
 node_ip="$(kubectl get nodes -o jsonpath='{.items[0].status.addresses[?(@.type=="InternalIP")].address}')"
 [[ -n "$master" ]] || master="http://$node_ip:$(kubectl get "mpc/$name" -o jsonpath='{.spec.rosMaster.port}')/"
 metrics_port="${metrics_port:-9100}"
+# The commanding MPC pod listens on its slot's port (metricsPort + slot).
+pod="$(kubectl get "mpc/$name" -o jsonpath='{.status.commanding.pod}')"
+slot="$([[ -n "$pod" ]] && kubectl get pod "$pod" -o jsonpath='{.metadata.labels.edgempc\.io/slot}' || true)"
+metrics_port=$((metrics_port + ${slot:-0}))
 log "flying $TRAJECTORY for $SECONDS_FLIGHT s through the ROS master at $master (injected delays: $DELAYS)"
 "$TARGET/debug/edge-mpc-uav-sim" "${sim_args[@]}" --master-uri "$master" --controller-http "$node_ip:$metrics_port"
 
