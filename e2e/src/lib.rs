@@ -105,6 +105,19 @@ pub async fn install_crd(client: &Client) -> anyhow::Result<()> {
 pub struct TestNamespace {
     pub name: String,
     pub client: Client,
+    deleted: bool,
+}
+
+/// A test's namespace is deleted however the test ends (a failed assertion too): one left
+/// behind keeps its controllers stepping at 100 Hz, and they load the machine for every
+/// later test. `EDGE_MPC_E2E_KEEP=1` keeps it for a look after the test.
+impl Drop for TestNamespace {
+    fn drop(&mut self) {
+        if self.deleted || std::env::var_os("EDGE_MPC_E2E_KEEP").is_some_and(|v| v == "1") {
+            return;
+        }
+        let _ = kubectl(&["delete", "namespace", &self.name, "--wait=false"]);
+    }
 }
 
 impl std::fmt::Debug for TestNamespace {
@@ -138,6 +151,7 @@ impl TestNamespace {
         Ok(Self {
             name,
             client: client.clone(),
+            deleted: false,
         })
     }
 
@@ -159,10 +173,11 @@ impl TestNamespace {
     }
 
     /// Deletes the namespace (and with it everything in it).
-    pub async fn delete(self) -> anyhow::Result<()> {
+    pub async fn delete(mut self) -> anyhow::Result<()> {
         Api::<Namespace>::all(self.client.clone())
             .delete(&self.name, &DeleteParams::default())
             .await?;
+        self.deleted = true;
         Ok(())
     }
 
@@ -660,6 +675,12 @@ fn uav_sim_command(
         ])
         .arg("--report")
         .arg(report)
+        // The ROS client's link events (connected, refused, failed with why) go into the
+        // log, so a flight whose links do not come up says which step failed.
+        .env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "warn,edge_mpc_controller::ros=debug".into()),
+        )
         .stdout(file.try_clone()?)
         .stderr(file);
     Ok(cmd)

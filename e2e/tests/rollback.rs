@@ -82,16 +82,6 @@ async fn setup(prefix: &str) -> anyhow::Result<Option<Setup>> {
     }))
 }
 
-/// Deletes the test's namespace however the test ends (a panic too): one left behind
-/// keeps its controllers stepping, and they load the machine for every later test.
-struct DeleteOnDrop(String);
-
-impl Drop for DeleteOnDrop {
-    fn drop(&mut self) {
-        let _ = kubectl(&["delete", "namespace", &self.0, "--wait=false"]);
-    }
-}
-
 /// The circle example (N = 100 at 100 Hz) with SLOs evaluated every second over a 10 s
 /// window, and short analysis, pre-flight and keepPrevious periods.
 fn stable_config(s: &Setup, analysis: u64, preflight: u64, keep_previous: u64) -> anyhow::Result<MpcController> {
@@ -521,7 +511,6 @@ async fn rollouts_fail_before_they_command_hand_over_without_a_gap_and_hand_back
     let Some(s) = setup("rollout").await? else {
         return Ok(());
     };
-    let _cleanup = DeleteOnDrop(s.ns.name.clone());
     rollouts(&s).await
 }
 
@@ -928,7 +917,6 @@ async fn faults_during_handovers_leave_exactly_one_commander() -> anyhow::Result
     let Some(s) = setup("faults").await? else {
         return Ok(());
     };
-    let _cleanup = DeleteOnDrop(s.ns.name.clone());
     faults(&s).await
 }
 

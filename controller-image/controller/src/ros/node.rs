@@ -471,7 +471,10 @@ impl RosNode {
             .iter()
             .filter_map(|v| v.as_str().map(str::to_owned))
             .collect();
-        *lock(&t.wanted) = uris.clone();
+        let previous = std::mem::replace(&mut *lock(&t.wanted), uris.clone());
+        if previous != uris {
+            debug!(topic = %t.topic, publishers = ?uris, "the master lists these publishers");
+        }
         let mut conns = lock(&t.connections);
         // A connection to a publisher the master no longer lists is kept until it closes:
         // after a master restart the UAV's publishers are still there but unlisted.
