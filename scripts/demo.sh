@@ -15,7 +15,11 @@
 #   EDGE_MPC_UPLINK_DELAY     the same for the uplink (odometry) only
 #   EDGE_MPC_DOWNLINK_DELAY   the same for the downlink (commands) only
 #   EDGE_MPC_REPORT_DIR       where the report goes (default reports/TRAJECTORY[-DELAYS])
-#   EDGE_MPC_SIM_ARGS         more arguments for edge-mpc-uav-sim fly (e.g. "--wind 1,0,0 --gust 0.3")
+#   EDGE_MPC_SIM_ARGS         more arguments for edge-mpc-uav-sim fly (e.g. "--wind 1,0,0 --gust 0.3",
+#                             "--plant paper-model", "--rotors-noise")
+#   EDGE_MPC_SPEC_PATCH       a file with a merge patch (YAML or JSON) on the example's MpcController,
+#                             e.g. the spec.mpc.model that edge-mpc-uav-sim identify prints (cluster only)
+#   EDGE_MPC_SKIP_IMAGES      1: the local cluster has the images already (scripts/images.sh ran)
 #   KUBECONFIG                use that cluster instead of bringing up the local one (e2e/cluster)
 #
 # On the cluster: brings up the local single-node cluster (unless KUBECONFIG is set), builds
@@ -30,7 +34,7 @@ TRAJECTORY="${EDGE_MPC_TRAJECTORY:-circle}"
 for arg in "$@"; do
   case "$arg" in
     --local) LOCAL=1 ;;
-    -h|--help) sed -n '2,25p' "${BASH_SOURCE[0]}"; exit 0 ;;
+    -h|--help) sed -n '2,/^set /{/^set /d;s/^# \{0,1\}//;p}' "${BASH_SOURCE[0]}"; exit 0 ;;
     circle|spiral|helix|figure8) TRAJECTORY="$arg" ;;
     *) echo "unknown argument: $arg (see --help)" >&2; exit 2 ;;
   esac
@@ -112,8 +116,12 @@ if [[ -z "${KUBECONFIG:-}" ]]; then
   KUBECONFIG="$("$ROOT/e2e/cluster/cluster.sh" kubeconfig)"
   export KUBECONFIG
   kubectl() { "$ROOT/e2e/cluster/cluster.sh" kubectl "$@"; }
-  log "building and importing the images"
-  "$ROOT/scripts/images.sh" >/dev/null
+  if [[ "${EDGE_MPC_SKIP_IMAGES:-0}" == 1 ]]; then
+    log "EDGE_MPC_SKIP_IMAGES=1: using the images imported before"
+  else
+    log "building and importing the images"
+    "$ROOT/scripts/images.sh" >/dev/null
+  fi
 else
   log "using the cluster of KUBECONFIG=$KUBECONFIG; building the images"
   "$ROOT/scripts/images.sh" --no-import
@@ -127,9 +135,17 @@ kubectl -n edge-mpc-system rollout status deployment/edge-mpc-operator --timeout
 
 EXAMPLE="$TRAJECTORY"
 [[ "$TRAJECTORY" == figure8 ]] && EXAMPLE=circle
-log "applying examples/$EXAMPLE.yaml"
-kubectl apply -f "$ROOT/examples/$EXAMPLE.yaml"
-name="$(kubectl create --dry-run=client -o jsonpath='{.metadata.name}' -f "$ROOT/examples/$EXAMPLE.yaml")"
+manifest="$ROOT/examples/$EXAMPLE.yaml"
+if [[ -n "${EDGE_MPC_SPEC_PATCH:-}" ]]; then
+  patched="$(mktemp /tmp/edge-mpc-demo.XXXXXX.yaml)"
+  kubectl patch --local -f "$manifest" --type merge --patch-file "$EDGE_MPC_SPEC_PATCH" -o yaml >"$patched"
+  log "applying examples/$EXAMPLE.yaml with the patch $EDGE_MPC_SPEC_PATCH"
+  manifest="$patched"
+else
+  log "applying examples/$EXAMPLE.yaml"
+fi
+kubectl apply -f "$manifest"
+name="$(kubectl create --dry-run=client -o jsonpath='{.metadata.name}' -f "$manifest")"
 kubectl wait --for=condition=Ready "mpc/$name" --timeout=180s
 
 master="$(kubectl get "mpc/$name" -o jsonpath='{.status.rosMasterUri}')"

@@ -358,19 +358,56 @@ pub async fn apply(ns: &TestNamespace, mpc: &MpcController) -> Result<MpcControl
         .await
 }
 
-/// Port pairs (master, metrics) no other test of this run uses. The metrics port is the
-/// first of the MPC pods' slots (`metricsPort + slot`): every one of them is free.
+/// Port pairs (master, metrics) no other test of this run uses, in this test binary or in
+/// another. The metrics port is the first of the MPC pods' slots (`metricsPort + slot`):
+/// every one of them is free.
+///
+/// Each binary starting from the same port would hand the next binary's first test the
+/// ports of the last one's, whose pods may still be terminating: a controller of a deleted
+/// namespace then registers again with the new ROS master on its old port, under the same
+/// node name, and the master drops the new controller's registrations.
 pub fn free_ports() -> (u16, u16) {
-    static NEXT: AtomicU16 = AtomicU16::new(0);
     let slots = edge_mpc_operator::desired::SLOTS;
     loop {
-        let i = NEXT.fetch_add(1, Ordering::Relaxed);
+        let i = next_port_index();
         let pair = (21311 + i, 29100 + i * slots);
         let free = |p: u16| std::net::TcpListener::bind(("0.0.0.0", p)).is_ok();
         if free(pair.0) && (0..slots).all(|s| free(pair.1 + s)) {
             return pair;
         }
     }
+}
+
+/// How many port pairs [`free_ports`] cycles through: master ports 21311-21710, metrics
+/// ports 29100-30699, below the ephemeral range (32768 on).
+const PORT_PAIRS: u16 = 400;
+
+/// The next index of this machine's port sequence: a counter in a file that every test
+/// binary (and the next run) shares, under a file lock; without the file, this process's
+/// own counter from an offset of its pid.
+fn next_port_index() -> u16 {
+    static LOCAL: AtomicU16 = AtomicU16::new(0);
+    let shared = || -> std::io::Result<u16> {
+        use std::io::{Read as _, Seek as _, Write as _};
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(std::env::temp_dir().join("edge-mpc-e2e-ports"))?;
+        file.lock()?;
+        let mut text = String::new();
+        file.read_to_string(&mut text)?;
+        let i = text.trim().parse::<u16>().unwrap_or(0) % PORT_PAIRS;
+        file.set_len(0)?;
+        file.rewind()?;
+        write!(file, "{}", (i + 1) % PORT_PAIRS)?;
+        Ok(i)
+    };
+    shared().unwrap_or_else(|_| {
+        let start = (std::process::id() % u32::from(PORT_PAIRS)) as u16;
+        (start + LOCAL.fetch_add(1, Ordering::Relaxed)) % PORT_PAIRS
+    })
 }
 
 /// The MPC pods of an MpcController.

@@ -1,6 +1,6 @@
 //! `edge-mpc-uav-sim`: the simulated hummingbird, the reference publisher and the flight report.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -38,6 +38,13 @@ enum Cmd {
     Report {
         /// The report directory (holds flight.csv, downlink.csv, commands.csv, log.json).
         dir: PathBuf,
+    },
+    /// Print the flight table of reports as Markdown: one row per LABEL=DIR (a report
+    /// directory's summary.json).
+    Table {
+        /// LABEL=DIR, one per row.
+        #[arg(required = true)]
+        rows: Vec<String>,
     },
     /// Print, as JSON, how the commands arrived on the UAV in a window of a recorded flight:
     /// the gaps between them, doubled arrivals and header.seq anomalies.
@@ -97,7 +104,7 @@ enum Law {
 #[derive(Args, Debug)]
 struct OfflineArgs {
     /// The plant.
-    #[arg(long, value_enum, default_value_t = PlantKind::PaperModel)]
+    #[arg(long, value_enum, default_value_t = PlantKind::Rotors)]
     plant: PlantKind,
     /// RotorS' odometry noise (see fly --rotors-noise).
     #[arg(long)]
@@ -296,7 +303,7 @@ struct FlyArgs {
     /// The plant: paper-model (the MPC's own model with yaw, thrust limit, motor lag and
     /// ground) or rotors (the RotorS hummingbird: rigid body, four rotors with motor lag,
     /// rotor drag, RotorS' attitude controller).
-    #[arg(long, value_enum, env = "EDGE_MPC_PLANT", default_value_t = PlantKind::PaperModel)]
+    #[arg(long, value_enum, env = "EDGE_MPC_PLANT", default_value_t = PlantKind::Rotors)]
     plant: PlantKind,
     /// Total mass, kg (RotorS hummingbird: 0.68 body + 4 x 0.009 rotors). Paper model only.
     #[arg(long, default_value_t = 0.716)]
@@ -369,13 +376,13 @@ impl FlyArgs {
         if self.plant == PlantKind::Rotors {
             anyhow::ensure!(
                 self.mass == 0.716 && self.max_thrust == 24.0 && self.motor_tau == 0.0125,
-                "--mass, --max-thrust and --motor-tau are the paper model's: the rotors plant flies the RotorS hummingbird's figures"
+                "--mass, --max-thrust and --motor-tau are the paper model's (add --plant paper-model): the rotors plant flies the RotorS hummingbird's figures"
             );
         }
         let euler_noise = [self.noise_position, self.noise_velocity, self.noise_attitude];
         anyhow::ensure!(
             !(self.rotors_noise || self.plant == PlantKind::Rotors) || euler_noise.iter().all(|&n| n == 0.0),
-            "--noise-position, --noise-velocity and --noise-attitude are the paper model's; with --plant rotors or --rotors-noise the odometry has RotorS' noise"
+            "--noise-position, --noise-velocity and --noise-attitude are the paper model's (add --plant paper-model); the rotors plant has RotorS' noise (--rotors-noise)"
         );
         anyhow::ensure!(
             self.command_timeout.is_finite() && self.command_timeout >= 0.0,
@@ -469,6 +476,20 @@ async fn run(cmd: Cmd) -> anyhow::Result<()> {
             std::fs::write(dir.join("summary.md"), markdown(&summary))?;
             draw_all(&log, &summary, &dir)?;
             println!("{}", one_line(&summary));
+            return Ok(());
+        }
+        Cmd::Table { rows } => {
+            println!("{}", uav_sim::recorder::TABLE_HEADER);
+            for row in rows {
+                let (label, dir) = row
+                    .split_once('=')
+                    .with_context(|| format!("{row}: want LABEL=DIR"))?;
+                let path = Path::new(dir).join("summary.json");
+                let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+                let summary: uav_sim::recorder::Summary =
+                    serde_json::from_str(&text).with_context(|| format!("{} is not a flight summary", path.display()))?;
+                println!("{}", uav_sim::recorder::table_row(label, &summary));
+            }
             return Ok(());
         }
         Cmd::Gaps(g) => {
@@ -582,7 +603,7 @@ mod tests {
     fn plant_option() {
         let o = |args: &[&str]| options(args).map(|o| o.plant).map_err(|e| e.to_string());
         let default = o(&[]).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(default.kind, PlantKind::PaperModel, "the default stays the paper model");
+        assert_eq!(default.kind, PlantKind::Rotors, "the default is the RotorS hummingbird");
         assert_eq!(default.rotors_noise, None);
         let rotors = o(&["--plant", "rotors"]).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(rotors.kind, PlantKind::Rotors);
@@ -598,7 +619,9 @@ mod tests {
         assert!(o(&["--plant", "rotors", "--mass", "1.0"]).is_err());
         assert!(o(&["--plant", "rotors", "--noise-position", "0.01"]).is_err());
         assert!(o(&["--rotors-noise", "--noise-velocity", "0.01"]).is_err());
-        assert!(o(&["--mass", "1.0"]).is_ok());
+        // the default is the rotors plant: the paper model's knobs need it named
+        assert!(o(&["--mass", "1.0"]).is_err_and(|e| e.contains("--plant paper-model")));
+        assert!(o(&["--plant", "paper-model", "--mass", "1.0"]).is_ok());
     }
 
     #[test]

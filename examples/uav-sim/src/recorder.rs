@@ -637,6 +637,30 @@ pub fn markdown(s: &Summary) -> String {
     m
 }
 
+/// The header of [`table_row`]'s table.
+pub const TABLE_HEADER: &str = "| flight | RMS error | max error | within 0.4 m per axis | d1 uplink | d2 execution | d3 downlink | controller CPU user / system |\n|---|---|---|---|---|---|---|---|";
+
+/// One flight as a row of the README's flight table: tracking in cm, each delay as the
+/// controller measured it (mean / p99 / max, ms), the controller's CPU.
+pub fn table_row(label: &str, s: &Summary) -> String {
+    let delay = |d: &DelayStats| format!("{} / {} / {}", ms(d.mean_ms), ms(d.p99_ms), ms(d.max_ms));
+    let within = if s.tolerance_m == 0.4 {
+        format!("{:.0} %", s.within_tolerance * 100.0)
+    } else {
+        format!("{:.0} % (of {} m)", s.within_tolerance * 100.0, s.tolerance_m)
+    };
+    format!(
+        "| {label} | {:.1} cm | {:.1} cm | {within} | {} | {} | {} | {:.1} % / {:.1} % |",
+        s.rms_error_m * 100.0,
+        s.max_error_m * 100.0,
+        delay(&s.uplink),
+        delay(&s.execution),
+        delay(&s.downlink),
+        s.controller_cpu.user_avg_pct,
+        s.controller_cpu.system_avg_pct
+    )
+}
+
 /// One line for a terminal.
 pub fn one_line(s: &Summary) -> String {
     let failsafe = if s.failsafe_engagements > 0 {
@@ -739,6 +763,45 @@ pub fn histogram_delta(start: Option<&Histogram>, end: &Histogram) -> Histogram 
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_table_row_has_the_tracking_in_cm_and_each_delay_as_mean_p99_max() {
+        let d = |mean, p99, max| DelayStats {
+            mean_ms: Some(mean),
+            p99_ms: Some(p99),
+            max_ms: Some(max),
+            ..DelayStats::default()
+        };
+        let s = Summary {
+            tolerance_m: 0.4,
+            rms_error_m: 0.0351,
+            max_error_m: 0.062,
+            within_tolerance: 0.996,
+            uplink: d(0.26, 2.93, 22.43),
+            execution: d(0.2, 0.4, 1.0),
+            downlink: DelayStats::default(),
+            controller_cpu: CpuStats {
+                user_avg_pct: 1.64,
+                system_avg_pct: 1.35,
+                ..CpuStats::default()
+            },
+            ..Summary::default()
+        };
+        let row = table_row("circle", &s);
+        assert_eq!(
+            row,
+            "| circle | 3.5 cm | 6.2 cm | 100 % | 0.26 / 2.93 / 22.43 | 0.20 / 0.40 / 1.00 | - / - / - | 1.6 % / 1.4 % |"
+        );
+        assert_eq!(
+            row.matches('|').count(),
+            TABLE_HEADER.lines().next().map_or(0, |h| h.matches('|').count())
+        );
+        let other = Summary {
+            tolerance_m: 0.2,
+            ..s
+        };
+        assert!(table_row("x", &other).contains("100 % (of 0.2 m)"));
+    }
+
     use super::*;
 
     /// A flight whose numbers are known: after take-off (t >= 5) the x error is 0.1 m for

@@ -13,10 +13,10 @@ use crate::rotors::{RotorsNoise, RotorsParams, RotorsPlant, RotorsState, rotors_
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum PlantKind {
     /// The paper's model: first-order roll and pitch, linear drag, yaw, thrust limit, ground.
-    #[default]
     PaperModel,
     /// The RotorS hummingbird: rigid body, four rotors with motor lag, rotor drag, and
-    /// RotorS' attitude controller.
+    /// RotorS' attitude controller. The default: the plant the paper flew.
+    #[default]
     Rotors,
 }
 
