@@ -670,23 +670,14 @@ pub async fn fly_uav_sim(
     let bin = uav_sim_binary()?;
     std::fs::create_dir_all(report)?;
     let log = report.join("uav-sim.log");
-    // A simulator whose ROS links to the controller did not come up is started once more,
-    // loudly: the links are the ROS client's, not what the calling test is about.
-    for attempt in 1..=2 {
-        let mut cmd = uav_sim_command(&bin, master_uri, controller_http, report, args)?;
-        let status = tokio::task::spawn_blocking(move || cmd.status()).await??;
+    let mut cmd = uav_sim_command(&bin, master_uri, controller_http, report, args)?;
+    let status = tokio::task::spawn_blocking(move || cmd.status()).await??;
+    if !status.success() {
         let text = std::fs::read_to_string(&log).unwrap_or_default();
-        if !status.success() {
-            if attempt == 1 && text.contains("did not connect") {
-                eprintln!("WARNING: the simulator's ROS links did not come up; starting it again:\n{text}");
-                continue;
-            }
-            bail!("edge-mpc-uav-sim exited with {status}:\n{text}");
-        }
-        let summary = std::fs::read_to_string(report.join("summary.json")).context("summary.json")?;
-        return Ok(serde_json::from_str(&summary)?);
+        bail!("edge-mpc-uav-sim exited with {status}:\n{text}");
     }
-    unreachable!("the second attempt returns or fails")
+    let summary = std::fs::read_to_string(report.join("summary.json")).context("summary.json")?;
+    Ok(serde_json::from_str(&summary)?)
 }
 
 /// `edge-mpc-uav-sim fly ARGS` against `master_uri`, its output into `report/uav-sim.log`.

@@ -303,7 +303,10 @@ fn an_incoming_killed_after_the_yield_answer_leaves_the_outgoing_to_reclaim() {
         "reclaim: seq continuous over {} commands; largest gap after the call {gap:.2} ms (bound: reclaim 30 ms + the scheduling slack)",
         arrivals.len()
     );
-    assert!(gap <= 3.0 * PERIOD_MS + (HANDOVER_GAP_MAX_MS - PERIOD_MS), "gap {gap:.2} ms");
+    assert!(
+        gap <= 3.0 * PERIOD_MS + (HANDOVER_GAP_MAX_MS - PERIOD_MS),
+        "gap {gap:.2} ms"
+    );
     // It waited for the incoming (3 periods after its last command, by its clock); at the
     // UAV a late arrival of that last command shortens the gap (17.7 ms seen on a loaded
     // machine), so the bound here is 1.5 periods.
@@ -379,7 +382,10 @@ fn stale_terms_are_refused_and_a_new_term_hands_command_back() {
         gap_before(&arrivals, back.first_seq),
     );
     println!("two handovers (term 2 to b, term 3 back to a): seq continuous, gaps {g1:.2} and {g2:.2} ms");
-    assert!(g1 <= HANDOVER_GAP_MAX_MS && g2 <= HANDOVER_GAP_MAX_MS, "gaps {g1:.2} and {g2:.2} ms");
+    assert!(
+        g1 <= HANDOVER_GAP_MAX_MS && g2 <= HANDOVER_GAP_MAX_MS,
+        "gaps {g1:.2} and {g2:.2} ms"
+    );
     let (sa, sb) = (r.a.status(), r.b.status());
     assert_eq!((sa.role, sb.role), (Role::Active, Role::Shadow));
     assert_eq!((side(&sa), side(&sb)), (Some(("incoming", 3)), Some(("outgoing", 3))));

@@ -405,6 +405,87 @@ fn a_node_subscribed_to_a_topic_it_publishes_gets_its_own_and_others_messages() 
     });
 }
 
+/// The topics a node lists with the master: (publications, subscriptions).
+fn master_topics_of(master: &Master, node: &str) -> (Vec<String>, Vec<String>) {
+    let state = master
+        .call("getSystemState", vec!["/test".into()])
+        .unwrap_or(Value::Array(vec![]));
+    let kinds = state.as_array().unwrap_or_default();
+    let of = |kind: Option<&Value>| -> Vec<String> {
+        let mut topics: Vec<String> = kind
+            .and_then(Value::as_array)
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|t| {
+                let t = t.as_array()?;
+                let nodes = t.get(1)?.as_array()?;
+                nodes
+                    .iter()
+                    .any(|n| n.as_str() == Some(node))
+                    .then(|| t.first()?.as_str().map(str::to_owned))?
+            })
+            .collect();
+        topics.sort();
+        topics
+    };
+    (of(kinds.first()), of(kinds.get(1)))
+}
+
+#[test]
+fn topics_advertised_while_the_node_first_registers_are_all_registered() {
+    let Some(bin) = rosmaster() else { return };
+    let master = Master::start(&bin, free_port());
+    let rt = runtime();
+    let (node, _publishers, want_pubs, want_subs) = rt.block_on(async {
+        // Advertise and subscribe from the moment the node starts, a topic every
+        // millisecond, so that some come while its first registration is under way:
+        // after it took its list of topics and before it counts as registered. (Those
+        // were lost: a publisher no subscriber would ever find.)
+        let node = RosNode::start(NodeOptions::loopback("/racing", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut publishers = Vec::new();
+        let (mut want_pubs, mut want_subs) = (Vec::new(), Vec::new());
+        // Until the node counts as registered, and a few more after.
+        let mut after = 0;
+        for i in 0..1000 {
+            let topic = format!("/race/p{i:03}");
+            publishers.push(node.advertise::<RollPitchYawrateThrust>(&topic, true).await);
+            want_pubs.push(topic);
+            let topic = format!("/race/s{i:03}");
+            node.subscribe::<RollPitchYawrateThrust>(&topic, |_, _| {}).await;
+            want_subs.push(topic);
+            if node.is_registered() {
+                after += 1;
+                if after == 3 {
+                    break;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        assert_eq!(after, 3, "the node did not register with the master");
+        // Long enough for several of the node's master checks (500 ms apart).
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        (node, publishers, want_pubs, want_subs)
+    });
+    let (pubs, subs) = master_topics_of(&master, "/racing");
+    let missing = |want: &[String], have: &[String]| -> Vec<String> {
+        want.iter().filter(|t| !have.contains(t)).cloned().collect()
+    };
+    let (lost_pubs, lost_subs) = (missing(&want_pubs, &pubs), missing(&want_subs, &subs));
+    rt.block_on(node.shutdown());
+    assert!(
+        pubs.len() + subs.len() > 0,
+        "the master lists no topic of /racing at all"
+    );
+    assert_eq!(lost_pubs, Vec::<String>::new(), "publications the master does not know");
+    assert_eq!(
+        lost_subs,
+        Vec::<String>::new(),
+        "subscriptions the master does not know"
+    );
+}
+
 #[test]
 fn the_controller_survives_malformed_messages_and_a_master_restart() {
     let Some(bin) = rosmaster() else { return };

@@ -481,13 +481,11 @@ async fn run(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Table { rows } => {
             println!("{}", uav_sim::recorder::TABLE_HEADER);
             for row in rows {
-                let (label, dir) = row
-                    .split_once('=')
-                    .with_context(|| format!("{row}: want LABEL=DIR"))?;
+                let (label, dir) = row.split_once('=').with_context(|| format!("{row}: want LABEL=DIR"))?;
                 let path = Path::new(dir).join("summary.json");
                 let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-                let summary: uav_sim::recorder::Summary =
-                    serde_json::from_str(&text).with_context(|| format!("{} is not a flight summary", path.display()))?;
+                let summary: uav_sim::recorder::Summary = serde_json::from_str(&text)
+                    .with_context(|| format!("{} is not a flight summary", path.display()))?;
                 println!("{}", uav_sim::recorder::table_row(label, &summary));
             }
             return Ok(());

@@ -795,10 +795,7 @@ mod tests {
             row.matches('|').count(),
             TABLE_HEADER.lines().next().map_or(0, |h| h.matches('|').count())
         );
-        let other = Summary {
-            tolerance_m: 0.2,
-            ..s
-        };
+        let other = Summary { tolerance_m: 0.2, ..s };
         assert!(table_row("x", &other).contains("100 % (of 0.2 m)"));
     }
 

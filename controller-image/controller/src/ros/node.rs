@@ -179,6 +179,10 @@ struct Inner {
     pubs: Mutex<HashMap<String, Arc<PubTopic>>>,
     subs: Mutex<HashMap<String, Arc<SubTopic>>>,
     registered: AtomicBool,
+    /// Bumped by every advertise and subscribe after its topic is in `pubs` or `subs`: a
+    /// registration of everything that saw it change registers again (see
+    /// [`RosNode::register_settled`]).
+    topics_added: AtomicU64,
     reregistrations: AtomicU64,
     next_link: AtomicU64,
     shutdown_tx: watch::Sender<bool>,
@@ -236,6 +240,7 @@ impl RosNode {
                 pubs: Mutex::default(),
                 subs: Mutex::default(),
                 registered: AtomicBool::new(false),
+                topics_added: AtomicU64::new(0),
                 reregistrations: AtomicU64::new(0),
                 next_link: AtomicU64::new(0),
                 shutdown_tx,
@@ -265,7 +270,7 @@ impl RosNode {
 
     /// Whether every topic is registered with a reachable master.
     pub fn is_registered(&self) -> bool {
-        self.inner.registered.load(Ordering::Acquire)
+        self.inner.registered.load(Ordering::SeqCst)
     }
 
     /// How often the node registered again after the master restarted.
@@ -296,6 +301,7 @@ impl RosNode {
             next_seq: AtomicU64::new(0),
         });
         lock(&self.inner.pubs).insert(topic.into(), t.clone());
+        self.inner.topics_added.fetch_add(1, Ordering::SeqCst);
         if self.is_registered()
             && let Err(e) = self.register_publisher(&t).await
         {
@@ -333,6 +339,7 @@ impl RosNode {
             links: Mutex::default(),
         });
         lock(&self.inner.subs).insert(topic.into(), t.clone());
+        self.inner.topics_added.fetch_add(1, Ordering::SeqCst);
         if self.is_registered()
             && let Err(e) = self.register_subscriber(&t).await
         {
@@ -405,6 +412,24 @@ impl RosNode {
         Ok(())
     }
 
+    /// Registers every topic and marks the node registered, again until no topic was
+    /// added meanwhile. An advertise or subscribe that finds the node not registered
+    /// leaves its topic to this; one that came after the snapshot of the topics but
+    /// before the node was marked would otherwise never be registered: its publisher
+    /// unknown to every subscriber, or its subscriber never told of a publisher, for as
+    /// long as the master lives. Either the advertise sees the mark (and registers its
+    /// topic itself) or this sees its count (all `SeqCst`).
+    async fn register_settled(&self) -> Result<(), RpcError> {
+        loop {
+            let before = self.inner.topics_added.load(Ordering::SeqCst);
+            self.register_all().await?;
+            self.inner.registered.store(true, Ordering::SeqCst);
+            if self.inner.topics_added.load(Ordering::SeqCst) == before {
+                return Ok(());
+            }
+        }
+    }
+
     /// Polls the master; registers everything when it (re)appears.
     async fn watch_master(self) {
         let mut shutdown = self.inner.shutdown_tx.subscribe();
@@ -416,7 +441,7 @@ impl RosNode {
                 Ok(pid) => {
                     let pid = pid.as_int();
                     if !self.is_registered() || pid != last_pid {
-                        match self.register_all().await {
+                        match self.register_settled().await {
                             Ok(()) => {
                                 if !first {
                                     self.inner.reregistrations.fetch_add(1, Ordering::Relaxed);
@@ -426,7 +451,6 @@ impl RosNode {
                                 }
                                 first = false;
                                 last_pid = pid;
-                                self.inner.registered.store(true, Ordering::Release);
                             }
                             Err(e) => warn!(error = %e, "registering with the master failed"),
                         }
