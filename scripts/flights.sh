@@ -2,13 +2,14 @@
 # The README's flight table, measured anew: every trajectory without and with the paper's
 # delays, each without and with RotorS' odometry noise, on the RotorS hummingbird plant,
 # through the cluster (the local one unless KUBECONFIG names one), one `scripts/demo.sh`
-# flight each. Then the comparisons: the paper's delays without delay compensation, the
-# MPC's own model as the plant, and the model that `edge-mpc-uav-sim identify` fits to the
-# figure-eight's flight. Prints the Markdown table at the end (and into OUT/table.md).
+# flight each. Then the comparisons: delay compensation off (the paper's delays, and 50 ms
+# each way), the MPC's own model as the plant, and the model that `edge-mpc-uav-sim
+# identify` fits to the figure-eight's flight (without and with the paper's delays).
+# Prints the Markdown table at the end (and into OUT/table.md).
 #
 #   scripts/flights.sh [OUT]     reports under OUT (default reports/flights), one dir a flight
 #
-# About 25 flights of EDGE_MPC_FLIGHT_SECONDS (default 30) each and their set-up: 20 minutes.
+# 29 flights of EDGE_MPC_FLIGHT_SECONDS (default 30) each and their set-up: about 20 minutes.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT="${1:-$ROOT/reports/flights}"
@@ -56,13 +57,22 @@ for trajectory in circle figure8; do
   EDGE_MPC_SPEC_PATCH="$no_compensation" fly "$trajectory-paper-nocomp" \
     "$trajectory, paper's delays, no delay compensation" "$trajectory" paper
 done
+fly circle-50ms "circle, 50 ms each way" circle fixed:50ms
+EDGE_MPC_SPEC_PATCH="$no_compensation" fly circle-50ms-nocomp "circle, 50 ms each way, no delay compensation" \
+  circle fixed:50ms
 fly circle-paper-model "circle, the paper's model as the plant" circle none --plant paper-model
 
 fitted="$OUT/fitted-model.yaml"
 "$SIM" identify "$OUT/figure8" >"$fitted"
 log "the model fitted to the figure-eight: $fitted"
+fitted_no_compensation="$(mktemp /tmp/edge-mpc-flights.XXXXXX.yaml)"
+sed 's/^    model:/    delayCompensation: false\n    model:/' "$fitted" >"$fitted_no_compensation"
 for trajectory in circle figure8; do
   EDGE_MPC_SPEC_PATCH="$fitted" fly "$trajectory-fitted" "$trajectory, fitted model" "$trajectory" none
+  EDGE_MPC_SPEC_PATCH="$fitted" fly "$trajectory-fitted-paper" "$trajectory, fitted model, paper's delays" \
+    "$trajectory" paper
+  EDGE_MPC_SPEC_PATCH="$fitted_no_compensation" fly "$trajectory-fitted-paper-nocomp" \
+    "$trajectory, fitted model, paper's delays, no delay compensation" "$trajectory" paper
 done
 
 "$SIM" table "${rows[@]}" | tee "$OUT/table.md"
