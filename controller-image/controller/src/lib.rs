@@ -25,4 +25,6 @@ pub mod peer;
 #[cfg(feature = "node")]
 pub mod ros;
 #[cfg(feature = "node")]
+pub mod standby;
+#[cfg(feature = "node")]
 pub mod telemetry;
