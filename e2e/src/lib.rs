@@ -653,6 +653,21 @@ pub fn kubectl(args: &[&str]) -> anyhow::Result<String> {
     Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
+/// The pid of the process of this machine listening on TCP `port` (a host-network pod's
+/// process is one of this machine's), from `ss -ltnpH`.
+pub fn listening_pid(port: u16) -> anyhow::Result<u32> {
+    let out = Command::new("ss")
+        .args(["-ltnpH", &format!("sport = :{port}")])
+        .output()
+        .context("ss (iproute2) is needed to find a pod's process")?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.split("pid=")
+        .nth(1)
+        .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|pid| pid.parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("no process listens on port {port}: {text}"))
+}
+
 /// The UAV simulator binary of this workspace (`examples/uav-sim`), built if needed.
 pub fn uav_sim_binary() -> anyhow::Result<PathBuf> {
     workspace_binary("edge-mpc-uav-sim", "edge-mpc-uav-sim")

@@ -1144,3 +1144,116 @@ async fn faults(s: &Setup) -> anyhow::Result<()> {
     drop(operator);
     Ok(())
 }
+
+/// The restart path without a standby: the commanding controller's process killed with
+/// SIGKILL (an OOM kill, a crash). The kubelet restarts its container, which comes back in
+/// shadow like every pod the operator made, and the operator hands command to it (no
+/// commander: a ready shadow takes command after silence on the topic). Meanwhile the UAV
+/// gets no command and its autopilot's failsafe holds it level: this is the gap the hot
+/// standby is for, measured here on the UAV's side (`RESTART:`).
+#[tokio::test]
+async fn a_killed_controller_without_a_standby_commands_again_after_its_restart() -> anyhow::Result<()> {
+    let Some(s) = setup("restart").await? else {
+        return Ok(());
+    };
+    let _operator = OperatorProcess::start(&s.ns.name, "restart")?;
+    let mut good = stable_config(&s, 5, 8, 5)?;
+    good.spec.rollout.auto_rollback = false;
+    good.spec.slo.execution_p99 = Some(GoDuration::from_millis(50));
+    good.spec.slo.uplink_p99 = Some(GoDuration::from_millis(100));
+    good.spec.slo.deadline_miss_ratio = Some(0.25);
+    let name = good.name_any();
+    let (rev, _) = apply_revision(&s, &good).await?;
+    let live = wait_condition(&s.ns, &name, "Ready", "True", READY_TIMEOUT).await?;
+    let uri = live
+        .status
+        .as_ref()
+        .and_then(|st| st.ros_master_uri.clone())
+        .unwrap_or_else(|| format!("http://{}:{}/", s.node, s.master_port));
+    let flight = UavFlight::start(
+        &uri,
+        SocketAddr::new(s.node, s.metrics_port),
+        &flight_report_dir("restart"),
+        &["--trajectory", "circle", "--seed", "7"],
+    )?;
+    wait_status(
+        &s.ns,
+        &name,
+        "the revision to become stable",
+        Duration::from_secs(90),
+        |st| st.stable_revision.as_deref() == Some(rev.as_str()),
+    )
+    .await?;
+    let (pod, _) = exactly_one_commander(&s, &name, &rev).await?;
+    let slot: u16 = mpc_pods(&s.ns, &name)
+        .await?
+        .iter()
+        .find(|p| p.name_any() == pod)
+        .and_then(|p| p.labels().get("edgempc.io/slot").and_then(|v| v.parse().ok()))
+        .ok_or_else(|| anyhow::anyhow!("the commanding pod {pod} has no slot label"))?;
+    let pid = listening_pid(s.metrics_port + slot)?;
+    let killed_at = unix_now();
+    let killed = std::process::Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()?;
+    anyhow::ensure!(killed.success(), "kill -KILL {pid}");
+
+    // The same pod, its container restarted, commands again.
+    wait_status(
+        &s.ns,
+        &name,
+        "the restarted controller to command",
+        Duration::from_secs(60),
+        |st| {
+            st.controller.as_ref().is_some_and(|c| c.restarts >= 1)
+                && st.commanding.as_ref().is_some_and(|c| c.pod == pod)
+        },
+    )
+    .await?;
+    let (again, _) = exactly_one_commander(&s, &name, &rev).await?;
+    assert_eq!(again, pod, "the restarted pod commands, no other was made");
+    // Long enough to fly back onto the circle from where the failsafe let it coast.
+    tokio::time::sleep(Duration::from_secs(20)).await;
+    exactly_one_commander(&s, &name, &rev).await?;
+
+    let report = flight.report.clone();
+    let summary = flight.stop().await?;
+    let started = flight_start(&report)?;
+    let at = killed_at - started;
+    let gaps = command_gaps(&report, at - AROUND_S, at + 30.0)?;
+    let gap_ms = num(&gaps, "max_gap_ms");
+    let errors = axis_errors(&report)?;
+    let (during, _) = max_axis_error(&errors, at, at + 10.0);
+    let end = num(&summary, "duration_s");
+    let (last10, rows) = max_axis_error(&errors, end - 10.0, end);
+    println!(
+        "RESTART: controller SIGKILLed, no standby: the UAV got no command for {gap_ms:.0} ms (container restart, \
+         then a takeover by silence); failsafe engaged {} times; largest axis error in the 10 s after the kill \
+         {during:.2} m, in the last 10 s {last10:.3} m",
+        summary["failsafe_engagements"]
+    );
+    // A real gap (the process was dead), and command came back. (The restarted process
+    // knows no seq of its own past: the UAV sees the sequence start again, which the
+    // hot standby's failover seq is for; printed, not asserted.)
+    println!(
+        "RESTART: seq after the restart: {} regressions, {} duplicates",
+        gaps["seq_regressions"], gaps["seq_duplicates"]
+    );
+    assert!(
+        gap_ms > AUTOPILOT_TIMEOUT_MS,
+        "no gap at the UAV after the kill: {gaps}"
+    );
+    assert!(
+        num(&gaps, "arrivals") > 1000.0,
+        "too few commands after the restart: {gaps}"
+    );
+    assert!(
+        num(&summary, "failsafe_engagements") >= 1.0,
+        "the autopilot held the UAV meanwhile: {summary}"
+    );
+    assert!(
+        rows > 500 && within(last10, TOLERANCE_M),
+        "back on the circle: {last10} m over {rows} rows"
+    );
+    Ok(())
+}
