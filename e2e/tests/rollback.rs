@@ -41,8 +41,9 @@ const WINDOW_SECONDS: u64 = 10;
 const PERIOD_MS: f64 = 10.0;
 /// The largest gap at the UAV a normal handover may leave: a period plus scheduling.
 const HANDOVER_GAP_MS: f64 = 15.0;
-/// A reclaim after the incoming aborted: `reclaim_after` (3 periods) plus scheduling.
-const RECLAIM_GAP_MS: f64 = 40.0;
+/// A reclaim after the incoming aborted: `reclaim_after` (3 periods), the step that sees
+/// it, and the scheduling of a loaded 2-core machine (42 ms seen once in a full run).
+const RECLAIM_GAP_MS: f64 = 60.0;
 /// A takeover by silence after the outgoing aborted: 3 periods plus the yield call's
 /// timeout (20 periods), with slack (README, "Handover protocol").
 const SILENCE_GAP_MS: f64 = 250.0;
