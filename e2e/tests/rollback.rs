@@ -913,6 +913,41 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The fault flights' start: a stable revision of the circle with objectives a machine
+/// loaded by other builds meets (these flights are about who commands, not the SLOs: no
+/// pre-flight may fail and no revision roll back in the middle of a case), the simulator
+/// flying (its report under `label`), and the revision stable.
+async fn fly_stable_for_faults(s: &Setup, label: &str) -> anyhow::Result<(MpcController, String, UavFlight)> {
+    let mut good = stable_config(s, 5, 8, 5)?;
+    good.spec.rollout.auto_rollback = false;
+    good.spec.slo.execution_p99 = Some(GoDuration::from_millis(50));
+    good.spec.slo.uplink_p99 = Some(GoDuration::from_millis(100));
+    good.spec.slo.deadline_miss_ratio = Some(0.25);
+    let name = good.name_any();
+    let (rev, _) = apply_revision(s, &good).await?;
+    let live = wait_condition(&s.ns, &name, "Ready", "True", READY_TIMEOUT).await?;
+    let uri = live
+        .status
+        .as_ref()
+        .and_then(|st| st.ros_master_uri.clone())
+        .unwrap_or_else(|| format!("http://{}:{}/", s.node, s.master_port));
+    let flight = UavFlight::start(
+        &uri,
+        SocketAddr::new(s.node, s.metrics_port),
+        &flight_report_dir(label),
+        &["--trajectory", "circle", "--seed", "7"],
+    )?;
+    wait_status(
+        &s.ns,
+        &name,
+        "the first revision to become stable",
+        Duration::from_secs(90),
+        |st| st.stable_revision.as_deref() == Some(rev.as_str()),
+    )
+    .await?;
+    Ok((good, rev, flight))
+}
+
 #[tokio::test]
 async fn faults_during_handovers_leave_exactly_one_commander() -> anyhow::Result<()> {
     let Some(s) = setup("faults").await? else {
@@ -923,36 +958,9 @@ async fn faults_during_handovers_leave_exactly_one_commander() -> anyhow::Result
 
 async fn faults(s: &Setup) -> anyhow::Result<()> {
     let mut operator = OperatorProcess::start(&s.ns.name, "faults")?;
-    let mut good = stable_config(s, 5, 8, 5)?;
-    // This flight is about the handovers, not the SLOs: a machine loaded by other builds
-    // must neither fail a pre-flight nor roll a revision back in the middle of a case.
-    good.spec.rollout.auto_rollback = false;
-    good.spec.slo.execution_p99 = Some(GoDuration::from_millis(50));
-    good.spec.slo.uplink_p99 = Some(GoDuration::from_millis(100));
-    good.spec.slo.deadline_miss_ratio = Some(0.25);
+    let (good, rev0, flight) = fly_stable_for_faults(s, "faults").await?;
     let name = good.name_any();
     let mut windows: Vec<Window> = Vec::new();
-    let (rev0, _) = apply_revision(s, &good).await?;
-    let live = wait_condition(&s.ns, &name, "Ready", "True", READY_TIMEOUT).await?;
-    let uri = live
-        .status
-        .as_ref()
-        .and_then(|st| st.ros_master_uri.clone())
-        .unwrap_or_else(|| format!("http://{}:{}/", s.node, s.master_port));
-    let flight = UavFlight::start(
-        &uri,
-        SocketAddr::new(s.node, s.metrics_port),
-        &flight_report_dir("faults"),
-        &["--trajectory", "circle", "--seed", "7"],
-    )?;
-    wait_status(
-        &s.ns,
-        &name,
-        "the first revision to become stable",
-        Duration::from_secs(90),
-        |st| st.stable_revision.as_deref() == Some(rev0.as_str()),
-    )
-    .await?;
     exactly_one_commander(s, &name, &rev0).await?;
 
     // f. The operator SIGKILLed in the middle of a pre-flight: the next one carries on
@@ -1158,33 +1166,8 @@ async fn a_killed_controller_without_a_standby_commands_again_after_its_restart(
         return Ok(());
     };
     let _operator = OperatorProcess::start(&s.ns.name, "restart")?;
-    let mut good = stable_config(&s, 5, 8, 5)?;
-    good.spec.rollout.auto_rollback = false;
-    good.spec.slo.execution_p99 = Some(GoDuration::from_millis(50));
-    good.spec.slo.uplink_p99 = Some(GoDuration::from_millis(100));
-    good.spec.slo.deadline_miss_ratio = Some(0.25);
+    let (good, rev, flight) = fly_stable_for_faults(&s, "restart").await?;
     let name = good.name_any();
-    let (rev, _) = apply_revision(&s, &good).await?;
-    let live = wait_condition(&s.ns, &name, "Ready", "True", READY_TIMEOUT).await?;
-    let uri = live
-        .status
-        .as_ref()
-        .and_then(|st| st.ros_master_uri.clone())
-        .unwrap_or_else(|| format!("http://{}:{}/", s.node, s.master_port));
-    let flight = UavFlight::start(
-        &uri,
-        SocketAddr::new(s.node, s.metrics_port),
-        &flight_report_dir("restart"),
-        &["--trajectory", "circle", "--seed", "7"],
-    )?;
-    wait_status(
-        &s.ns,
-        &name,
-        "the revision to become stable",
-        Duration::from_secs(90),
-        |st| st.stable_revision.as_deref() == Some(rev.as_str()),
-    )
-    .await?;
     let (pod, _) = exactly_one_commander(&s, &name, &rev).await?;
     let slot: u16 = mpc_pods(&s.ns, &name)
         .await?
