@@ -21,6 +21,9 @@
 //!   "counters": {"steps_total": 123456, ...},               // since start
 //!   "role": "active", "term": 3,        // commanding or shadow; the handover term
 //!   "last_handover": {"side": "incoming", "term": 3, "peer_revision": "...", "gap_ms": 10.1, "at_ns": ...},
+//!   "standby": {"armed": true, "guarded_term": 3, "failover_after_ms": 30.0, "held_for_ms": null,
+//!               "last_command_age_ms": 4.2, "unable": null},
+//!   "last_failover": {"term": 4, "first_seq": 1204, "last_seen_seq": 1200, "silence_ms": 31.0, ...},
 //!   "quality": {"tracking_error": {"samples": 1000, "p50_m": 0.01, "p99_m": 0.03, "max_m": 0.04},
 //!               "fallbacks": 0, "fallback_ratio": 0.0, "solver_failures": 0, "solver_failure_ratio": 0.0}
 //! }
@@ -79,6 +82,12 @@ pub struct StatusReport {
     /// solution.
     #[serde(default)]
     pub quality: Quality,
+    /// Its standby side: armed or not, and whether it could take command now.
+    #[serde(default)]
+    pub standby: crate::standby::StandbyState,
+    /// The last failover it made (it took command as the armed standby).
+    #[serde(default)]
+    pub last_failover: Option<crate::standby::FailoverRecord>,
 }
 
 /// Control quality over the window.
@@ -266,6 +275,13 @@ pub struct Counters {
     /// Times it stopped commanding because it saw a later command of another controller.
     #[serde(default)]
     pub fenced_total: u64,
+    /// Times it took command as the armed standby, the command topic silent.
+    #[serde(default)]
+    pub failovers_total: u64,
+    /// Times it was commanding, stalled for more than 3 periods, and listened to the
+    /// topic before it published again.
+    #[serde(default)]
+    pub stalls_total: u64,
 }
 
 #[cfg(test)]

@@ -14,15 +14,17 @@ use tokio::io::AsyncWriteExt as _;
 use tokio::sync::oneshot;
 use tracing::{debug, info, warn};
 
-use crate::command::{self, Change, FirstCommand, Handover, LastCommand, Now, Refused, Stamped, TakeoverStart};
+use crate::command::{self, Change, FirstCommand, Handover, How, LastCommand, Now, Refused, Stamped, TakeoverStart};
 use crate::control::{Controller, Reference, StateSample, StepKind, StepSettings, input_of, odometry_to_state};
 use crate::handover::{Refusal, Role, TakeoverRequest, TakeoverResponse, YieldRequest, YieldResponse};
 use crate::law::{self, LawKind};
 use crate::msgs::{CommandLatency, MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust, RosMessage};
 use crate::ros::wire::Time;
 use crate::ros::{NodeOptions, Publisher, RosNode, net, xmlrpc};
+use crate::standby::Arm;
 use crate::status::{RosConnection, RosLink, StatusReport, UavLink};
 use crate::telemetry::{StepMarks, Telemetry};
+use edge_mpc_api::standby::{ArmRequest, HOLD_PATH, HoldRequest, STANDBY_PATH};
 
 /// Command-line arguments.
 #[derive(Debug, Clone, clap::Parser)]
@@ -153,6 +155,8 @@ pub struct Shared {
     /// Mass of the UAV, to read the input back from another controller's command.
     mass_kg: f64,
     failpoint: Option<Failpoint>,
+    /// The commanding pod the standby was armed for, for the status.
+    armed_for: Mutex<Option<String>>,
 }
 
 fn now() -> Now {
@@ -187,6 +191,7 @@ impl Shared {
             wake_lock: Mutex::new(()),
             mass_kg: 0.716,
             failpoint: None,
+            armed_for: Mutex::new(None),
         }
     }
 
@@ -260,6 +265,15 @@ impl Shared {
                     let _ = tx.send(Ok(last));
                 }
             }
+            Change::TookOver(first) if first.how == How::Failover => {
+                c.failovers.inc();
+                warn!(
+                    term = first.term,
+                    first_seq = first.seq,
+                    gap_ms = ?first.gap_ms,
+                    "failover: the command topic fell silent, took command as the standby"
+                );
+            }
             Change::TookOver(first) => {
                 c.takeovers.inc();
                 if let Some(gap) = first.gap_ms {
@@ -299,6 +313,17 @@ impl Shared {
                 if let Some(tx) = lock(&self.pending_takeover).take() {
                     let _ = tx.send(Err(refusal("fenced before its first command")));
                 }
+            }
+            Change::Stalled { term, gap } => {
+                c.stalls.inc();
+                warn!(
+                    term,
+                    gap_ms = gap.as_secs_f64() * 1e3,
+                    "its own steps stalled: reads the command topic before it publishes again"
+                );
+            }
+            Change::ResumedAfterStall { term } => {
+                info!(term, "nobody commanded while it stalled: commands again");
             }
             Change::SilenceRefused { term, last, quiet_ms } => {
                 warn!(term, last_seq = ?last.map(|l| l.seq), "takeover refused: commands keep coming");
@@ -443,6 +468,78 @@ impl Shared {
         sent.push_back((seq, stamp));
     }
 
+    /// `POST /v1/standby`: arms it as the standby; answers its standby state.
+    pub fn arm_standby(&self, req: &ArmRequest) -> axum::response::Response {
+        let failover_after = Duration::from_secs_f64(req.failover_after_ms.max(0.0) / 1e3);
+        if !req.failover_after_ms.is_finite() {
+            return refused(self.refusal(400, "failover_after_ms must be a finite number of milliseconds".into()));
+        }
+        let arm = Arm {
+            term: req.term,
+            failover_after,
+        };
+        let result = lock(&self.handover).arm_standby(arm, Instant::now());
+        match result {
+            Ok(()) => {
+                *lock(&self.armed_for) = req.active_pod.clone();
+                info!(
+                    term = req.term,
+                    failover_after_ms = req.failover_after_ms,
+                    active = ?req.active_pod,
+                    "armed as the standby"
+                );
+                self.wake_control();
+                self.standby_answer()
+            }
+            Err(r) => refused(r),
+        }
+    }
+
+    /// `POST /v1/standby/hold`.
+    pub fn hold_standby(&self, req: &HoldRequest) -> axum::response::Response {
+        let result = lock(&self.handover).hold_standby(req.term, Duration::from_millis(req.for_ms), Instant::now());
+        match result {
+            Ok(_) => {
+                debug!(term = req.term, for_ms = req.for_ms, "standby held");
+                self.wake_control();
+                self.standby_answer()
+            }
+            Err(r) => refused(r),
+        }
+    }
+
+    /// `DELETE /v1/standby`.
+    pub fn disarm_standby(&self) -> axum::response::Response {
+        let was = lock(&self.handover).standby_state(Instant::now(), true).armed;
+        lock(&self.handover).disarm_standby();
+        *lock(&self.armed_for) = None;
+        if was {
+            info!("disarmed: an ordinary shadow again");
+        }
+        self.wake_control();
+        self.standby_answer()
+    }
+
+    fn standby_answer(&self) -> axum::response::Response {
+        use axum::response::IntoResponse as _;
+        let fresh = self.state_arriving();
+        let mut state = lock(&self.handover).standby_state(Instant::now(), fresh);
+        state.active_pod = lock(&self.armed_for).clone().filter(|_| state.armed);
+        axum::Json(state).into_response()
+    }
+
+    fn refusal(&self, status: u16, error: String) -> Refused {
+        let h = lock(&self.handover);
+        Refused {
+            status,
+            refusal: Refusal {
+                error,
+                role: h.role(),
+                term: h.term(),
+            },
+        }
+    }
+
     /// Asks the control thread to stop.
     pub fn stop(&self) {
         self.stop.store(true, Ordering::Release);
@@ -490,11 +587,15 @@ impl Shared {
 
     /// The role fields of the status (and the role gauges).
     fn fill_role(&self, r: &mut StatusReport) {
+        let fresh = self.state_arriving();
         let h = lock(&self.handover);
         r.role = h.role();
         r.term = h.term();
         r.last_handover = h.last_handover().cloned();
+        r.standby = h.standby_state(Instant::now(), fresh);
+        r.last_failover = h.last_failover().cloned();
         drop(h);
+        r.standby.active_pod = lock(&self.armed_for).clone().filter(|_| r.standby.armed);
         self.telemetry.set_role(r.role == Role::Active, r.term);
     }
 }
@@ -591,10 +692,14 @@ pub fn control_loop(
             })
         });
         let d3 = f64::from_bits(shared.downlink_estimate.load(Ordering::Relaxed));
-        let (plan, change) = lock(&shared.handover).plan_step(Now {
-            at: start,
-            wall_ns: wall.as_nanos(),
-        });
+        let fresh = state.is_some_and(|s| start.saturating_duration_since(s.arrived) <= shared.stale_after);
+        let (plan, change) = lock(&shared.handover).plan_step_with(
+            Now {
+                at: start,
+                wall_ns: wall.as_nanos(),
+            },
+            fresh,
+        );
         if let Some(c) = change {
             shared.apply(c);
         }
@@ -917,6 +1022,37 @@ async fn serve_http(
             }
         }
     };
+    let arm_route = {
+        let shared = shared.clone();
+        move |body: axum::body::Bytes| {
+            let shared = shared.clone();
+            async move {
+                match serde_json::from_slice::<ArmRequest>(&body) {
+                    Ok(req) => shared.arm_standby(&req),
+                    Err(e) => bad_request(&shared, e),
+                }
+            }
+        }
+    };
+    let hold_route = {
+        let shared = shared.clone();
+        move |body: axum::body::Bytes| {
+            let shared = shared.clone();
+            async move {
+                match serde_json::from_slice::<HoldRequest>(&body) {
+                    Ok(req) => shared.hold_standby(&req),
+                    Err(e) => bad_request(&shared, e),
+                }
+            }
+        }
+    };
+    let disarm_route = {
+        let shared = shared.clone();
+        move || {
+            let shared = shared.clone();
+            async move { shared.disarm_standby() }
+        }
+    };
     let status = {
         let (shared, node) = (shared.clone(), node.clone());
         move || {
@@ -961,7 +1097,9 @@ async fn serve_http(
         .route("/healthz", get(|| async { "ok\n" }))
         .route("/readyz", get(ready))
         .route(crate::handover::TAKEOVER_PATH, post(takeover_route))
-        .route(crate::handover::YIELD_PATH, post(yield_route));
+        .route(crate::handover::YIELD_PATH, post(yield_route))
+        .route(STANDBY_PATH, post(arm_route).delete(disarm_route))
+        .route(HOLD_PATH, post(hold_route));
     axum::serve(listener, app).await
 }
 

@@ -14,6 +14,8 @@ use std::time::{Duration, Instant};
 
 use crate::handover::{HandoverRecord, Refusal, Role, TakeoverRequest, YieldRequest, YieldResponse};
 use crate::law::Input;
+use crate::standby::{Arm, Failover, STALL_LISTEN_PERIODS, Standby, StandbyStep, silent_periods_after_own_gap};
+use edge_mpc_api::standby::{FailoverRecord, StandbyState};
 
 /// Periods without a command from the incoming controller after which the outgoing
 /// one takes command back.
@@ -62,6 +64,8 @@ pub enum How {
     Yielded,
     /// Nobody commanded for the silence periods.
     Silence,
+    /// As the armed standby, nobody commanded for `failover_after`: no operator asked.
+    Failover,
 }
 
 impl How {
@@ -69,6 +73,7 @@ impl How {
         match self {
             How::Yielded => "yielded",
             How::Silence => "silence",
+            How::Failover => "failover",
         }
     }
 }
@@ -142,6 +147,11 @@ pub enum Change {
         last: Option<Stamped>,
         quiet_ms: Option<f64>,
     },
+    /// It commands, and its own steps stopped for `gap` (a paused process, a starved
+    /// CPU): it publishes nothing while it reads the topic for another commander.
+    Stalled { term: u64, gap: Duration },
+    /// Nobody commanded while it stalled: it publishes again.
+    ResumedAfterStall { term: u64 },
 }
 
 /// A command this controller published.
@@ -192,6 +202,11 @@ enum Phase {
         silence: Duration,
         give_up: Instant,
     },
+    /// Active after a stall of its own: publishes nothing until `until`, and is fenced by
+    /// any later command it reads meanwhile.
+    Listening {
+        until: Instant,
+    },
     /// Incoming: `active`; its next step publishes its first command.
     TakingOver {
         term: u64,
@@ -221,6 +236,18 @@ pub struct Handover {
     foreign: Foreign,
     started: Instant,
     last_handover: Option<HandoverRecord>,
+    /// The standby side: armed by the operator, held over planned handovers.
+    standby: Standby,
+    /// When the arm in force was given.
+    armed_at: Option<Instant>,
+    /// Start of its last control step: a gap above 3 periods is a stall.
+    last_step: Option<Instant>,
+    /// A standby that stalled itself does not fail over before this: the commands queued
+    /// while it was stopped must be read first.
+    quiet_until: Option<Instant>,
+    /// The failover whose first command is due: its record is made when it is published.
+    failing_over: Option<(Failover, u32)>,
+    last_failover: Option<FailoverRecord>,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -247,6 +274,12 @@ impl Handover {
             foreign: Foreign::default(),
             started: now,
             last_handover: None,
+            standby: Standby::default(),
+            armed_at: None,
+            last_step: None,
+            quiet_until: None,
+            failing_over: None,
+            last_failover: None,
         }
     }
 
@@ -300,6 +333,70 @@ impl Handover {
         self.periods(silence_periods_or_default(silence_periods) + SILENCE_GRACE_PERIODS)
     }
 
+    pub fn last_failover(&self) -> Option<&FailoverRecord> {
+        self.last_failover.as_ref()
+    }
+
+    /// The operator arms it as the standby of the commander of `arm.term`. Refused (409)
+    /// for a term below one it has seen, while it commands or takes part in a handover,
+    /// and for a failover period below two control periods. Arming again with the same
+    /// arm keeps the silence it has counted.
+    pub fn arm_standby(&mut self, arm: Arm, now: Instant) -> Result<(), Refused> {
+        let (role, term) = (self.role, self.term);
+        if self.busy() {
+            return Err(refuse(409, "a handover is in progress".into(), role, term));
+        }
+        let unchanged = self.standby.arm() == Some(arm);
+        self.standby
+            .arm_with(arm, self.term, self.role == Role::Active, self.period)
+            .map_err(|e| refuse(409, e.to_string(), role, term))?;
+        if !unchanged || self.armed_at.is_none() {
+            self.armed_at = Some(now);
+        }
+        Ok(())
+    }
+
+    /// The operator holds the armed standby: no failover for `hold` (a planned change of
+    /// commander is under way).
+    pub fn hold_standby(&mut self, term: u64, hold: Duration, now: Instant) -> Result<Instant, Refused> {
+        let (role, term_now) = (self.role, self.term);
+        self.standby
+            .hold(term, hold, now)
+            .map_err(|e| refuse(409, e.to_string(), role, term_now))
+    }
+
+    /// An ordinary shadow again.
+    pub fn disarm_standby(&mut self) {
+        self.standby.disarm();
+        self.armed_at = None;
+    }
+
+    /// The standby side as the status shows it. `state_fresh`: the UAV's state arrives.
+    pub fn standby_state(&self, now: Instant, state_fresh: bool) -> StandbyState {
+        let arm = self.standby.arm();
+        let held = self.standby.held_until().filter(|h| *h > now);
+        let unable = if arm.is_none() {
+            Some("not armed".to_owned())
+        } else if self.role == Role::Active {
+            Some("it commands".to_owned())
+        } else if !state_fresh {
+            Some("the UAV's state is not arriving".to_owned())
+        } else if held.is_some() {
+            Some("held over a planned handover".to_owned())
+        } else {
+            None
+        };
+        StandbyState {
+            armed: arm.is_some(),
+            guarded_term: arm.map(|a| a.term),
+            failover_after_ms: arm.map(|a| ms(a.failover_after)),
+            active_pod: None,
+            held_for_ms: held.map(|h| ms(h - now)),
+            last_command_age_ms: self.foreign.last.map(|(_, at)| ms(now.saturating_duration_since(at))),
+            unable,
+        }
+    }
+
     fn busy(&self) -> bool {
         !matches!(self.phase, Phase::Steady | Phase::Yielded { .. })
     }
@@ -343,6 +440,8 @@ impl Handover {
             ));
         }
         self.term = req.term;
+        // Asked to command: whatever it stood by for is over.
+        self.disarm_standby();
         let silence = self.periods(silence_periods_or_default(req.silence_periods));
         let peer = req.from_revision.clone();
         match req.from.as_deref().filter(|u| !u.is_empty()) {
@@ -577,8 +676,23 @@ impl Handover {
         }
     }
 
-    /// The plan of the control step starting `now`.
+    /// The plan of the control step starting `now`, the UAV's state arriving.
     pub fn plan_step(&mut self, now: Now) -> (StepPlan, Option<Change>) {
+        self.plan_step_with(now, true)
+    }
+
+    /// The plan of the control step starting `now`; `state_fresh`: the UAV's state
+    /// arrives (a standby without it never takes command).
+    pub fn plan_step_with(&mut self, now: Now, state_fresh: bool) -> (StepPlan, Option<Change>) {
+        let own_gap = self.last_step.map(|l| now.at.saturating_duration_since(l));
+        self.last_step = Some(now.at);
+        let stalled = own_gap.filter(|g| silent_periods_after_own_gap(*g, self.period) > 0);
+        let listen = self.period * STALL_LISTEN_PERIODS;
+        let quiet = StepPlan {
+            publish: false,
+            next_seq: None,
+            applied: None,
+        };
         let shadow = StepPlan {
             publish: false,
             next_seq: None,
@@ -590,9 +704,40 @@ impl Handover {
             applied: None,
         };
         match &mut self.phase {
-            Phase::Steady | Phase::YieldRequested { .. } => {
+            Phase::Steady if self.role == Role::Active => match stalled {
+                Some(gap) => {
+                    self.phase = Phase::Listening { until: now.at + listen };
+                    (quiet, Some(Change::Stalled { term: self.term, gap }))
+                }
+                None => (active, None),
+            },
+            Phase::Steady => {
+                if stalled.is_some() {
+                    self.quiet_until = Some(now.at + listen);
+                }
+                match self.standby_failover(now.at, state_fresh) {
+                    Some(f) => {
+                        self.fail_over(f);
+                        let plan = StepPlan {
+                            next_seq: Some(f.first_seq),
+                            ..active
+                        };
+                        (plan, None)
+                    }
+                    None => (shadow, None),
+                }
+            }
+            Phase::YieldRequested { .. } => {
                 let plan = if self.role == Role::Active { active } else { shadow };
                 (plan, None)
+            }
+            Phase::Listening { until } => {
+                if now.at + self.period / 4 >= *until {
+                    self.phase = Phase::Steady;
+                    (active, Some(Change::ResumedAfterStall { term: self.term }))
+                } else {
+                    (quiet, None)
+                }
             }
             Phase::Contacting { .. } => (shadow, None),
             Phase::Yielded { term, last } => {
@@ -678,6 +823,42 @@ impl Handover {
         }
     }
 
+    /// The failover an armed standby makes at this step, if it makes one.
+    fn standby_failover(&self, now: Instant, state_fresh: bool) -> Option<Failover> {
+        if !state_fresh || self.quiet_until.is_some_and(|u| now < u) {
+            return None;
+        }
+        let armed_at = self.armed_at?;
+        let last = self
+            .foreign
+            .last
+            .map(|(_, at)| (at, self.foreign.highest.map_or(0, |h| h.seq)));
+        match self.standby.step(now, armed_at, last, self.period) {
+            StandbyStep::Failover(f) => Some(f),
+            _ => None,
+        }
+    }
+
+    /// Takes command as the standby: active at the failover's term, continuing after the
+    /// highest seq seen (skipping the silent periods), publishing at this step.
+    fn fail_over(&mut self, f: Failover) {
+        let highest = self.foreign.highest;
+        self.role = Role::Active;
+        self.term = self.term.max(f.term);
+        self.holder = highest;
+        self.disarm_standby();
+        self.failing_over = Some((f, highest.map_or(0, |h| h.seq)));
+        self.phase = Phase::TakingOver {
+            term: f.term,
+            peer: None,
+            how: How::Failover,
+            next_seq: None,
+            applied: None,
+            after: self.foreign.last.map(|(c, _)| c.stamp_ns),
+            due: None,
+        };
+    }
+
     /// When a step is due off the control timer's beat: the first command of a takeover
     /// (one period after the outgoing's last), the end of the silence a takeover waits
     /// for, or the reclaim time of a yielded controller. A timer-driven loop wakes then,
@@ -690,6 +871,23 @@ impl Handover {
                 Some(quiet_since + *silence)
             }
             Phase::Yielded { last, .. } => Some(last.at + self.reclaim_after()),
+            Phase::Listening { until } => Some(*until),
+            Phase::Steady if self.role == Role::Shadow => {
+                // The armed standby's failover time, once: a step at or after it that
+                // could not fail over (held, no state) is not asked for again.
+                let arm = self.standby.arm()?;
+                let armed_at = self.armed_at?;
+                let since = self.foreign.last.map_or(armed_at, |(_, at)| at.max(armed_at));
+                let due = [
+                    Some(since + arm.failover_after),
+                    self.standby.held_until(),
+                    self.quiet_until,
+                ]
+                .into_iter()
+                .flatten()
+                .max()?;
+                self.last_step.is_none_or(|l| l < due).then_some(due)
+            }
             _ => None,
         }
     }
@@ -725,6 +923,16 @@ impl Handover {
             } => {
                 let gap_ms = after.map(|a| (stamp_ns - a) as f64 / 1e6);
                 self.record("incoming", term, peer, gap_ms, stamp_ns);
+                if let Some((f, last_seen_seq)) = self.failing_over.take().filter(|_| how == How::Failover) {
+                    self.last_failover = Some(FailoverRecord {
+                        term: f.term,
+                        first_seq: seq,
+                        last_seen_seq,
+                        silence_ms: ms(f.silence),
+                        gap_ms,
+                        at_ns: stamp_ns,
+                    });
+                }
                 if let Some(r) = self.last_handover.as_mut() {
                     r.how = Some(how.as_str().to_owned());
                 }
@@ -1162,6 +1370,9 @@ mod tests {
         fly(c, &mut a, &mut b, 0.0, 100.0, 3.0, true, true);
         b.h.takeover(&takeover(1, Some("http://a")), true, c.at(100.0))
             .unwrap_or_else(|r| panic!("{r:?}"));
+        // a commands on while b's call to it goes unanswered.
+        let f = fly(c, &mut a, &mut b, 100.0, 300.0, 3.0, true, true);
+        assert!(f.changes.is_empty(), "{:?}", f.changes);
         b.h.yield_failed(1, c.at(300.0).at); // timed out after 20 periods
         let Flight { wire, changes, .. } = fly(c, &mut a, &mut b, 300.0, 600.0, 3.0, true, true);
         assert!(
@@ -1384,19 +1595,20 @@ mod tests {
             [Change::TookOver(FirstCommand { how: How::Silence, .. })]
         ));
         assert_eq!(wire[0].0.seq, a_last.seq + 1);
-        // a resumes: its stale step publishes once, then b's newer seq fences it.
-        let (resumed, _) = a.step(c.at(500.0));
-        assert_eq!(
-            resumed.map(|s| s.seq),
-            Some(a_last.seq + 1),
-            "the one overlapping command"
-        );
+        // a resumes after 400 ms without a step of its own: a stall. It publishes nothing
+        // before it has read the topic, and b's newer seq fences it: no overlap.
+        let (resumed, ch) = a.step(c.at(500.0));
+        assert_eq!(resumed, None, "a stalled commander listens first");
+        assert!(matches!(ch.as_slice(), [Change::Stalled { term: 0, .. }]), "{ch:?}");
         let newest = b.wire.last().map(|w| w.0).unwrap_or(a_last);
         let ch = a.h.foreign_command(newest, Some(HOVER), c.at(500.3));
         assert_eq!(ch, Some(Change::Fenced { term: 0, by: newest }));
         assert_eq!(a.h.last_handover().map(|r| r.side.as_str()), Some("fenced"));
-        // b is not fenced by a's stale command (lower seq), and a stays quiet.
-        let stale = resumed.unwrap_or(a_last);
+        // b is not fenced by a late command of a's (a lower seq), and a stays quiet.
+        let stale = Stamped {
+            seq: a_last.seq + 1,
+            stamp_ns: c.at(500.0).wall_ns,
+        };
         assert_eq!(b.h.foreign_command(stale, Some(HOVER), c.at(500.3)), None);
         let Flight { wire, changes, .. } = fly(c, &mut a, &mut b, 510.0, 700.0, 3.0, true, true);
         assert!(wire.iter().all(|w| w.1 == "b") && changes.is_empty() && continuous(&wire));
@@ -1483,5 +1695,202 @@ mod tests {
                 ..
             })]
         ));
+    }
+
+    fn arm(term: u64, ms: u64) -> Arm {
+        Arm {
+            term,
+            failover_after: Duration::from_millis(ms),
+        }
+    }
+
+    /// `a` commands, `b` shadows and is armed for term `term` after 100 ms of flight.
+    fn standing_by(c: Clock, a: &mut Ctl, b: &mut Ctl, term: u64) {
+        fly(c, a, b, 0.0, 100.0, 3.0, true, true);
+        assert_eq!(b.h.arm_standby(arm(term, 30), c.at(100.0).at), Ok(()));
+        let f = fly(c, a, b, 100.0, 300.0, 3.0, true, true);
+        assert!(f.wire.iter().all(|w| w.1 == "a") && f.changes.is_empty(), "{f:?}");
+        assert!(b.h.standby_state(c.at(300.0).at, true).unable.is_none());
+    }
+
+    #[test]
+    fn an_armed_standby_takes_command_when_the_commander_dies_skipping_the_silent_seqs() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        let last_a = a.wire.last().map(|w| w.0).unwrap_or_else(|| panic!("a sent nothing"));
+        // a dies (kill -9) after its command at 290 ms: b's steps at 293, 303, ... see the silence.
+        let f = fly(c, &mut a, &mut b, 300.0, 500.0, 3.0, false, true);
+        let first = f.wire.first().unwrap_or_else(|| panic!("b never commanded"));
+        // The silence counts from the arrival of a's last (290.2 ms): b's step at 323 ms
+        // is the first past 30 ms; 3 periods skipped after a's last seq.
+        assert_eq!((first.1, first.2), ("b", 323.0));
+        assert_eq!(first.0.seq, last_a.seq + 1 + 3);
+        assert!(continuous(&f.wire), "b's own commands follow each other");
+        assert!(matches!(
+            f.changes.as_slice(),
+            [Change::TookOver(FirstCommand {
+                how: How::Failover,
+                term: 2,
+                ..
+            })]
+        ));
+        let r = b.h.last_failover().cloned().unwrap_or_else(|| panic!("no record"));
+        assert_eq!((r.term, r.first_seq, r.last_seen_seq), (2, last_a.seq + 4, last_a.seq));
+        assert!((r.gap_ms.unwrap_or_default() - 33.0).abs() < 1e-6, "{r:?}");
+        assert_eq!(b.h.last_handover().and_then(|h| h.how.as_deref()), Some("failover"));
+        // Disarmed once it commands: one failover per arm.
+        assert!(!b.h.standby_state(c.at(500.0).at, true).armed);
+        assert_eq!((b.h.role(), b.h.term()), (Role::Active, 2));
+    }
+
+    #[test]
+    fn a_standby_without_the_uavs_state_or_unarmed_never_takes_command() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        for k in 0..70 {
+            let t = 303.0 + 10.0 * f64::from(k);
+            let (plan, change) = b.h.plan_step_with(c.at(t), false);
+            assert!(!plan.publish && change.is_none(), "no state: no failover at {t} ms");
+        }
+        assert_eq!(
+            b.h.standby_state(c.at(993.0).at, false).unable.as_deref(),
+            Some("the UAV's state is not arriving")
+        );
+        // The failover time passed without a failover: not asked for again (no busy loop).
+        assert_eq!(b.h.step_due(), None);
+        // With the state back, the next step takes command.
+        let last_a = a.wire.last().map_or(0, |w| w.0.seq);
+        let (plan, _) = b.h.plan_step_with(c.at(1003.0), true);
+        // 712.8 ms of silence since a's last: 71 seqs skipped.
+        assert_eq!((plan.publish, plan.next_seq), (true, Some(last_a + 1 + 71)));
+        // A shadow never armed stays a shadow however long the silence.
+        let mut d = Ctl::new("d", Role::Shadow, c);
+        for t in [0.0, 100.0, 10_000.0] {
+            assert_eq!(d.step(c.at(t)).0, None);
+        }
+        assert_eq!(
+            d.h.standby_state(c.at(10_000.0).at, true).unable.as_deref(),
+            Some("not armed")
+        );
+    }
+
+    #[test]
+    fn a_held_standby_lets_a_planned_handover_through_and_guards_again_after() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        assert!(b.h.hold_standby(1, Duration::from_millis(3000), c.at(300.0).at).is_ok());
+        // a goes quiet for 200 ms (its planned handover's reclaim window and more): b holds.
+        let f = fly(c, &mut a, &mut b, 300.0, 500.0, 3.0, false, true);
+        assert!(f.wire.is_empty(), "held: {:?}", f.wire);
+        assert_eq!(
+            b.h.standby_state(c.at(500.0).at, true).unable.as_deref(),
+            Some("held over a planned handover")
+        );
+        // The hold is due as a step: at its end b fails over if still nobody commands.
+        assert!(near(b.h.step_due(), c.at(3300.0)), "{:?}", b.h.step_due());
+        let f = fly(c, &mut a, &mut b, 500.0, 3400.0, 3.0, false, true);
+        assert_eq!(f.wire.first().map(|w| (w.1, w.2)), Some(("b", 3303.0)));
+        // Refusals: a hold of a stale term, an arm while commanding, a too short silence.
+        let mut s = Ctl::new("s", Role::Shadow, c);
+        assert_eq!(s.h.arm_standby(arm(5, 30), c.at(0.0).at), Ok(()));
+        assert_eq!(
+            s.h.hold_standby(4, Duration::from_secs(1), c.at(0.0).at)
+                .map_err(|r| r.status),
+            Err(409)
+        );
+        assert_eq!(
+            a.h.arm_standby(arm(9, 30), c.at(0.0).at).map_err(|r| r.status),
+            Err(409)
+        );
+        let short = s.h.arm_standby(arm(5, 15), c.at(0.0).at).map_err(|r| r.refusal.error);
+        assert!(short.is_err_and(|e| e.contains("below two control periods")));
+    }
+
+    #[test]
+    fn a_paused_commander_listens_after_it_resumes_and_never_commands_again() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        // SIGSTOP of a for 2 s: b fails over.
+        let f = fly(c, &mut a, &mut b, 300.0, 2300.0, 3.0, false, true);
+        assert_eq!(f.wire.first().map(|w| w.1), Some("b"));
+        // SIGCONT: a's first step after 2 s of its own silence publishes nothing; b's next
+        // command (3 ms later) fences it.
+        let f = fly(c, &mut a, &mut b, 2300.0, 3000.0, 3.0, true, true);
+        assert!(
+            f.wire.iter().all(|w| w.1 == "b"),
+            "a published after its stall: {:?}",
+            f.wire
+        );
+        assert!(
+            matches!(f.changes.as_slice(), [Change::Stalled { .. }, Change::Fenced { .. }]),
+            "{:?}",
+            f.changes
+        );
+        assert_eq!((a.h.role(), b.h.role()), (Role::Shadow, Role::Active));
+        let mut all: Vec<_> = f.wire.clone();
+        all.sort_by_key(|w| w.0.seq);
+        assert!(continuous(&all));
+    }
+
+    #[test]
+    fn a_commander_that_stalled_unnoticed_commands_again_after_listening_two_periods() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        assert!(a.step(c.at(0.0)).0.is_some());
+        assert!(a.step(c.at(10.0)).0.is_some());
+        // 35 ms without a step of its own (above 3 periods): listen for 2 periods.
+        let (cmd, changes) = a.step(c.at(45.0));
+        assert!(cmd.is_none() && matches!(changes.as_slice(), [Change::Stalled { .. }]));
+        assert!(near(a.h.step_due(), c.at(65.0)));
+        assert_eq!(a.step(c.at(55.0)).0, None);
+        let (cmd, changes) = a.step(c.at(65.0));
+        assert_eq!(cmd.map(|s| s.seq), Some(2), "its sequence goes on");
+        assert!(matches!(changes.as_slice(), [Change::ResumedAfterStall { .. }]));
+        // 30 ms is scheduling, not a stall.
+        assert!(a.step(c.at(95.0)).0.is_some());
+        assert_eq!(a.h.role(), Role::Active);
+    }
+
+    #[test]
+    fn a_standby_that_stalled_itself_reads_the_queued_commands_before_it_can_fail_over() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        // b's own steps stop for 100 ms while a goes on; the commands queue up in b's
+        // socket and arrive after its first step.
+        fly(c, &mut a, &mut b, 300.0, 400.0, 3.0, true, false);
+        assert!(!b.h.plan_step(c.at(403.0)).0.publish, "b's first step after its stall");
+        let queued = Stamped {
+            seq: 99,
+            stamp_ns: c.at(400.0).wall_ns,
+        };
+        b.h.foreign_command(queued, Some(HOVER), c.at(404.0));
+        let f = fly(c, &mut a, &mut b, 410.0, 600.0, 3.0, true, true);
+        assert!(f.wire.iter().all(|w| w.1 == "a") && f.changes.is_empty(), "{f:?}");
+    }
+
+    #[test]
+    fn a_planned_takeover_disarms_the_standby() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        assert!(b.h.takeover(&takeover(2, Some("http://a")), true, c.at(300.0)).is_ok());
+        assert!(!b.h.standby_state(c.at(300.0).at, true).armed);
+        // A stale arm after the takeover is refused.
+        b.h.yield_refused(2);
+        assert_eq!(
+            b.h.arm_standby(arm(1, 30), c.at(301.0).at).map_err(|r| r.status),
+            Err(409)
+        );
     }
 }

@@ -132,9 +132,9 @@ impl Standby {
     }
 
     /// The decision at one control step. `last_command` is when the newest command on the
-    /// topic arrived and its seq (`None`: none since the standby started), `started` when
-    /// the standby began watching (a standby that never saw a command counts its silence
-    /// from there), `period` the control period.
+    /// topic arrived and the highest seq seen (`None`: none yet), `started` when the
+    /// standby was armed (the silence counts from the later of the two: a standby armed
+    /// after a long silence waits `failover_after` first), `period` the control period.
     pub fn step(
         &self,
         now: Instant,
@@ -145,7 +145,7 @@ impl Standby {
         let Some(arm) = self.arm else {
             return StandbyStep::Disarmed;
         };
-        let since = last_command.map_or(started, |(at, _)| at);
+        let since = last_command.map_or(started, |(at, _)| at.max(started));
         let silence = now.saturating_duration_since(since);
         if silence < arm.failover_after {
             return StandbyStep::Watching;

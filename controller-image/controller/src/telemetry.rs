@@ -114,6 +114,8 @@ pub struct CounterSet {
     pub yields: Counter,
     pub reclaims: Counter,
     pub fenced: Counter,
+    pub failovers: Counter,
+    pub stalls: Counter,
 }
 
 /// The controller's measurements.
@@ -302,6 +304,16 @@ impl Telemetry {
                 "times it stopped commanding on seeing a later command of another controller",
                 &c.fenced,
             ),
+            (
+                "failovers",
+                "times it took command as the armed standby, the command topic silent",
+                &c.failovers,
+            ),
+            (
+                "stalls",
+                "times it commanded, stalled for more than 3 periods, and listened before publishing again",
+                &c.stalls,
+            ),
         ] {
             r.register(name, help, counter.clone());
         }
@@ -472,6 +484,8 @@ impl Telemetry {
                 yields_total: c.yields.get(),
                 reclaims_total: c.reclaims.get(),
                 fenced_total: c.fenced.get(),
+                failovers_total: c.failovers.get(),
+                stalls_total: c.stalls.get(),
             },
             ..StatusReport::default()
         }

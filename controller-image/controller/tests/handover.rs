@@ -507,3 +507,175 @@ fn a_fast_but_useless_shadow_shows_it_in_its_quality() {
     assert!(sa.quality.fallback_ratio < 0.05, "{:?}", sa.quality);
     drop(uav);
 }
+
+/// The most a failover's gap at the UAV may be: `failoverAfter` (30 ms, 3 periods), the
+/// step that sees it (up to one period), and the scheduling of a loaded machine (15 ms,
+/// as for the handover bound).
+const FAILOVER_GAP_MAX_MS: f64 = 30.0 + PERIOD_MS + 15.0;
+
+/// Arms `ctl` as the standby of term `term` with `failover_after_ms`.
+fn arm(ctl: &Controller, term: u64, failover_after_ms: f64) -> (u16, String) {
+    ctl.post(
+        "/v1/standby",
+        &json!({"term": term, "failover_after_ms": failover_after_ms, "active_pod": "pod-a"}),
+    )
+}
+
+/// Every command's seq is above the one before it: one commander at a time, never a
+/// command of a fenced one after the commander's.
+fn assert_increasing(arrivals: &[Arrival]) {
+    let back: Vec<(u32, u32)> = arrivals
+        .windows(2)
+        .filter(|w| w[1].seq <= w[0].seq)
+        .map(|w| (w[0].seq, w[1].seq))
+        .collect();
+    assert!(back.is_empty(), "seq went back (two commanders): {back:?}");
+}
+
+/// The largest gap at the UAV, and the first seq after it.
+fn switch(arrivals: &[Arrival]) -> (f64, u32) {
+    arrivals
+        .windows(2)
+        .map(|w| (ms(w[1].at - w[0].at), w[1].seq))
+        .fold((0.0, 0), |m, g| if g.0 > m.0 { g } else { m })
+}
+
+#[test]
+fn an_armed_standby_takes_command_when_the_commander_is_killed() {
+    let _serial = serial();
+    let Some(mut r) = rig(&[], &[]) else { return };
+    let answer = arm(&r.b, 0, 30.0);
+    assert_eq!(answer.0, 200, "{answer:?}");
+    let armed: serde_json::Value = parse("arm", &answer);
+    assert_eq!(
+        (armed["armed"].as_bool(), armed["guarded_term"].as_u64()),
+        (Some(true), Some(0))
+    );
+    let sb = wait_for_status("b armed and able", &r.b, |s| {
+        s.standby.armed && s.standby.unable.is_none()
+    });
+    assert_eq!(sb.standby.active_pod.as_deref(), Some("pod-a"));
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&r.a, "-KILL");
+    let killed = Instant::now();
+    exited(&mut r.a);
+    let sb = wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
+    std::thread::sleep(Duration::from_millis(300));
+    let arrivals = r.uav.arrivals();
+    assert_increasing(&arrivals);
+    let (gap, first_seq) = switch(&arrivals);
+    let f = sb
+        .last_failover
+        .clone()
+        .unwrap_or_else(|| panic!("no failover record: {sb:?}"));
+    println!(
+        "kill -9 of the commander: the standby took command {:.1} ms after the kill; gap at the UAV \
+         {gap:.2} ms (stamps {:.2} ms, silence seen {:.1} ms); seq {} -> {}",
+        ms(arrivals
+            .iter()
+            .find(|a| a.seq == first_seq)
+            .map_or(Duration::ZERO, |a| a.at - killed)),
+        f.gap_ms.unwrap_or(f64::NAN),
+        f.silence_ms,
+        f.last_seen_seq,
+        f.first_seq
+    );
+    assert_eq!(first_seq, f.first_seq, "the largest gap is the failover's");
+    assert!(
+        f.first_seq > f.last_seen_seq + 3,
+        "the silent periods are skipped: {f:?}"
+    );
+    assert!(gap <= FAILOVER_GAP_MAX_MS, "failover gap {gap:.2} ms");
+    assert!(f.silence_ms >= 30.0, "{f:?}");
+    assert_eq!((sb.term, sb.counters.failovers_total), (1, 1));
+    assert_eq!(side(&sb), Some(("incoming", 1)));
+    assert_eq!(sb.last_handover.and_then(|h| h.how).as_deref(), Some("failover"));
+    assert!(!sb.standby.armed, "one failover per arm");
+    assert_eq!(r.b.metric("edge_mpc_failovers_total"), Some(1.0));
+}
+
+#[test]
+fn a_commander_paused_for_two_seconds_never_commands_again_after_the_failover() {
+    let _serial = serial();
+    let Some(r) = rig(&[], &[]) else { return };
+    assert_eq!(arm(&r.b, 0, 30.0).0, 200);
+    wait_for_status("b armed", &r.b, |s| s.standby.armed && s.standby.unable.is_none());
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&r.a, "-STOP");
+    wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
+    std::thread::sleep(Duration::from_millis(2000));
+    let resumed = Instant::now();
+    signal(&r.a, "-CONT");
+    let sa = wait_for_status("a fenced", &r.a, |s| s.role == Role::Shadow);
+    std::thread::sleep(Duration::from_millis(500));
+    let sa2 = r.a.status();
+    let arrivals = r.uav.arrivals();
+    let after: Vec<&Arrival> = arrivals.iter().filter(|a| a.at >= resumed).collect();
+    println!(
+        "SIGSTOP 2 s: the standby commanded; after SIGCONT the old commander stalled ({} stall), was \
+         fenced, and published {} command(s); {} commands at the UAV since, seqs increasing",
+        sa.counters.stalls_total,
+        sa2.counters.commands_total - sa.counters.commands_total,
+        after.len()
+    );
+    assert_increasing(&arrivals);
+    assert_eq!(sa.counters.stalls_total, 1, "{sa:?}");
+    assert_eq!(side(&sa).map(|s| s.0), Some("fenced"), "{sa:?}");
+    assert_eq!(
+        sa2.counters.commands_total, sa.counters.commands_total,
+        "a published after SIGCONT"
+    );
+    let (gap, _) = switch(&arrivals);
+    assert!(gap <= FAILOVER_GAP_MAX_MS, "failover gap {gap:.2} ms");
+    let sb = r.b.status();
+    assert_eq!((sb.role, sb.counters.failovers_total), (Role::Active, 1));
+}
+
+#[test]
+fn a_held_standby_waits_out_a_short_pause_and_the_commander_goes_on() {
+    let _serial = serial();
+    let Some(r) = rig(&[], &[]) else { return };
+    // The refusals first: an active controller, a failover below two periods, a hold of
+    // a standby not armed, a stale hold.
+    let refused = |(code, body): (u16, String), says: &str| {
+        assert_eq!(code, 409, "{body}");
+        let e: Refusal = serde_json::from_str(&body).unwrap_or_else(|e| panic!("{e}: {body}"));
+        assert!(e.error.contains(says), "{says:?} not in {e:?}");
+    };
+    refused(arm(&r.a, 0, 30.0), "only a shadow can stand by");
+    refused(arm(&r.b, 0, 15.0), "below two control periods");
+    refused(
+        r.b.post("/v1/standby/hold", &json!({"term": 0, "for_ms": 3000})),
+        "not armed",
+    );
+    let bad = r.b.post("/v1/standby", &json!({"term": "one"}));
+    assert_eq!(bad.0, 400, "{bad:?}");
+    assert_eq!(arm(&r.b, 2, 30.0).0, 200);
+    refused(
+        r.b.post("/v1/standby/hold", &json!({"term": 1, "for_ms": 3000})),
+        "stale term 1",
+    );
+    let held = r.b.post("/v1/standby/hold", &json!({"term": 2, "for_ms": 3000}));
+    assert_eq!(held.0, 200, "{held:?}");
+    let sb = r.b.status();
+    assert_eq!(sb.standby.unable.as_deref(), Some("held over a planned handover"));
+    // a pauses for 300 ms: b holds; a stalled, listens, sees nobody, commands on.
+    signal(&r.a, "-STOP");
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&r.a, "-CONT");
+    std::thread::sleep(Duration::from_millis(500));
+    let (sa, sb) = (r.a.status(), r.b.status());
+    assert_eq!((sa.role, sb.role), (Role::Active, Role::Shadow));
+    assert_eq!((sa.counters.stalls_total, sb.counters.failovers_total), (1, 0));
+    assert_eq!(sb.counters.commands_total, 0);
+    let arrivals = r.uav.arrivals();
+    assert_continuous(&arrivals);
+    // Disarmed, it is an ordinary shadow.
+    let (code, body) = r.b.delete("/v1/standby");
+    assert_eq!(code, 200, "{body}");
+    let sb = r.b.status();
+    assert_eq!(
+        (sb.standby.armed, sb.standby.unable.as_deref()),
+        (false, Some("not armed"))
+    );
+}

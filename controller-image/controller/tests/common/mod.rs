@@ -205,6 +205,15 @@ impl Controller {
         read_answer(&mut s)
     }
 
+    /// DELETEs `path`: the status code and the body.
+    pub fn delete(&self, path: &str) -> (u16, String) {
+        let Ok(mut s) = TcpStream::connect(("127.0.0.1", self.http)) else {
+            return (0, String::new());
+        };
+        let _ = write!(s, "DELETE {path} HTTP/1.0\r\nHost: localhost\r\n\r\n");
+        read_answer(&mut s)
+    }
+
     pub fn get(&self, path: &str) -> (u16, String) {
         let Ok(mut s) = TcpStream::connect(("127.0.0.1", self.http)) else {
             return (0, String::new());
