@@ -42,6 +42,11 @@ spec:
       name: Stable
       priority: 1
       type: string
+    - description: whether a hot standby is armed to take command if the commander dies
+      jsonPath: .status.conditions[?(@.type=="StandbyReady")].status
+      name: Standby
+      priority: 1
+      type: string
     - jsonPath: .status.phase
       name: Phase
       priority: 1
@@ -1258,6 +1263,36 @@ spec:
                   rule: '!has(self.downlinkP99) || duration(self.downlinkP99) > duration(''0s'')'
                 - message: slo.trackingErrorP99 must be a positive distance in metres
                   rule: '!has(self.trackingErrorP99) || self.trackingErrorP99 > 0.0'
+              standby:
+                description: |-
+                  A hot standby: a second pod of the commanding revision in shadow that takes
+                  command by itself when the command topic falls silent. Off by default.
+                properties:
+                  antiAffinity:
+                    default: Preferred
+                    description: |-
+                      Whether the standby must run on another node than the commander (Required) or
+                      should (Preferred, the default: on one node it runs beside it).
+                    enum:
+                    - Preferred
+                    - Required
+                    type: string
+                  enabled:
+                    default: false
+                    description: Keep a standby running beside the commanding controller.
+                    type: boolean
+                  failoverAfter:
+                    description: |-
+                      Silence on the command topic after which the standby takes command. Default: 3
+                      control periods (30ms at 100 Hz); at least 2.
+                    maxLength: 32
+                    nullable: true
+                    pattern: ^([0-9]+(\.[0-9]+)?(ns|us|ms|s|m|h))+$
+                    type: string
+                type: object
+                x-kubernetes-validations:
+                - message: standby.failoverAfter must be a positive duration such as 30ms
+                  rule: '!has(self.failoverAfter) || duration(self.failoverAfter) > duration(''0s'')'
               uav:
                 default:
                   commandTopic: command/roll_pitch_yawrate_thrust
@@ -1317,6 +1352,9 @@ spec:
                     type: string
                 type: object
             type: object
+            x-kubernetes-validations:
+            - message: 'standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander'
+              rule: '!has(self.standby) || !has(self.standby.failoverAfter) || duration(self.standby.failoverAfter) >= duration(string(int(2000000.0 / (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0))) + ''us'')'
           status:
             description: What the operator observed and did.
             nullable: true
@@ -1563,6 +1601,11 @@ spec:
                   run again until the spec changes or the `edgempc.io/retry` annotation asks for it.
                 nullable: true
                 type: string
+              failovers:
+                description: Failovers seen.
+                format: uint64
+                minimum: 0.0
+                type: integer
               handover:
                 description: A handover asked for and not yet seen complete.
                 nullable: true
@@ -1630,6 +1673,61 @@ spec:
                 format: uint64
                 minimum: 0.0
                 type: integer
+              lastFailover:
+                description: 'The last failover: the standby took command by itself.'
+                nullable: true
+                properties:
+                  at:
+                    description: When it took command (the controller's clock).
+                    format: date-time
+                    type: string
+                  firstSeq:
+                    default: 0
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  fromPod:
+                    description: The pod that commanded before (as the operator last saw it).
+                    nullable: true
+                    type: string
+                  gapMs:
+                    description: |-
+                      Its first command's stamp minus the last command's stamp it saw, milliseconds: the
+                      gap at the UAV, give or take the links' jitter.
+                    format: double
+                    nullable: true
+                    type: number
+                  lastSeenSeq:
+                    default: 0
+                    description: Seq of the last command it saw, and of its first.
+                    format: uint32
+                    minimum: 0.0
+                    type: integer
+                  observedAt:
+                    description: When the operator saw it.
+                    format: date-time
+                    type: string
+                  revision:
+                    type: string
+                  silenceMs:
+                    default: 0.0
+                    description: The silence it saw before it commanded, milliseconds.
+                    format: double
+                    type: number
+                  term:
+                    description: The term the standby took command with.
+                    format: uint64
+                    minimum: 0.0
+                    type: integer
+                  toPod:
+                    type: string
+                required:
+                - at
+                - observedAt
+                - revision
+                - term
+                - toPod
+                type: object
               lastHandover:
                 description: The last completed handover.
                 nullable: true
@@ -2071,6 +2169,94 @@ spec:
                 description: 'The last revision that met its SLOs for a whole analysis period: what a rollback puts back.'
                 nullable: true
                 type: string
+              standby:
+                description: 'The hot standby: its pod, and whether it is armed.'
+                nullable: true
+                properties:
+                  armed:
+                    default: false
+                    description: 'Armed for the commander''s term: it takes command if the topic falls silent.'
+                    type: boolean
+                  guardedTerm:
+                    format: uint64
+                    minimum: 0.0
+                    nullable: true
+                    type: integer
+                  lastEvaluation:
+                    description: 'Its last SLO evaluation in shadow: a standby failing its SLOs is disarmed.'
+                    nullable: true
+                    properties:
+                      countedAs:
+                        description: 'What it counted as after `slo.noData`: Pass, Fail or Inconclusive.'
+                        type: string
+                      measurements:
+                        description: 'Each evaluated SLO: measured against threshold.'
+                        items:
+                          description: One SLO measured against its threshold.
+                          properties:
+                            measured:
+                              description: The measured value (a Go duration or a ratio), unset without enough samples.
+                              nullable: true
+                              type: string
+                            samples:
+                              description: 'Samples (for the ratio: control steps) in the window.'
+                              format: uint64
+                              minimum: 0.0
+                              type: integer
+                            slo:
+                              description: |-
+                                executionP99, uplinkP99, downlinkP99, deadlineMissRatio, trackingErrorP99,
+                                fallbackRatio or solverFailureRatio.
+                              type: string
+                            threshold:
+                              description: The objective (a Go duration or a ratio).
+                              type: string
+                            verdict:
+                              description: Pass, Fail, Inconclusive, or NotMeasured (an objective a shadow cannot measure).
+                              type: string
+                          required:
+                          - samples
+                          - slo
+                          - threshold
+                          - verdict
+                          type: object
+                        type: array
+                      message:
+                        description: One line with the numbers.
+                        type: string
+                      time:
+                        description: When it was made.
+                        format: date-time
+                        type: string
+                      verdict:
+                        description: Pass, Fail or Inconclusive, as measured.
+                        type: string
+                    required:
+                    - countedAs
+                    - message
+                    - time
+                    - verdict
+                    type: object
+                  message:
+                    default: ''
+                    type: string
+                  node:
+                    description: The node it runs on.
+                    nullable: true
+                    type: string
+                  pod:
+                    description: Its pod and revision (none while it is being made).
+                    nullable: true
+                    type: string
+                  reason:
+                    description: Why it is not armed, in one word (the StandbyReady reason), and in words.
+                    type: string
+                  revision:
+                    nullable: true
+                    type: string
+                required:
+                - reason
+                type: object
               term:
                 description: |-
                   The highest command term the operator has handed out; every takeover carries a

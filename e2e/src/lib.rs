@@ -379,7 +379,7 @@ pub fn free_ports() -> (u16, u16) {
 }
 
 /// How many port pairs [`free_ports`] cycles through: master ports 21311-21710, metrics
-/// ports 29100-30699, below the ephemeral range (32768 on).
+/// ports 29100-31499 (6 slots each), below the ephemeral range (32768 on).
 const PORT_PAIRS: u16 = 400;
 
 /// The next index of this machine's port sequence: a counter in a file that every test

@@ -217,6 +217,31 @@ async fn an_invalid_mpccontroller_is_refused_with_what_to_fix() -> anyhow::Resul
         .await
         .expect_err("accepted a thrust range without hover");
     assert!(err.to_string().contains("the UAV could not hover"), "{err}");
+    // A standby's failover silence below two control periods (20 ms at 50 Hz is one).
+    no_uri["metadata"]["name"] = "short-failover".into();
+    no_uri["spec"] = serde_json::json!({"mpc": {"rateHz": 50}, "standby": {"enabled": true, "failoverAfter": "20ms"}});
+    let err = api
+        .patch(
+            "short-failover",
+            &PatchParams::apply("edge-mpc-e2e"),
+            &Patch::Apply(&no_uri),
+        )
+        .await
+        .expect_err("accepted a failover silence of one period");
+    assert!(
+        err.to_string()
+            .contains("standby.failoverAfter must be at least two control periods"),
+        "{err}"
+    );
+    no_uri["spec"]["standby"]["failoverAfter"] = "40ms".into();
+    no_uri["metadata"]["name"] = "two-periods".into();
+    api.patch(
+        "two-periods",
+        &PatchParams::apply("edge-mpc-e2e"),
+        &Patch::Apply(&no_uri),
+    )
+    .await?;
+    api.delete("two-periods", &Default::default()).await?;
     assert!(
         api.list(&ListParams::default()).await?.items.is_empty(),
         "nothing invalid was stored"

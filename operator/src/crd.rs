@@ -71,10 +71,21 @@ pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0"
         description = "the last revision that met its SLOs",
         priority = 1
     ),
+    printcolumn(
+        name = "Standby",
+        type_ = "string",
+        json_path = ".status.conditions[?(@.type==\"StandbyReady\")].status",
+        description = "whether a hot standby is armed to take command if the commander dies",
+        priority = 1
+    ),
     printcolumn(name = "Phase", type_ = "string", json_path = ".status.phase", priority = 1),
     printcolumn(name = "Age", type_ = "date", json_path = ".metadata.creationTimestamp")
 )]
 #[serde(rename_all = "camelCase")]
+#[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "!has(self.standby) || !has(self.standby.failoverAfter) || duration(self.standby.failoverAfter) >= duration(string(int(2000000.0 / (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0))) + 'us')",
+     "message": "standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander"}
+]))]
 pub struct MpcControllerSpec {
     /// The target UAV: its name, ROS namespace, topics and mass. Defaults to the RotorS hummingbird.
     #[serde(default)]
@@ -95,6 +106,49 @@ pub struct MpcControllerSpec {
     /// How a configuration change is rolled out and rolled back.
     #[serde(default)]
     pub rollout: RolloutSpec,
+    /// A hot standby: a second pod of the commanding revision in shadow that takes
+    /// command by itself when the command topic falls silent. Off by default.
+    #[serde(default, skip_serializing_if = "StandbySpec::is_default")]
+    pub standby: StandbySpec,
+}
+
+/// The hot standby (README, "Hot standby").
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default, JsonSchema)]
+#[serde(rename_all = "camelCase", default)]
+#[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "!has(self.failoverAfter) || duration(self.failoverAfter) > duration('0s')", "message": "standby.failoverAfter must be a positive duration such as 30ms"}
+]))]
+pub struct StandbySpec {
+    /// Keep a standby running beside the commanding controller.
+    pub enabled: bool,
+    /// Silence on the command topic after which the standby takes command. Default: 3
+    /// control periods (30ms at 100 Hz); at least 2.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failover_after: Option<Duration>,
+    /// Whether the standby must run on another node than the commander (Required) or
+    /// should (Preferred, the default: on one node it runs beside it).
+    pub anti_affinity: AntiAffinity,
+}
+
+impl StandbySpec {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// The failover silence at `rate_hz`.
+    pub fn failover_after_at(&self, rate_hz: f64) -> std::time::Duration {
+        self.failover_after
+            .map(|d| d.0)
+            .unwrap_or_else(|| std::time::Duration::from_secs_f64(3.0 / rate_hz.max(1.0)))
+    }
+}
+
+/// Placement of the standby against the commander.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default, JsonSchema)]
+pub enum AntiAffinity {
+    #[default]
+    Preferred,
+    Required,
 }
 
 /// The ROS master: managed by the operator as a hostNetwork pod, or an external one.
@@ -466,6 +520,70 @@ pub struct MpcControllerStatus {
     /// Handovers completed.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub handovers: u64,
+    /// The hot standby: its pod, and whether it is armed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standby: Option<StandbyStatus>,
+    /// The last failover: the standby took command by itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_failover: Option<FailoverStatus>,
+    /// Failovers seen.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub failovers: u64,
+}
+
+/// The hot standby as the operator last saw it.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct StandbyStatus {
+    /// Its pod and revision (none while it is being made).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pod: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub revision: Option<String>,
+    /// The node it runs on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node: Option<String>,
+    /// Armed for the commander's term: it takes command if the topic falls silent.
+    #[serde(default)]
+    pub armed: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guarded_term: Option<u64>,
+    /// Why it is not armed, in one word (the StandbyReady reason), and in words.
+    pub reason: String,
+    #[serde(default)]
+    pub message: String,
+    /// Its last SLO evaluation in shadow: a standby failing its SLOs is disarmed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_evaluation: Option<SloEvaluation>,
+}
+
+/// A failover: the standby took command by itself when the commander fell silent.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct FailoverStatus {
+    /// The pod that commanded before (as the operator last saw it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from_pod: Option<String>,
+    pub to_pod: String,
+    pub revision: String,
+    /// The term the standby took command with.
+    pub term: u64,
+    /// Its first command's stamp minus the last command's stamp it saw, milliseconds: the
+    /// gap at the UAV, give or take the links' jitter.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gap_ms: Option<f64>,
+    /// The silence it saw before it commanded, milliseconds.
+    #[serde(default)]
+    pub silence_ms: f64,
+    /// Seq of the last command it saw, and of its first.
+    #[serde(default)]
+    pub last_seen_seq: u32,
+    #[serde(default)]
+    pub first_seq: u32,
+    /// When it took command (the controller's clock).
+    pub at: Time,
+    /// When the operator saw it.
+    pub observed_at: Time,
 }
 
 fn is_zero(v: &u64) -> bool {

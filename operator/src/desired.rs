@@ -7,16 +7,16 @@ use std::collections::BTreeMap;
 
 use edge_mpc_config::{ControllerConfig, RuntimeSettings};
 use k8s_openapi::api::core::v1::{
-    Capabilities, ConfigMap, ConfigMapVolumeSource, Container, ContainerPort, EmptyDirVolumeSource, EnvVar,
-    EnvVarSource, HTTPGetAction, ObjectFieldSelector, Pod, PodSecurityContext, PodSpec, Probe, SeccompProfile,
-    SecurityContext, Volume, VolumeMount,
+    Affinity, Capabilities, ConfigMap, ConfigMapVolumeSource, Container, ContainerPort, EmptyDirVolumeSource, EnvVar,
+    EnvVarSource, HTTPGetAction, ObjectFieldSelector, Pod, PodAffinityTerm, PodAntiAffinity, PodSecurityContext,
+    PodSpec, Probe, SeccompProfile, SecurityContext, Volume, VolumeMount, WeightedPodAffinityTerm,
 };
-use k8s_openapi::apimachinery::pkg::apis::meta::v1::{ObjectMeta, OwnerReference};
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::{LabelSelector, ObjectMeta, OwnerReference};
 use k8s_openapi::apimachinery::pkg::util::intstr::IntOrString;
 use kube::{Resource, ResourceExt};
 use sha2::{Digest, Sha256};
 
-use crate::crd::MpcController;
+use crate::crd::{AntiAffinity, MpcController};
 
 /// Label on every child: the name of its MpcController.
 pub const LABEL_CONTROLLER: &str = "edgempc.io/mpccontroller";
@@ -26,9 +26,10 @@ pub const LABEL_COMPONENT: &str = "app.kubernetes.io/component";
 pub const LABEL_REVISION: &str = "edgempc.io/revision";
 /// Label on an MPC pod: its slot, which gives it its HTTP port (`metricsPort + slot`).
 pub const LABEL_SLOT: &str = "edgempc.io/slot";
-/// Slots of MPC pods of one MpcController: the commanding pod, a shadow under pre-flight
-/// and the previous commander kept for a hand-back can run at once.
-pub const SLOTS: u16 = 3;
+/// Slots of MPC pods of one MpcController: the commanding pod and its standby, a shadow
+/// under pre-flight (and its standby once it commands), the previous commander kept for a
+/// hand-back, and one spare for a pod that is still terminating.
+pub const SLOTS: u16 = 6;
 /// Annotation on the ROS master pod: hash of its spec, to tell when it must be replaced.
 pub const ANNOTATION_SPEC_HASH: &str = "edgempc.io/spec-hash";
 /// Key of the controller's config file in its ConfigMap.
@@ -54,11 +55,24 @@ pub fn controller_pod_name(mpc: &MpcController, revision: &str) -> String {
     format!("{}-mpc-{revision}", mpc.name_any())
 }
 
+/// Name of a standby pod of one revision: a second pod of the revision, in `slot`.
+pub fn standby_pod_name(mpc: &MpcController, revision: &str, slot: u16) -> String {
+    format!("{}-s{slot}", controller_pod_name(mpc, revision))
+}
+
 /// ROS node name of the controller of one revision: a second ROS1 node of the same name
 /// would shut the first one down.
 pub fn controller_node_name(revision: &str) -> String {
     format!("edge_mpc_controller_{revision}")
 }
+
+/// ROS node name of a standby pod of one revision.
+pub fn standby_node_name(revision: &str, slot: u16) -> String {
+    format!("{}_s{slot}", controller_node_name(revision))
+}
+
+/// Label on a standby pod (made as the second pod of its revision).
+pub const LABEL_STANDBY: &str = "edgempc.io/standby";
 
 /// The HTTP port of the MPC pod in `slot`.
 pub fn slot_port(mpc: &MpcController, slot: u16) -> u16 {
@@ -391,6 +405,9 @@ pub struct Placement<'a> {
     pub slot: u16,
     /// The ROS master's URI now.
     pub master_uri: &'a str,
+    /// A standby pod: named for its slot, and kept off the nodes of its revision's other
+    /// pods (`standby.antiAffinity`).
+    pub standby: bool,
 }
 
 /// The MPC pod of one revision in one slot. It starts in shadow: it runs every control
@@ -423,7 +440,11 @@ pub fn controller_pod(mpc: &MpcController, rev: &Revision, place: &Placement<'_>
             "--listen".into(),
             format!("0.0.0.0:{port}"),
             "--node-name".into(),
-            controller_node_name(&rev.hash),
+            if place.standby {
+                standby_node_name(&rev.hash, place.slot)
+            } else {
+                controller_node_name(&rev.hash)
+            },
             "--role".into(),
             "shadow".into(),
         ]);
@@ -434,15 +455,65 @@ pub fn controller_pod(mpc: &MpcController, rev: &Revision, place: &Placement<'_>
             ..http_probe("/healthz", port, 5, 3)
         });
     }
-    let mut meta = metadata(mpc, controller_pod_name(mpc, &rev.hash), "mpc");
+    let name = if place.standby {
+        standby_pod_name(mpc, &rev.hash, place.slot)
+    } else {
+        controller_pod_name(mpc, &rev.hash)
+    };
+    let mut meta = metadata(mpc, name, "mpc");
     let labels = meta.labels.get_or_insert_with(BTreeMap::new);
     labels.insert(LABEL_REVISION.into(), rev.hash.clone());
     labels.insert(LABEL_SLOT.into(), place.slot.to_string());
+    if place.standby {
+        labels.insert(LABEL_STANDBY.into(), "true".into());
+        add_anti_affinity(&mut spec, mpc, &rev.hash);
+    }
     Pod {
         metadata: meta,
         spec: Some(spec),
         status: None,
     }
+}
+
+/// Keeps the standby off the nodes of its revision's other MPC pods: preferred (weight
+/// 100) or required, per `standby.antiAffinity`, added to any affinity the spec sets.
+fn add_anti_affinity(spec: &mut PodSpec, mpc: &MpcController, revision: &str) {
+    let term = PodAffinityTerm {
+        label_selector: Some(LabelSelector {
+            match_labels: Some(BTreeMap::from([
+                (LABEL_CONTROLLER.to_owned(), mpc.name_any()),
+                (LABEL_COMPONENT.to_owned(), "mpc".to_owned()),
+                (LABEL_REVISION.to_owned(), revision.to_owned()),
+            ])),
+            ..LabelSelector::default()
+        }),
+        topology_key: "kubernetes.io/hostname".into(),
+        ..PodAffinityTerm::default()
+    };
+    let affinity = spec.affinity.get_or_insert_with(Affinity::default);
+    let anti = affinity.pod_anti_affinity.get_or_insert_with(PodAntiAffinity::default);
+    match mpc.spec.standby.anti_affinity {
+        AntiAffinity::Required => anti
+            .required_during_scheduling_ignored_during_execution
+            .get_or_insert_with(Vec::new)
+            .push(term),
+        AntiAffinity::Preferred => anti
+            .preferred_during_scheduling_ignored_during_execution
+            .get_or_insert_with(Vec::new)
+            .push(WeightedPodAffinityTerm {
+                weight: 100,
+                pod_affinity_term: term,
+            }),
+    }
+}
+
+/// Whether a live MPC pod was made as a standby, from its label.
+pub fn pod_is_standby(pod: &Pod) -> bool {
+    pod.metadata
+        .labels
+        .as_ref()
+        .and_then(|l| l.get(LABEL_STANDBY))
+        .is_some_and(|v| v == "true")
 }
 
 /// The revision a live MPC pod runs, from its label.

@@ -18,4 +18,5 @@ pub mod reconcile;
 pub mod revisions;
 pub mod rollout;
 pub mod slo;
+pub mod standby;
 pub mod status;

@@ -44,6 +44,9 @@ pub struct Metrics {
     pub handover_gap: Histogram,
     pub handover_refusals: Counter,
     pub preflights: Family<ResultLabel, Counter>,
+    pub failovers: Counter,
+    pub failover_gap: Histogram,
+    pub standby_calls_failed: Counter,
 }
 
 impl Default for Metrics {
@@ -119,7 +122,28 @@ impl Default for Metrics {
             "Pre-flights of revisions in shadow by result (passed, failed)",
             preflights.clone(),
         );
+        let failovers = Counter::default();
+        registry.register(
+            "failovers",
+            "Failovers seen: the armed standby took command by itself, the command topic silent",
+            failovers.clone(),
+        );
+        let failover_gap = Histogram::new(exponential_buckets(0.001, 1.5, 16));
+        registry.register(
+            "failover_gap_seconds",
+            "Time between the last command before a failover and the standby's first, as the standby measured it",
+            failover_gap.clone(),
+        );
+        let standby_calls_failed = Counter::default();
+        registry.register(
+            "standby_calls_failed",
+            "Arm, hold and disarm calls to standby controllers that failed or were refused",
+            standby_calls_failed.clone(),
+        );
         Self {
+            failovers,
+            failover_gap,
+            standby_calls_failed,
             handovers,
             handover_gap,
             handover_refusals,

@@ -7,6 +7,7 @@ pub const PROGRESSING: &str = "Progressing";
 pub const DEGRADED: &str = "Degraded";
 pub const ROLLED_BACK: &str = "RolledBack";
 pub const SLOS_MET: &str = "SLOsMet";
+pub const STANDBY_READY: &str = "StandbyReady";
 
 /// The annotation whose change asks the operator to run a failed revision again.
 pub const RETRY_ANNOTATION: &str = "edgempc.io/retry";

@@ -28,13 +28,17 @@ use edge_mpc_api::handover::{HandoverRecord, Role, TakeoverResponse};
 use jiff::{SignedDuration, Timestamp};
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 
-use crate::crd::{CommanderStatus, HandoverStatus, PreflightStatus, RolloutSpec, SloEvaluation, SloSpec};
+use crate::crd::{
+    CommanderStatus, FailoverStatus, HandoverStatus, PreflightStatus, RolloutSpec, SloEvaluation, SloSpec, StandbySpec,
+};
 use crate::names::{
     PREFLIGHT_ANALYZING, PREFLIGHT_FAILED_PHASE, PREFLIGHT_PASSED, PREFLIGHT_STARTING, REASON_RESTORE, REASON_ROLLBACK,
     REASON_ROLLOUT,
 };
 use crate::rollout::{self, Effect as RolloutEffect, PodView, RolloutState};
 use crate::slo::{self, Evaluation};
+use crate::standby::{self as hot_standby, StandbyPlan};
+use edge_mpc_api::standby::{FailoverRecord, StandbyState};
 
 /// How long a handover asked for may stay unseen before it is asked again.
 pub const HANDOVER_SETTLE_SECONDS: f64 = 3.0;
@@ -48,6 +52,11 @@ pub struct RoleReport {
     pub term: u64,
     pub revision: String,
     pub last_handover: Option<HandoverRecord>,
+    /// Its standby side.
+    pub standby: StandbyState,
+    pub last_failover: Option<FailoverRecord>,
+    /// Whether the UAV's state arrives at it.
+    pub state_arriving: bool,
 }
 
 /// One MPC pod as observed.
@@ -67,6 +76,8 @@ pub struct MpcPod {
     pub report: Option<RoleReport>,
     /// Base URL of its HTTP server, once it has a host IP.
     pub url: Option<String>,
+    /// The node it runs on.
+    pub node: Option<String>,
 }
 
 impl MpcPod {
@@ -94,6 +105,9 @@ pub struct World<'a> {
     /// Whether pods may be created (the ROS master is known and ready).
     pub can_create: bool,
     pub now: Timestamp,
+    /// The hot standby asked for, and the control rate its default silence counts in.
+    pub standby: &'a StandbySpec,
+    pub rate_hz: f64,
 }
 
 /// A pod to make.
@@ -101,6 +115,8 @@ pub struct World<'a> {
 pub struct NewPod {
     pub revision: String,
     pub slot: u16,
+    /// A standby pod: a second pod of its revision, placed away from the first.
+    pub standby: bool,
 }
 
 /// A takeover to ask for.
@@ -150,6 +166,8 @@ pub enum Effect {
         from: Option<String>,
         to: String,
     },
+    /// The armed standby took command by itself: the commander fell silent.
+    FailedOver(Box<FailoverStatus>),
 }
 
 /// The plan of one reconcile.
@@ -169,6 +187,8 @@ pub struct Plan {
     pub shadow: Option<String>,
     /// Whether the next reconcile should come soon (a handover or a pod start in flight).
     pub soon: bool,
+    /// The hot standby: its pod, and the calls to make.
+    pub standby: StandbyPlan,
 }
 
 fn secs(from: &Time, to: Timestamp) -> f64 {
@@ -289,8 +309,37 @@ pub fn plan(state: &RolloutState, world: &World<'_>, slo_spec: &SloSpec, rollout
         state.handover = None;
     }
 
+    // The hot standby of the commander.
+    let used: Vec<u16> = world
+        .pods
+        .iter()
+        .filter_map(|p| p.slot)
+        .chain(out.create.iter().map(|n| n.slot))
+        .collect();
+    let standby_pod = commander.and_then(|c| hot_standby::candidate(world.pods, c));
+    out.standby = hot_standby::plan(&hot_standby::Inputs {
+        spec: world.standby,
+        rate_hz: world.rate_hz,
+        pods: world.pods,
+        commander,
+        takeover: out.takeover.as_ref(),
+        evaluation: standby_pod.and_then(|p| world.evaluations.get(&p.name)),
+        previous: state.standby.as_ref(),
+        slo: slo_spec,
+        free_slot: if world.can_create {
+            crate::desired::free_slot(&used)
+        } else {
+            None
+        },
+        now,
+    });
+    out.create.extend(out.standby.create.clone());
+    state.standby = out.standby.status.clone();
+    out.soon |= out.standby.status.is_some() && !out.standby.ready();
+
     // Pods to delete: never the commander; never one that reports active.
     let mut keep: Vec<&str> = Vec::new();
+    keep.extend(out.standby.pod.as_deref());
     keep.extend(out.commander.as_deref());
     keep.extend(
         state
@@ -299,7 +348,7 @@ pub fn plan(state: &RolloutState, world: &World<'_>, slo_spec: &SloSpec, rollout
             .filter(|p| p.phase != PREFLIGHT_FAILED_PHASE)
             .map(|p| p.revision.as_str()),
     );
-    keep.extend(state.previous.as_ref().map(|p| p.revision.as_str()));
+    keep.extend(state.previous.as_ref().map(|p| p.pod.as_str()));
     keep.extend(out.takeover.as_ref().map(|t| t.revision.as_str()));
     keep.extend(state.handover.as_ref().map(|h| h.to.as_str()));
     if commander.is_none() {
@@ -317,7 +366,12 @@ pub fn plan(state: &RolloutState, world: &World<'_>, slo_spec: &SloSpec, rollout
         .preflight
         .as_ref()
         .and_then(|pf| pod_of(world.pods, &pf.revision))
-        .or_else(|| state.previous.as_ref().and_then(|p| pod_of(world.pods, &p.revision)))
+        .or_else(|| {
+            state
+                .previous
+                .as_ref()
+                .and_then(|p| world.pods.iter().find(|x| x.name == p.pod && !x.terminating))
+        })
         .filter(|p| Some(&p.name) != out.commander.as_ref())
         .map(|p| p.name.clone());
     out.soon |= state.handover.is_some() || state.preflight.is_some() || commander.is_none();
@@ -364,10 +418,34 @@ fn observe_commander(
     let term = c.report.as_ref().map_or(0, |r| r.term);
     if state.commanding.as_ref().map(|s| s.pod.as_str()) != Some(c.name.as_str()) {
         let from = state.commanding.as_ref().map(|s| s.revision.clone());
-        effects.push(Effect::CommanderChanged {
-            from,
-            to: c.revision.clone(),
-        });
+        let failover = c
+            .report
+            .as_ref()
+            .and_then(|r| r.last_failover.as_ref())
+            .filter(|f| f.term == term);
+        match failover {
+            Some(f) => {
+                let record = FailoverStatus {
+                    from_pod: state.commanding.as_ref().map(|s| s.pod.clone()),
+                    to_pod: c.name.clone(),
+                    revision: c.revision.clone(),
+                    term,
+                    gap_ms: f.gap_ms,
+                    silence_ms: f.silence_ms,
+                    last_seen_seq: f.last_seen_seq,
+                    first_seq: f.first_seq,
+                    at: Time(Timestamp::from_nanosecond(i128::from(f.at_ns)).unwrap_or(now)),
+                    observed_at: Time(now),
+                };
+                state.failovers += 1;
+                state.last_failover = Some(record.clone());
+                effects.push(Effect::FailedOver(Box::new(record)));
+            }
+            None => effects.push(Effect::CommanderChanged {
+                from,
+                to: c.revision.clone(),
+            }),
+        }
         state.commanding = Some(CommanderStatus {
             revision: c.revision.clone(),
             pod: c.name.clone(),
@@ -536,6 +614,7 @@ fn create(world: &World<'_>, revision: &str, out: &mut Plan) -> bool {
             out.create.push(NewPod {
                 revision: revision.to_owned(),
                 slot,
+                standby: false,
             });
             true
         }
@@ -819,6 +898,15 @@ pub fn evaluations_due(
         if last.is_none_or(|e| secs(&e.time, now) >= interval * 0.9) {
             due.push((p.name.clone(), slo::Mode::Shadow));
         }
+    }
+    // The hot standby, in shadow: one that fails its SLOs is disarmed.
+    if let Some(c) = commander(pods)
+        && let Some(p) = hot_standby::candidate(pods, c).filter(|p| p.ready)
+        && state.standby.is_some()
+        && hot_standby::evaluation_due(state.standby.as_ref(), slo_spec, now)
+        && !due.iter().any(|(n, _)| n == &p.name)
+    {
+        due.push((p.name.clone(), slo::Mode::Shadow));
     }
     due
 }

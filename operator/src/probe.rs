@@ -1,9 +1,11 @@
-//! Reads the controller's JSON status (`GET /status`) for the SLO analysis, and asks a
-//! controller to take command (`POST /v1/takeover`, README "Handover protocol").
+//! Reads the controller's JSON status (`GET /status`) for the SLO analysis, asks a
+//! controller to take command (`POST /v1/takeover`, README "Handover protocol"), and
+//! arms, holds and disarms a standby (`/v1/standby`, README "Hot standby").
 
 use std::time::Duration;
 
 use edge_mpc_api::handover::{Refusal, TAKEOVER_PATH, TakeoverRequest, TakeoverResponse};
+use edge_mpc_api::standby::{ArmRequest, HOLD_PATH, HoldRequest, STANDBY_PATH, StandbyState};
 use edge_mpc_api::status::StatusReport;
 use http_body_util::{BodyExt, Empty, Full};
 use hyper::body::Bytes;
@@ -98,6 +100,68 @@ impl StatusProbe {
             let (status, body) = exchange(&self.post, req).await?;
             if status.is_success() {
                 serde_json::from_slice::<TakeoverResponse>(&body).map_err(|e| format!("not a takeover answer: {e}"))
+            } else {
+                let why = serde_json::from_slice::<Refusal>(&body)
+                    .map(|r| r.error)
+                    .unwrap_or_else(|_| String::from_utf8_lossy(&body).into_owned());
+                Err(format!("HTTP {status}: {why}"))
+            }
+        };
+        match tokio::time::timeout(timeout, call).await {
+            Ok(r) => r.map_err(|e| format!("{url}: {e}")),
+            Err(_) => Err(format!("{url}: no answer within {timeout:?}")),
+        }
+    }
+
+    /// Arms the controller at `base` as the standby.
+    pub async fn arm(&self, base: &str, request: &ArmRequest, timeout: Duration) -> Result<StandbyState, String> {
+        self.standby_call(
+            hyper::Method::POST,
+            &format!("{base}{STANDBY_PATH}"),
+            Some(request),
+            timeout,
+        )
+        .await
+    }
+
+    /// Holds the standby at `base`.
+    pub async fn hold(&self, base: &str, request: &HoldRequest, timeout: Duration) -> Result<StandbyState, String> {
+        self.standby_call(
+            hyper::Method::POST,
+            &format!("{base}{HOLD_PATH}"),
+            Some(request),
+            timeout,
+        )
+        .await
+    }
+
+    /// Disarms the standby at `base`.
+    pub async fn disarm(&self, base: &str, timeout: Duration) -> Result<StandbyState, String> {
+        self.standby_call::<()>(hyper::Method::DELETE, &format!("{base}{STANDBY_PATH}"), None, timeout)
+            .await
+    }
+
+    async fn standby_call<T: serde::Serialize>(
+        &self,
+        method: hyper::Method,
+        url: &str,
+        body: Option<&T>,
+        timeout: Duration,
+    ) -> Result<StandbyState, String> {
+        let call = async {
+            let bytes = match body {
+                Some(b) => serde_json::to_vec(b).map_err(|e| e.to_string())?,
+                None => Vec::new(),
+            };
+            let req = hyper::Request::builder()
+                .method(method)
+                .uri(url)
+                .header(hyper::header::CONTENT_TYPE, "application/json")
+                .body(Full::new(Bytes::from(bytes)))
+                .map_err(|e| e.to_string())?;
+            let (status, body) = exchange(&self.post, req).await?;
+            if status.is_success() {
+                serde_json::from_slice::<StandbyState>(&body).map_err(|e| format!("not a standby state: {e}"))
             } else {
                 let why = serde_json::from_slice::<Refusal>(&body)
                     .map(|r| r.error)

@@ -24,6 +24,7 @@ use crate::rollout::{self, RolloutState};
 use crate::status::{self, Observed};
 use crate::{plan, pods, slo};
 use edge_mpc_api::handover::TakeoverRequest;
+use edge_mpc_api::standby::{ArmRequest, DEFAULT_HOLD_MS, HoldRequest};
 use std::collections::BTreeMap;
 
 /// The one field manager of every write of this operator.
@@ -217,6 +218,8 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             evaluations: &evaluations,
             can_create: true,
             now,
+            standby: &mpc.spec.standby,
+            rate_hz: mpc.spec.mpc.rate_hz,
         };
         let mut planned = plan::plan(&state, &world, slo_spec, &mpc.spec.rollout);
         // Record the decision before acting on it: an operator that stops between the
@@ -258,12 +261,15 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         observed_error = observed_error.or(made.error);
         keep_configs.extend(made.revisions);
 
-        // The takeover: the incoming controller yields the outgoing one and answers
-        // after its first command.
+        // The takeover: the armed standbys are held first (the planned silence must not
+        // look like a dead commander); the incoming controller yields the outgoing one
+        // and answers after its first command.
+        hold_standbys(mpc, ctx, &planned.standby).await;
         if planned.takeover.is_some() {
             hand_over(mpc, ctx, &mut planned).await;
             soon = true;
         }
+        arm_standby(mpc, ctx, &planned.standby).await;
 
         delete_pods(mpc, ctx, &pods, &planned.delete).await?;
 
@@ -340,6 +346,9 @@ async fn observe_mpc_pods(
                     term: r.term,
                     revision: r.revision.clone(),
                     last_handover: r.last_handover.clone(),
+                    standby: r.standby.clone(),
+                    last_failover: r.last_failover.clone(),
+                    state_arriving: r.uav_link.state_arriving,
                 });
             }
             readings.insert(view.name.clone(), reading);
@@ -480,6 +489,7 @@ async fn create_pods(
         let place = desired::Placement {
             slot: new.slot,
             master_uri,
+            standby: new.standby,
         };
         let want = desired::controller_pod(mpc, &rev, &place);
         let created = pods
@@ -493,11 +503,12 @@ async fn create_pods(
             "Created",
             "Create",
             format!(
-                "created MPC pod {} at revision {} (slot {}, port {}), in shadow",
+                "created MPC pod {} at revision {} (slot {}, port {}), in shadow{}",
                 want.name_any(),
                 rev.hash,
                 new.slot,
-                desired::slot_port(mpc, new.slot)
+                desired::slot_port(mpc, new.slot),
+                if new.standby { ", as the standby" } else { "" }
             ),
         )
         .await;
@@ -539,6 +550,7 @@ async fn repair_pods(
             &desired::Placement {
                 slot,
                 master_uri: &master_uri,
+                standby: desired::pod_is_standby(pod),
             },
         );
         if let Some(c) = want.spec.as_mut().and_then(|s| s.containers.first_mut()) {
@@ -608,6 +620,7 @@ fn pod_facts(mpc: &MpcController, pod: &Pod) -> (plan::MpcPod, Option<String>) {
         failure: pods::failure(pod).or_else(|| crashed(pod)),
         report: None,
         url: url.clone(),
+        node: pod.spec.as_ref().and_then(|s| s.node_name.clone()),
     };
     (view, url)
 }
@@ -797,6 +810,86 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &plan::Effect
         }
         Effect::CommanderChanged { from, to } => {
             info!(mpccontroller = %name, ?from, %to, "commanding controller observed");
+        }
+        Effect::FailedOver(f) => {
+            ctx.metrics.failovers.inc();
+            if let Some(gap) = f.gap_ms {
+                ctx.metrics.failover_gap.observe(gap / 1e3);
+            }
+            let gap = f.gap_ms.map_or_else(|| "unknown".to_owned(), |g| format!("{g:.1}ms"));
+            warn!(mpccontroller = %name, from = ?f.from_pod, to = %f.to_pod, term = f.term, %gap, "failed over");
+            ctx.event_about(
+                mpc,
+                revision_ref(mpc, &f.revision),
+                EventType::Warning,
+                "FailedOver",
+                "Failover",
+                format!(
+                    "the commander {} fell silent; standby {} took command by itself (term {}) after {:.1}ms of silence: gap between their commands {gap}",
+                    f.from_pod.as_deref().unwrap_or("unknown"),
+                    f.to_pod,
+                    f.term,
+                    f.silence_ms
+                ),
+            )
+            .await;
+        }
+    }
+}
+
+/// How long the operator waits for an answer of a standby call.
+const STANDBY_CALL_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Holds every armed standby before a planned handover (README, "Hot standby").
+async fn hold_standbys(mpc: &MpcController, ctx: &Context, plan: &crate::standby::StandbyPlan) {
+    for h in &plan.hold {
+        let request = HoldRequest {
+            term: h.term,
+            for_ms: DEFAULT_HOLD_MS,
+        };
+        if let Err(e) = ctx.probe.hold(&h.call.url, &request, STANDBY_CALL_TIMEOUT).await {
+            ctx.metrics.standby_calls_failed.inc();
+            warn!(mpccontroller = %mpc.name_any(), pod = %h.call.pod, error = %e, "could not hold the standby");
+        }
+    }
+}
+
+/// Disarms the pods the plan says, and arms the standby.
+async fn arm_standby(mpc: &MpcController, ctx: &Context, plan: &crate::standby::StandbyPlan) {
+    let name = mpc.name_any();
+    for d in &plan.disarm {
+        match ctx.probe.disarm(&d.url, STANDBY_CALL_TIMEOUT).await {
+            Ok(_) => info!(mpccontroller = %name, pod = %d.pod, "standby disarmed"),
+            Err(e) => {
+                ctx.metrics.standby_calls_failed.inc();
+                warn!(mpccontroller = %name, pod = %d.pod, error = %e, "could not disarm");
+            }
+        }
+    }
+    let Some(a) = &plan.arm else { return };
+    let request = ArmRequest {
+        term: a.term,
+        failover_after_ms: a.failover_after_ms,
+        active_pod: Some(a.active_pod.clone()),
+    };
+    match ctx.probe.arm(&a.call.url, &request, STANDBY_CALL_TIMEOUT).await {
+        Ok(_) => {
+            info!(mpccontroller = %name, pod = %a.call.pod, term = a.term, failover_after_ms = a.failover_after_ms, "standby armed");
+            ctx.event(
+                mpc,
+                EventType::Normal,
+                "StandbyArmed",
+                "Standby",
+                format!(
+                    "{} stands by for {} (term {}): it takes command after {:.0}ms without a command",
+                    a.call.pod, a.active_pod, a.term, a.failover_after_ms
+                ),
+            )
+            .await;
+        }
+        Err(e) => {
+            ctx.metrics.standby_calls_failed.inc();
+            warn!(mpccontroller = %name, pod = %a.call.pod, error = %e, "could not arm the standby");
         }
     }
 }

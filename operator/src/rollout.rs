@@ -47,6 +47,9 @@ pub struct RolloutState {
     pub handover: Option<HandoverStatus>,
     pub last_handover: Option<HandoverStatus>,
     pub handovers: u64,
+    pub standby: Option<crate::crd::StandbyStatus>,
+    pub last_failover: Option<crate::crd::FailoverStatus>,
+    pub failovers: u64,
 }
 
 impl RolloutState {
@@ -64,6 +67,9 @@ impl RolloutState {
             handover: s.handover.clone(),
             last_handover: s.last_handover.clone(),
             handovers: s.handovers,
+            standby: s.standby.clone(),
+            last_failover: s.last_failover.clone(),
+            failovers: s.failovers,
         })
     }
 
@@ -81,6 +87,9 @@ impl RolloutState {
         status.handover = self.handover;
         status.last_handover = self.last_handover;
         status.handovers = self.handovers;
+        status.standby = self.standby;
+        status.last_failover = self.last_failover;
+        status.failovers = self.failovers;
     }
 }
 

@@ -11,7 +11,7 @@ use crate::rollout::{self, RolloutState};
 use crate::slo::{self, Reading, Verdict};
 use crate::{desired, names};
 
-pub use crate::names::{DEGRADED, PROGRESSING, READY, RETRY_ANNOTATION, ROLLED_BACK, SLOS_MET};
+pub use crate::names::{DEGRADED, PROGRESSING, READY, RETRY_ANNOTATION, ROLLED_BACK, SLOS_MET, STANDBY_READY};
 use crate::pods::FAILING_REASONS;
 pub use crate::pods::is_ready;
 
@@ -364,7 +364,29 @@ pub fn compute(
         ),
         slo_condition,
     ];
-    let old_conditions = previous.map(|p| p.conditions.as_slice()).unwrap_or_default();
+    // The hot standby's condition, while the spec asks for one.
+    let mut new_conditions = new_conditions;
+    if mpc.spec.standby.enabled {
+        let (ok, reason, message) = rollout.standby.as_ref().map_or_else(
+            || {
+                (
+                    false,
+                    "NotObserved".to_owned(),
+                    "the standby has not been observed yet".to_owned(),
+                )
+            },
+            |s| (s.reason == crate::standby::ARMED, s.reason.clone(), s.message.clone()),
+        );
+        new_conditions.push(condition(STANDBY_READY, ok, &reason, message, generation, &now));
+    }
+    let old_conditions: Vec<Condition> = previous
+        .map(|p| p.conditions.as_slice())
+        .unwrap_or_default()
+        .iter()
+        .filter(|c| mpc.spec.standby.enabled || c.type_ != STANDBY_READY)
+        .cloned()
+        .collect();
+    let old_conditions = old_conditions.as_slice();
     let phase = if failure.is_some() || breached.is_some() {
         "Degraded"
     } else if rollout.handover.is_some() {

@@ -54,6 +54,7 @@ fn place() -> desired::Placement<'static> {
     desired::Placement {
         slot: 0,
         master_uri: MASTER,
+        standby: false,
     }
 }
 
@@ -217,6 +218,7 @@ fn a_slot_gives_a_pod_its_port_and_probes() {
         &desired::Placement {
             slot: 2,
             master_uri: "http://10.0.0.6:11311",
+            standby: false,
         },
     );
     let c = container(&pod);
@@ -239,7 +241,8 @@ fn a_slot_gives_a_pod_its_port_and_probes() {
         Some("2")
     );
     assert_eq!(desired::free_slot(&[0, 2]), Some(1));
-    assert_eq!(desired::free_slot(&[0, 1, 2]), None);
+    assert_eq!(desired::free_slot(&[0, 1, 2]), Some(3));
+    assert_eq!(desired::free_slot(&[0, 1, 2, 3, 4, 5]), None);
     // A revision recorded with the master in its pod spec gets the master of now.
     let mut old = rev.clone();
     if let Some(c) = old.pod_spec.containers.first_mut() {
@@ -260,6 +263,74 @@ fn a_slot_gives_a_pod_its_port_and_probes() {
         .collect();
     assert_eq!(envs.len(), 1);
     assert_eq!(envs[0].value.as_deref(), Some(MASTER));
+}
+
+#[test]
+fn a_standby_pod_is_named_for_its_slot_and_kept_off_its_revisions_node() {
+    let mut mpc = default_mpc();
+    mpc.spec.standby.enabled = true;
+    let rev = desired::revision(&mpc);
+    let place = desired::Placement {
+        slot: 3,
+        master_uri: MASTER,
+        standby: true,
+    };
+    let pod = desired::controller_pod(&mpc, &rev, &place);
+    let name = mpc.metadata.name.clone().unwrap_or_default();
+    assert_eq!(pod.metadata.name, Some(format!("{name}-mpc-{}-s3", rev.hash)));
+    assert!(desired::pod_is_standby(&pod));
+    let args = container(&pod).args.clone().unwrap_or_default();
+    let node = args.iter().skip_while(|a| *a != "--node-name").nth(1).cloned();
+    assert_eq!(
+        node,
+        Some(format!("edge_mpc_controller_{}_s3", rev.hash)),
+        "a ROS node name of its own"
+    );
+    let anti = pod
+        .spec
+        .as_ref()
+        .and_then(|s| s.affinity.as_ref())
+        .and_then(|a| a.pod_anti_affinity.as_ref())
+        .expect("anti-affinity");
+    let preferred = anti
+        .preferred_during_scheduling_ignored_during_execution
+        .clone()
+        .unwrap_or_default();
+    assert_eq!(preferred.len(), 1);
+    assert_eq!(preferred[0].pod_affinity_term.topology_key, "kubernetes.io/hostname");
+    let labels = preferred[0]
+        .pod_affinity_term
+        .label_selector
+        .as_ref()
+        .and_then(|l| l.match_labels.clone());
+    assert_eq!(
+        labels.and_then(|l| l.get("edgempc.io/revision").cloned()),
+        Some(rev.hash.clone())
+    );
+    assert!(anti.required_during_scheduling_ignored_during_execution.is_none());
+    // Required, and added to the spec's own affinity.
+    mpc.spec.standby.anti_affinity = edge_mpc_operator::crd::AntiAffinity::Required;
+    let pod = desired::controller_pod(&mpc, &rev, &place);
+    let anti = pod
+        .spec
+        .and_then(|s| s.affinity)
+        .and_then(|a| a.pod_anti_affinity)
+        .expect("anti-affinity");
+    assert_eq!(
+        anti.required_during_scheduling_ignored_during_execution
+            .map(|r| r.len()),
+        Some(1)
+    );
+    // The first pod of a revision has none of it, and the revision does not change with it.
+    let first = desired::controller_pod(&mpc, &rev, &place_first());
+    assert!(!desired::pod_is_standby(&first));
+    assert!(first.spec.and_then(|s| s.affinity).is_none());
+    mpc.spec.standby.enabled = false;
+    assert_eq!(desired::revision(&mpc).hash, rev.hash, "a standby is no new revision");
+}
+
+fn place_first() -> desired::Placement<'static> {
+    place()
 }
 
 #[test]

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use edge_mpc_api::handover::{HandoverRecord, Role, TakeoverResponse};
 use edge_mpc_api::status::{DelaySummary, DistanceSummary, Quality, StatusReport};
-use edge_mpc_operator::crd::{HandoverStatus, RolloutSpec, SloSpec};
+use edge_mpc_operator::crd::{HandoverStatus, RolloutSpec, SloSpec, StandbySpec};
 use edge_mpc_operator::names::{
     PREFLIGHT_ANALYZING, PREFLIGHT_FAILED_PHASE, PREFLIGHT_PASSED, PREFLIGHT_STARTING, REASON_RESTORE, REASON_ROLLBACK,
     REASON_ROLLOUT,
@@ -164,7 +164,8 @@ impl Rig {
             role: Role::Shadow,
             term,
             revision: rev.into(),
-            last_handover: None,
+            state_arriving: true,
+            ..RoleReport::default()
         });
     }
 
@@ -206,6 +207,8 @@ impl Rig {
             evaluations: &evaluations,
             can_create: true,
             now,
+            standby: &StandbySpec::default(),
+            rate_hz: 100.0,
         };
         let p = plan::plan(&self.state, &world, &self.slo, &self.rollout);
         self.check(t, &p);
@@ -376,6 +379,7 @@ fn new_pod(rev: &str, slot: u16) -> NewPod {
     NewPod {
         revision: rev.into(),
         slot,
+        standby: false,
     }
 }
 
@@ -1039,4 +1043,227 @@ fn the_commanding_pod_is_never_deleted_even_when_it_runs_no_wanted_revision() {
     // B is the previous commander now; A, neither kept nor commanding, goes.
     assert_eq!(rig.state.previous.as_ref().map(|p| p.revision.as_str()), Some(B));
     assert_eq!(rig.pass(t + 2).delete, vec![pod_name(A)]);
+}
+
+// ---------------------------------------------------------------------------------------
+// The hot standby in the plan
+
+/// A ready pod of `rev` in `slot` named `name`, reporting `role` at `term`.
+fn live(name: &str, rev: &str, slot: u16, role: Role, term: u64) -> MpcPod {
+    MpcPod {
+        name: name.into(),
+        revision: rev.into(),
+        slot: Some(slot),
+        ready: true,
+        ready_since: Some(ts(0)),
+        url: Some(url(slot)),
+        report: Some(RoleReport {
+            role,
+            term,
+            revision: rev.into(),
+            state_arriving: true,
+            ..RoleReport::default()
+        }),
+        ..MpcPod::default()
+    }
+}
+
+fn standby_world<'a>(
+    pods: &'a [MpcPod],
+    evaluations: &'a BTreeMap<String, Evaluation>,
+    spec: &'a StandbySpec,
+    t: i64,
+) -> World<'a> {
+    World {
+        update: "r1",
+        retry: None,
+        pods,
+        evaluations,
+        can_create: true,
+        now: ts(t),
+        standby: spec,
+        rate_hz: 100.0,
+    }
+}
+
+fn commanding(pod: &str, term: u64) -> RolloutState {
+    RolloutState {
+        term,
+        commanding: Some(edge_mpc_operator::crd::CommanderStatus {
+            revision: "r1".into(),
+            pod: pod.into(),
+            term,
+            since: Some(time(0)),
+            until: None,
+        }),
+        ..RolloutState::default()
+    }
+}
+
+#[test]
+fn a_standby_is_made_armed_and_never_deleted_and_a_failover_is_recorded_with_its_gap() {
+    let spec = StandbySpec {
+        enabled: true,
+        ..StandbySpec::default()
+    };
+    let (slo, rollout) = (SloSpec::default(), RolloutSpec::default());
+    let none = BTreeMap::new();
+    // The commander alone: a standby pod of its revision in the next free slot.
+    let pods = vec![live("uav1-mpc-r1", "r1", 0, Role::Active, 1)];
+    let p = plan::plan(
+        &commanding("uav1-mpc-r1", 1),
+        &standby_world(&pods, &none, &spec, 10),
+        &slo,
+        &rollout,
+    );
+    assert_eq!(
+        p.create,
+        vec![NewPod {
+            revision: "r1".into(),
+            slot: 1,
+            standby: true
+        }]
+    );
+    // It is ready and shadow: armed for term 1, and kept.
+    let mut pods = pods;
+    pods.push(live("uav1-mpc-r1-s1", "r1", 1, Role::Shadow, 0));
+    let p = plan::plan(&p.state, &standby_world(&pods, &none, &spec, 12), &slo, &rollout);
+    assert_eq!(
+        p.standby.arm.as_ref().map(|a| (a.call.pod.as_str(), a.term)),
+        Some(("uav1-mpc-r1-s1", 1))
+    );
+    assert!(p.delete.is_empty() && p.create.is_empty(), "{p:?}");
+    // The commander is killed; the standby reports it took command by failover at term 2.
+    let mut pods = vec![pods[1].clone()];
+    if let Some(r) = pods[0].report.as_mut() {
+        r.role = Role::Active;
+        r.term = 2;
+        r.last_failover = Some(edge_mpc_api::standby::FailoverRecord {
+            term: 2,
+            first_seq: 504,
+            last_seen_seq: 500,
+            silence_ms: 30.4,
+            gap_ms: Some(31.2),
+            at_ns: 20_000_000_000,
+        });
+    }
+    let p = plan::plan(&p.state, &standby_world(&pods, &none, &spec, 21), &slo, &rollout);
+    let failed_over: Vec<_> = p
+        .effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::FailedOver(f) => Some(f.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(failed_over.len(), 1, "{:?}", p.effects);
+    let f = &failed_over[0];
+    assert_eq!(
+        (f.from_pod.as_deref(), f.to_pod.as_str(), f.term, f.gap_ms),
+        (Some("uav1-mpc-r1"), "uav1-mpc-r1-s1", 2, Some(31.2))
+    );
+    assert_eq!(f.at, time(20));
+    assert_eq!((p.state.failovers, p.state.term), (1, 2));
+    assert_eq!(p.commander.as_deref(), Some("uav1-mpc-r1-s1"));
+    assert!(p.takeover.is_none(), "no operator in the loop: nothing asked");
+    // A new standby is made for the new commander.
+    assert_eq!(
+        p.create.iter().map(|n| (n.slot, n.standby)).collect::<Vec<_>>(),
+        [(0, true)]
+    );
+    // The next pass records nothing twice.
+    let p = plan::plan(&p.state, &standby_world(&pods, &none, &spec, 22), &slo, &rollout);
+    assert!(!p.effects.iter().any(|e| matches!(e, Effect::FailedOver(_))));
+    assert_eq!(p.state.failovers, 1);
+}
+
+#[test]
+fn a_planned_rollout_holds_the_standby_and_the_old_revisions_spares_go_after_it() {
+    let spec = StandbySpec {
+        enabled: true,
+        ..StandbySpec::default()
+    };
+    let slo = SloSpec::default();
+    let rollout = RolloutSpec {
+        preflight: Some(edge_mpc_config::Duration::from_secs(1)),
+        ..RolloutSpec::default()
+    };
+    let mut standby = live("uav1-mpc-r0-s1", "r0", 1, Role::Shadow, 0);
+    if let Some(r) = standby.report.as_mut() {
+        r.standby.armed = true;
+        r.standby.guarded_term = Some(1);
+    }
+    let mut state = commanding("uav1-mpc-r0", 1);
+    if let Some(c) = state.commanding.as_mut() {
+        c.revision = "r0".into();
+    }
+    state.stable = Some("r0".into());
+    let pods = vec![
+        live("uav1-mpc-r0", "r0", 0, Role::Active, 1),
+        standby,
+        live("uav1-mpc-r1", "r1", 2, Role::Shadow, 0),
+    ];
+    // The spec asks for r1; its pre-flight passes over a few passes, then the takeover.
+    let mut t = 10;
+    let mut p;
+    loop {
+        let due = plan::evaluations_due(&state, &pods, &slo, ts(t));
+        let evaluations: BTreeMap<String, Evaluation> = due
+            .iter()
+            .map(|(name, mode)| {
+                let pod = pods.iter().find(|p| &p.name == name).expect("a due pod");
+                let reading = Reading::Report(Box::new(report(&pod.revision, Health::Good)));
+                (name.clone(), slo::evaluate_as(&slo, &reading, &pod.revision, *mode))
+            })
+            .collect();
+        p = plan::plan(&state, &standby_world(&pods, &evaluations, &spec, t), &slo, &rollout);
+        state = p.state.clone();
+        if p.takeover.is_some() || t > 60 {
+            break;
+        }
+        t += 2;
+    }
+    let takeover = p
+        .takeover
+        .clone()
+        .unwrap_or_else(|| panic!("no takeover by t={t}: {p:?}"));
+    assert_eq!(takeover.pod, "uav1-mpc-r1");
+    assert_eq!(
+        p.standby
+            .hold
+            .iter()
+            .map(|h| (h.call.pod.as_str(), h.term))
+            .collect::<Vec<_>>(),
+        [("uav1-mpc-r0-s1", 1)],
+        "the armed standby is held over the handover"
+    );
+    assert!(p.standby.arm.is_none(), "nothing is armed while command moves");
+    // r1 commands: r0's standby is disarmed and deleted, the previous commander kept,
+    // and a standby of r1 is made.
+    let mut pods = pods;
+    if let Some(r) = pods[0].report.as_mut() {
+        r.role = Role::Shadow;
+    }
+    if let Some(r) = pods[2].report.as_mut() {
+        r.role = Role::Active;
+        r.term = takeover.term;
+    }
+    let p = plan::plan(
+        &state,
+        &standby_world(&pods, &BTreeMap::new(), &spec, t + 1),
+        &slo,
+        &rollout,
+    );
+    assert_eq!(
+        p.standby.disarm.iter().map(|c| c.pod.as_str()).collect::<Vec<_>>(),
+        ["uav1-mpc-r0-s1"]
+    );
+    assert_eq!(p.delete, ["uav1-mpc-r0-s1"]);
+    assert_eq!(
+        p.create
+            .iter()
+            .map(|n| (n.revision.as_str(), n.standby))
+            .collect::<Vec<_>>(),
+        [("r1", true)]
+    );
 }
