@@ -1354,7 +1354,7 @@ spec:
             type: object
             x-kubernetes-validations:
             - message: 'standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander'
-              rule: '!has(self.standby) || !has(self.standby.failoverAfter) || duration(self.standby.failoverAfter) >= duration(string(int(2000000.0 / (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0))) + ''us'')'
+              rule: '!has(self.standby) || !has(self.standby.failoverAfter) || double(duration(self.standby.failoverAfter).getMilliseconds()) * (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0) >= 2000.0'
           status:
             description: What the operator observed and did.
             nullable: true

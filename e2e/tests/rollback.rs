@@ -1241,3 +1241,204 @@ async fn a_killed_controller_without_a_standby_commands_again_after_its_restart(
     );
     Ok(())
 }
+
+/// The most a failover's gap at the UAV may be: `failoverAfter` (30 ms), the step that
+/// sees the silence (up to a period), and a loaded machine's scheduling (the same 20 ms of
+/// slack as [`RECLAIM_GAP_MS`], a silence of 3 periods too).
+const FAILOVER_GAP_MS: f64 = 30.0 + PERIOD_MS + 20.0;
+
+/// One fault of the active controller in [`a_hot_standby_takes_command_when_the_active_dies_or_hangs`].
+#[derive(Clone, Copy, Debug)]
+enum Fault {
+    /// kill -9 of its process.
+    Kill,
+    /// `kubectl delete pod --grace-period=0 --force`.
+    ForceDelete,
+    /// SIGSTOP for 2 s, then SIGCONT.
+    Pause,
+}
+
+/// The standby pod, once the status says it is armed.
+async fn armed_standby(s: &Setup, name: &str, not: &str) -> anyhow::Result<MpcControllerStatus> {
+    wait_status(
+        &s.ns,
+        name,
+        "an armed standby (StandbyReady True)",
+        Duration::from_secs(90),
+        |st| {
+            has_condition(st, "StandbyReady", "True")
+                && st
+                    .standby
+                    .as_ref()
+                    .is_some_and(|b| b.armed && b.pod.as_deref() != Some(not))
+        },
+    )
+    .await
+}
+
+/// With `standby.enabled`, each fault of the commanding controller in one flight: the
+/// armed standby takes command by itself within [`FAILOVER_GAP_MS`] at the UAV, the seq
+/// never goes back (the old commander never commands again), the operator records the
+/// failover and makes a new standby, and the UAV stays on the circle. `FAILOVER:` lines.
+#[tokio::test]
+async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::Result<()> {
+    let Some(s) = setup("failover").await? else {
+        return Ok(());
+    };
+    let _operator = OperatorProcess::start(&s.ns.name, "failover")?;
+    let (mut good, rev, flight) = fly_stable_for_faults(&s, "failover").await?;
+    let name = good.name_any();
+    good.spec.standby.enabled = true;
+    apply(&s.ns, &good).await?;
+    let mut faults_at = Vec::new();
+    let mut st = armed_standby(&s, &name, "").await?;
+    for (i, fault) in [Fault::Kill, Fault::ForceDelete, Fault::Pause].into_iter().enumerate() {
+        let (active, _) = exactly_one_commander(&s, &name, &rev).await?;
+        let standby = st.standby.as_ref().and_then(|b| b.pod.clone()).unwrap_or_default();
+        assert_ne!(active, standby);
+        let pods = mpc_pods(&s.ns, &name).await?;
+        let slot: u16 = pods
+            .iter()
+            .find(|p| p.name_any() == active)
+            .and_then(|p| p.labels().get("edgempc.io/slot").and_then(|v| v.parse().ok()))
+            .ok_or_else(|| anyhow::anyhow!("the commanding pod {active} has no slot label"))?;
+        let port = s.metrics_port + slot;
+        let pid = listening_pid(port)?;
+        let at = unix_now();
+        match fault {
+            Fault::Kill => {
+                let ok = std::process::Command::new("kill")
+                    .args(["-KILL", &pid.to_string()])
+                    .status()?;
+                anyhow::ensure!(ok.success(), "kill -KILL {pid}");
+            }
+            Fault::ForceDelete => {
+                kubectl(&[
+                    "-n",
+                    &s.ns.name,
+                    "delete",
+                    "pod",
+                    &active,
+                    "--grace-period=0",
+                    "--force",
+                ])?;
+            }
+            Fault::Pause => {
+                let ok = std::process::Command::new("kill")
+                    .args(["-STOP", &pid.to_string()])
+                    .status()?;
+                anyhow::ensure!(ok.success(), "kill -STOP {pid}");
+            }
+        }
+        let failed_over = wait_status(
+            &s.ns,
+            &name,
+            "the failover in the status",
+            Duration::from_secs(30),
+            |st| st.failovers == i as u64 + 1 && st.commanding.as_ref().is_some_and(|c| c.pod == standby),
+        )
+        .await?;
+        let mut paused_commands = None;
+        if let Fault::Pause = fault {
+            tokio::time::sleep(Duration::from_secs(2).saturating_sub(Duration::from_secs_f64(unix_now() - at))).await;
+            let ok = std::process::Command::new("kill")
+                .args(["-CONT", &pid.to_string()])
+                .status()?;
+            anyhow::ensure!(ok.success(), "kill -CONT {pid}");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            let (_, body) = http(SocketAddr::new(s.node, port), "GET", "/status", "application/json", "").await?;
+            let r: Value = serde_json::from_str(&body)?;
+            paused_commands = Some(r["counters"]["commands_total"].clone());
+            assert_eq!(r["role"], "shadow", "the resumed commander is fenced: {r}");
+            assert_eq!(r["counters"]["stalls_total"], 1, "{r}");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            let (_, body) = http(SocketAddr::new(s.node, port), "GET", "/status", "application/json", "").await?;
+            let again: Value = serde_json::from_str(&body)?;
+            assert_eq!(
+                Some(again["counters"]["commands_total"].clone()),
+                paused_commands,
+                "the resumed commander published again"
+            );
+        }
+        let f = failed_over
+            .last_failover
+            .clone()
+            .unwrap_or_else(|| panic!("no lastFailover"));
+        assert_eq!(
+            (f.to_pod.as_str(), f.from_pod.as_deref()),
+            (standby.as_str(), Some(active.as_str()))
+        );
+        st = armed_standby(&s, &name, &standby).await?;
+        exactly_one_commander(&s, &name, &rev).await?;
+        println!(
+            "FAILOVER: {fault:?} of {active}: {standby} took command at term {} after {:.1} ms of silence \
+             (its gap {:.1} ms); new standby {} armed {:.1} s after the fault{}",
+            f.term,
+            f.silence_ms,
+            f.gap_ms.unwrap_or(f64::NAN),
+            st.standby.as_ref().and_then(|b| b.pod.clone()).unwrap_or_default(),
+            unix_now() - at,
+            paused_commands.map_or(String::new(), |c| format!(
+                "; the resumed one published nothing after {c} commands"
+            ))
+        );
+        // The first command's stamp, to the nanosecond (the status' times are in seconds).
+        let reports = controller_reports(&s.ns, &name, s.node, s.metrics_port).await?;
+        let took = reports
+            .iter()
+            .find(|(p, _, _)| *p == standby)
+            .and_then(|(_, _, r)| r["last_failover"]["at_ns"].as_i64())
+            .ok_or_else(|| anyhow::anyhow!("{standby} reports no last_failover"))?;
+        faults_at.push((fault, at, took as f64 / 1e9));
+    }
+    let events = event_count(&s.ns, "FailedOver", "took command by itself").await;
+    // The UAV flies on the circle to the end.
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    exactly_one_commander(&s, &name, &rev).await?;
+    let report = flight.report.clone();
+    let summary = flight.stop().await?;
+    let started = flight_start(&report)?;
+    let errors = axis_errors(&report)?;
+    let arrived = arrivals(&report)?;
+    let mut worst = 0.0f64;
+    for (fault, at, took) in &faults_at {
+        let t = at - started;
+        let switch = switch_at(&arrived, *took).ok_or_else(|| anyhow::anyhow!("{fault:?}: no switch at the UAV"))?;
+        let gaps = command_gaps(&report, t - AROUND_S, t + 3.0)?;
+        let gap_ms = num(&gaps, "max_gap_ms");
+        let (during, _) = max_axis_error(&errors, t, t + 5.0);
+        println!(
+            "FAILOVER: {fault:?}: at the UAV the switch's gap {:.1} ms (seq {} -> {}), {:.0} ms after the fault; \
+             largest gap within 3 s {gap_ms:.1} ms, seq regressions {}, duplicates {}; largest axis error in the \
+             5 s after it {during:.3} m",
+            switch.gap_ms,
+            switch.seq_before,
+            switch.seq_after,
+            (switch.t - t) * 1e3,
+            gaps["seq_regressions"],
+            gaps["seq_duplicates"]
+        );
+        assert!(
+            switch.gap_ms <= FAILOVER_GAP_MS && switch.seq_after > switch.seq_before + 3,
+            "{fault:?}: {switch:?}"
+        );
+        assert!(
+            gap_ms <= JITTER_GAP_MS,
+            "{fault:?}: a gap of {gap_ms} ms at the UAV: {gaps}"
+        );
+        assert_eq!(
+            (num(&gaps, "seq_regressions"), num(&gaps, "seq_duplicates")),
+            (0.0, 0.0),
+            "{fault:?}: two commanders at the UAV: {gaps}"
+        );
+        worst = worst.max(during);
+    }
+    assert!(within(worst, TOLERANCE_M), "the UAV left the circle by {worst} m");
+    assert_eq!(
+        num(&summary, "failsafe_engagements"),
+        0.0,
+        "the autopilot never lost its commands: {summary}"
+    );
+    assert!(events >= 3, "FailedOver Events: {events}");
+    Ok(())
+}

@@ -83,7 +83,7 @@ pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0"
 )]
 #[serde(rename_all = "camelCase")]
 #[schemars(extend("x-kubernetes-validations" = [
-    {"rule": "!has(self.standby) || !has(self.standby.failoverAfter) || duration(self.standby.failoverAfter) >= duration(string(int(2000000.0 / (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0))) + 'us')",
+    {"rule": "!has(self.standby) || !has(self.standby.failoverAfter) || double(duration(self.standby.failoverAfter).getMilliseconds()) * (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0) >= 2000.0",
      "message": "standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander"}
 ]))]
 pub struct MpcControllerSpec {
