@@ -1170,6 +1170,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         bind_ip: IpAddr::V4(Ipv4Addr::UNSPECIFIED),
         call_timeout: Duration::from_secs(2),
         master_check_interval: Duration::from_millis(500),
+        register_again: true,
+        restore_peers: true,
     };
     let node = RosNode::start(opts).await.context("cannot open the ROS node's ports")?;
 

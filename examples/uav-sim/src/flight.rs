@@ -82,6 +82,8 @@ pub struct FlightOptions {
     pub connect_timeout: f64,
     /// Print a progress line.
     pub progress: bool,
+    /// Register with the master once, never again after it restarts (as roscpp, rospy).
+    pub register_once: bool,
 }
 
 impl Default for FlightOptions {
@@ -115,6 +117,7 @@ impl Default for FlightOptions {
             start_xy: None,
             controller_http: None,
             connect_timeout: 60.0,
+            register_once: false,
             progress: true,
         }
     }
@@ -200,6 +203,8 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         bind_ip: Ipv4Addr::UNSPECIFIED.into(),
         call_timeout: Duration::from_secs(2),
         master_check_interval: Duration::from_millis(500),
+        register_again: !opts.register_once,
+        restore_peers: false,
     })
     .await
     .with_context(|| format!("cannot register with the ROS master at {}", opts.master_uri))?;

@@ -361,6 +361,10 @@ struct FlyArgs {
     /// No progress line.
     #[arg(long)]
     quiet: bool,
+    /// Register with the ROS master once and never again after it restarts, as roscpp
+    /// and rospy nodes do (a real UAV's): the master-restart tests fly this way.
+    #[arg(long)]
+    register_once: bool,
 }
 
 impl FlyArgs {
@@ -447,6 +451,7 @@ impl FlyArgs {
             controller_http: self.controller_http.clone(),
             connect_timeout: self.connect_timeout,
             progress: !self.quiet,
+            register_once: self.register_once,
             ..FlightOptions::default()
         })
     }

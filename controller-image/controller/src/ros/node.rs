@@ -5,7 +5,7 @@
 //! (it polls the master's `getPid`), and subscriber connections reconnect while the
 //! publisher is still listed.
 
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::{BTreeSet, HashMap, HashSet, VecDeque};
 use std::marker::PhantomData;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -41,6 +41,12 @@ pub struct NodeOptions {
     pub call_timeout: Duration,
     /// How often the master is checked for a restart.
     pub master_check_interval: Duration,
+    /// Register again when the master restarts. roscpp and rospy nodes do not; `false`
+    /// behaves like them (a stand-in for a real UAV's nodes in tests).
+    pub register_again: bool,
+    /// When the master restarts, also register again the peers this node has a live
+    /// link with, as the master had them (see [`super::peers`]).
+    pub restore_peers: bool,
 }
 
 impl NodeOptions {
@@ -53,6 +59,8 @@ impl NodeOptions {
             bind_ip: IpAddr::V4(std::net::Ipv4Addr::LOCALHOST),
             call_timeout: Duration::from_secs(2),
             master_check_interval: Duration::from_millis(500),
+            register_again: true,
+            restore_peers: true,
         }
     }
 }
@@ -184,6 +192,10 @@ struct Inner {
     /// [`RosNode::register_settled`]).
     topics_added: AtomicU64,
     reregistrations: AtomicU64,
+    /// Who uses this node's topics, while the master lives.
+    peers: Mutex<super::peers::PeerBook>,
+    /// Registrations made on peers' behalf after master restarts.
+    peers_restored: AtomicU64,
     next_link: AtomicU64,
     shutdown_tx: watch::Sender<bool>,
     /// Set when the master (or `rosnode kill`) asked this node to shut down.
@@ -242,6 +254,8 @@ impl RosNode {
                 registered: AtomicBool::new(false),
                 topics_added: AtomicU64::new(0),
                 reregistrations: AtomicU64::new(0),
+                peers: Mutex::default(),
+                peers_restored: AtomicU64::new(0),
                 next_link: AtomicU64::new(0),
                 shutdown_tx,
                 kill_requested,
@@ -276,6 +290,11 @@ impl RosNode {
     /// How often the node registered again after the master restarted.
     pub fn reregistrations(&self) -> u64 {
         self.inner.reregistrations.load(Ordering::Relaxed)
+    }
+
+    /// Registrations this node made again on its peers' behalf after master restarts.
+    pub fn peer_registrations_restored(&self) -> u64 {
+        self.inner.peers_restored.load(Ordering::Relaxed)
     }
 
     /// Resolves when the master or `rosnode kill` asked the node to shut down.
@@ -440,7 +459,17 @@ impl RosNode {
             match self.master_call("getPid", &[me.into()]).await {
                 Ok(pid) => {
                     let pid = pid.as_int();
-                    if !self.is_registered() || pid != last_pid {
+                    if !first && pid != last_pid && !self.inner.opts.register_again {
+                        // As roscpp and rospy: registered once, with the master that was.
+                        warn!(master = %self.inner.opts.master_uri, "the master restarted: not registering again");
+                        last_pid = pid;
+                        self.inner.registered.store(true, Ordering::SeqCst);
+                    } else if !self.is_registered() || pid != last_pid {
+                        if !first && self.inner.opts.restore_peers {
+                            // Before this node's own subscriptions, so that the publishers
+                            // they are linked to are listed to them again.
+                            self.restore_peers().await;
+                        }
                         match self.register_settled().await {
                             Ok(()) => {
                                 if !first {
@@ -459,7 +488,12 @@ impl RosNode {
                         // publisherUpdate on them; a lost call would leave a subscriber
                         // unconnected for good. Asking again (registerSubscriber is
                         // idempotent) heals that within one check interval.
-                        self.refresh_publishers().await;
+                        if self.inner.opts.register_again {
+                            self.refresh_publishers().await;
+                        }
+                        if self.inner.opts.restore_peers {
+                            self.refresh_peer_book().await;
+                        }
                     }
                 }
                 Err(e) => {
@@ -473,6 +507,82 @@ impl RosNode {
             tokio::select! {
                 _ = tokio::time::sleep(self.inner.opts.master_check_interval) => {}
                 _ = shutdown.changed() => return,
+            }
+        }
+    }
+
+    /// This node's topics, with their types.
+    fn topics(&self) -> BTreeSet<String> {
+        let mut topics: BTreeSet<String> = lock(&self.inner.pubs).keys().cloned().collect();
+        topics.extend(lock(&self.inner.subs).keys().cloned());
+        topics
+    }
+
+    /// Reads who uses this node's topics from the master, and the URIs of new names.
+    async fn refresh_peer_book(&self) {
+        let me: Value = self.inner.opts.name.as_str().into();
+        let topics = self.topics();
+        let state = match self.master_call("getSystemState", std::slice::from_ref(&me)).await {
+            Ok(s) => s,
+            Err(e) => return debug!(error = %e, "getSystemState failed"),
+        };
+        let unknown = {
+            let mut book = lock(&self.inner.peers);
+            book.update_from_system_state(&state, &topics);
+            book.unknown()
+        };
+        for name in unknown {
+            match self
+                .master_call("lookupNode", &[me.clone(), name.as_str().into()])
+                .await
+            {
+                Ok(uri) => {
+                    if let Some(uri) = uri.as_str() {
+                        lock(&self.inner.peers).uris.insert(name, uri.to_owned());
+                    }
+                }
+                Err(e) => debug!(node = %name, error = %e, "lookupNode failed"),
+            }
+        }
+    }
+
+    /// Registers again, on their behalf, the peers this node still has a live link with.
+    async fn restore_peers(&self) {
+        let in_links: Vec<(String, String, String)> = lock(&self.inner.subs)
+            .values()
+            .flat_map(|t| {
+                lock(&t.links)
+                    .keys()
+                    .map(|uri| (t.topic.clone(), t.msg_type.to_owned(), uri.clone()))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let out_links: Vec<(String, String, String)> = lock(&self.inner.pubs)
+            .values()
+            .flat_map(|t| {
+                lock(&t.links)
+                    .iter()
+                    .map(|l| (t.topic.clone(), t.msg_type.to_owned(), l.info.peer.clone()))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let todo = {
+            let book = lock(&self.inner.peers);
+            super::peers::restorations(&book, &self.inner.opts.name, &in_links, &out_links)
+        };
+        for r in todo {
+            let params = [
+                r.caller_id.as_str().into(),
+                r.topic.as_str().into(),
+                r.msg_type.as_str().into(),
+                r.caller_api.as_str().into(),
+            ];
+            match self.master_call(r.method, &params).await {
+                Ok(_) => {
+                    self.inner.peers_restored.fetch_add(1, Ordering::Relaxed);
+                    info!(peer = %r.caller_id, topic = %r.topic, how = r.method, "registered a peer again with the restarted master");
+                }
+                Err(e) => warn!(peer = %r.caller_id, topic = %r.topic, error = %e, "could not register a peer again"),
             }
         }
     }
