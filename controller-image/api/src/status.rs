@@ -256,6 +256,10 @@ pub struct Counters {
     pub latency_feedback_unmatched_total: u64,
     /// Times the controller registered again with a restarted master.
     pub master_reregistrations_total: u64,
+    /// Registrations it made again on behalf of the peers it is linked to (the UAV's
+    /// publisher and subscriber), after master restarts.
+    #[serde(default)]
+    pub peer_registrations_restored_total: u64,
     /// States whose stamp was unset or more than a second off the controller's clock
     /// (simulation time, an unsynchronised UAV): taken, but without a d1 sample, and aged
     /// from their arrival.

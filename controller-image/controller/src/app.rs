@@ -559,6 +559,14 @@ impl Shared {
         if re > counted {
             self.telemetry.counters.master_reregistrations.inc_by(re - counted);
         }
+        let restored = node.peer_registrations_restored();
+        let counted = self.telemetry.counters.peer_registrations_restored.get();
+        if restored > counted {
+            self.telemetry
+                .counters
+                .peer_registrations_restored
+                .inc_by(restored - counted);
+        }
         let mut r = self.telemetry.report(now);
         let age = lock(&self.latest).1.map(|s| now.saturating_duration_since(s.arrived));
         r.uav_link = UavLink {

@@ -108,6 +108,7 @@ pub struct CounterSet {
     pub latency_feedback: Counter,
     pub latency_feedback_unmatched: Counter,
     pub master_reregistrations: Counter,
+    pub peer_registrations_restored: Counter,
     pub unsynchronised_stamps: Counter,
     pub foreign_commands: Counter,
     pub takeovers: Counter,
@@ -281,6 +282,11 @@ impl Telemetry {
                 "master_reregistrations",
                 "registrations again after a master restart",
                 &c.master_reregistrations,
+            ),
+            (
+                "peer_registrations_restored",
+                "registrations made again on behalf of linked peers after master restarts",
+                &c.peer_registrations_restored,
             ),
             (
                 "unsynchronised_stamps",
@@ -478,6 +484,7 @@ impl Telemetry {
                 latency_feedback_total: c.latency_feedback.get(),
                 latency_feedback_unmatched_total: c.latency_feedback_unmatched.get(),
                 master_reregistrations_total: c.master_reregistrations.get(),
+                peer_registrations_restored_total: c.peer_registrations_restored.get(),
                 unsynchronised_stamps_total: c.unsynchronised_stamps.get(),
                 foreign_commands_total: c.foreign_commands.get(),
                 takeovers_total: c.takeovers.get(),

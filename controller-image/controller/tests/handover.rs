@@ -47,15 +47,25 @@ struct Uav {
 
 impl Uav {
     fn start(master_uri: String) -> Uav {
+        Uav::start_with(master_uri, true)
+    }
+
+    /// `register_again: false`: like a roscpp or rospy node, it never registers again
+    /// after the master restarts.
+    fn start_with(master_uri: String, register_again: bool) -> Uav {
         let stop = Arc::new(AtomicBool::new(false));
         let log = Arc::new(Mutex::new(Vec::new()));
         let (s, l) = (stop.clone(), log.clone());
         let thread = std::thread::spawn(move || {
             let rt = common::runtime();
             rt.block_on(async move {
-                let node = RosNode::start(NodeOptions::loopback("/uav", &master_uri))
-                    .await
-                    .unwrap_or_else(|e| panic!("{e}"));
+                let node = RosNode::start(NodeOptions {
+                    register_again,
+                    restore_peers: false,
+                    ..NodeOptions::loopback("/uav", &master_uri)
+                })
+                .await
+                .unwrap_or_else(|e| panic!("{e}"));
                 let odom = node.advertise::<Odometry>(ODOM, true).await;
                 node.subscribe::<RollPitchYawrateThrust>(CMD, move |m, _| {
                     let at = Instant::now();
@@ -678,4 +688,72 @@ fn a_held_standby_waits_out_a_short_pause_and_the_commander_goes_on() {
         (sb.standby.armed, sb.standby.unable.as_deref()),
         (false, Some("not armed"))
     );
+}
+
+#[test]
+fn after_a_master_restart_a_new_controller_meets_a_uav_that_never_registers_again() {
+    let _serial = serial();
+    let Some(bin) = rosmaster() else { return };
+    let port = free_port();
+    let master = Master::start(&bin, port);
+    let uav = Uav::start_with(master.uri(), false);
+    let args = [
+        "--law",
+        "pd",
+        "--role",
+        "active",
+        "--node-name",
+        "edge_mpc_controller_a",
+    ];
+    let a = Controller::spawn(&master, CONFIG, &args, &[]);
+    a.wait_ready();
+    wait_for_status("a flying", &a, |s| {
+        s.uav_link.state_arriving && s.counters.commands_total > 50
+    });
+    // Long enough for a to have read who uses its topics (every 500 ms).
+    std::thread::sleep(Duration::from_millis(1500));
+    let before = uav.arrivals().len();
+    drop(master);
+    let master = Master::start(&bin, port);
+    let sa = wait_for_status("a registered again and restored the UAV's registrations", &a, |s| {
+        s.counters.master_reregistrations_total >= 1 && s.counters.peer_registrations_restored_total >= 2
+    });
+    let nodes = master.registered_nodes();
+    assert!(
+        nodes.iter().filter(|n| *n == "/uav").count() >= 2,
+        "the UAV (publisher of odometry, subscriber of commands) is known again: {nodes:?}"
+    );
+    // The flight went on over the links.
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(uav.arrivals().len() > before + 20, "commands kept arriving");
+    // A controller started after the restart meets the UAV: its state arrives, and the UAV
+    // connects to it and takes its commands after a handover.
+    let args = [
+        "--law",
+        "pd",
+        "--role",
+        "shadow",
+        "--node-name",
+        "edge_mpc_controller_b",
+    ];
+    let b = Controller::spawn(&master, CONFIG, &args, &[]);
+    b.wait_ready();
+    wait_for_status("b getting the UAV's state and a's commands", &b, |s| {
+        s.uav_link.state_arriving && s.counters.foreign_commands_total > 20
+    });
+    let answer = b.post("/v1/takeover", &takeover_body(1, Some(&a)));
+    assert_eq!(answer.0, 200, "{answer:?}");
+    let t: TakeoverResponse = parse("takeover", &answer);
+    std::thread::sleep(Duration::from_millis(500));
+    let arrivals = uav.arrivals();
+    assert_continuous(&arrivals);
+    let gap = gap_before(&arrivals, t.first_seq);
+    let after = arrivals.iter().filter(|x| x.seq >= t.first_seq).count();
+    println!(
+        "master restarted: a restored {} registrations of the UAV; b, started afterwards, took command with a gap \
+         of {gap:.2} ms at the UAV and {after} commands arrived from it",
+        sa.counters.peer_registrations_restored_total
+    );
+    assert!(after > 20, "the UAV takes b's commands: {after}");
+    assert!(gap <= HANDOVER_GAP_MAX_MS, "gap {gap:.2} ms");
 }
