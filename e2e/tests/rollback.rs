@@ -918,6 +918,15 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
 /// pre-flight may fail and no revision roll back in the middle of a case), the simulator
 /// flying (its report under `label`), and the revision stable.
 async fn fly_stable_for_faults(s: &Setup, label: &str) -> anyhow::Result<(MpcController, String, UavFlight)> {
+    fly_stable_for_faults_with(s, label, &[]).await
+}
+
+/// [`fly_stable_for_faults`] with more arguments for the simulator.
+async fn fly_stable_for_faults_with(
+    s: &Setup,
+    label: &str,
+    sim_args: &[&str],
+) -> anyhow::Result<(MpcController, String, UavFlight)> {
     let mut good = stable_config(s, 5, 8, 5)?;
     good.spec.rollout.auto_rollback = false;
     good.spec.slo.execution_p99 = Some(GoDuration::from_millis(50));
@@ -935,7 +944,7 @@ async fn fly_stable_for_faults(s: &Setup, label: &str) -> anyhow::Result<(MpcCon
         &uri,
         SocketAddr::new(s.node, s.metrics_port),
         &flight_report_dir(label),
-        &["--trajectory", "circle", "--seed", "7"],
+        &[&["--trajectory", "circle", "--seed", "7"], sim_args].concat(),
     )?;
     wait_status(
         &s.ns,
@@ -1440,5 +1449,136 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
         "the autopilot never lost its commands: {summary}"
     );
     assert!(events >= 3, "FailedOver Events: {events}");
+    Ok(())
+}
+
+/// What every MPC pod of `name` reports, by a counter: (pod, value).
+async fn counter_of(s: &Setup, name: &str, counter: &str) -> anyhow::Result<Vec<(String, u64)>> {
+    Ok(controller_reports(&s.ns, name, s.node, s.metrics_port)
+        .await?
+        .into_iter()
+        .map(|(p, _, r)| (p, r["counters"][counter].as_u64().unwrap_or(0)))
+        .collect())
+}
+
+/// The ROS master pod deleted mid-flight, with the simulator registering once like a
+/// roscpp or rospy node (it never registers again with the new master): the flight goes
+/// on over the links; the controllers register the UAV's publisher and subscriber again
+/// with the new master, so that a pod made afterwards meets the UAV: a failover, whose
+/// new standby is made after the restart, and a handover to a new revision, pre-flown on
+/// the UAV's state and taking command of it. `MASTER:` lines.
+#[tokio::test]
+async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() -> anyhow::Result<()> {
+    let Some(s) = setup("master").await? else {
+        return Ok(());
+    };
+    let _operator = OperatorProcess::start(&s.ns.name, "master")?;
+    let (mut good, rev, flight) = fly_stable_for_faults_with(&s, "master", &["--register-once"]).await?;
+    let name = good.name_any();
+    good.spec.standby.enabled = true;
+    apply(&s.ns, &good).await?;
+    let st = armed_standby(&s, &name, "").await?;
+    let standby = st.standby.as_ref().and_then(|b| b.pod.clone()).unwrap_or_default();
+    // Long enough for every controller to have read who uses its topics.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+
+    let master_pod = format!("{name}-rosmaster");
+    let deleted = unix_now();
+    kubectl(&["-n", &s.ns.name, "delete", "pod", &master_pod, "--wait=true"])?;
+    let restored = wait_for(
+        Duration::from_secs(90),
+        || async {
+            let c = counter_of(&s, &name, "peer_registrations_restored_total").await?;
+            let total: u64 = c.iter().map(|(_, v)| v).sum();
+            Ok((total >= 2).then_some(c))
+        },
+        || async { format!("the controllers to register the UAV again\n{}", s.ns.describe().await) },
+    )
+    .await?;
+    let back = unix_now();
+    let state = ros_master_system_state(SocketAddr::new(s.node, s.master_port)).await?;
+    assert!(
+        state.contains("uav_sim_"),
+        "the new master knows the UAV again: {state}"
+    );
+    println!(
+        "MASTER: the ROS master pod deleted; the controllers registered the UAV again {:.1} s later: {restored:?}",
+        back - deleted
+    );
+    exactly_one_commander(&s, &name, &rev).await?;
+
+    // A failover: the new standby is made after the restart and must meet the UAV.
+    let (active, _) = exactly_one_commander(&s, &name, &rev).await?;
+    let slot: u16 = mpc_pods(&s.ns, &name)
+        .await?
+        .iter()
+        .find(|p| p.name_any() == active)
+        .and_then(|p| p.labels().get("edgempc.io/slot").and_then(|v| v.parse().ok()))
+        .ok_or_else(|| anyhow::anyhow!("no slot label on {active}"))?;
+    let pid = listening_pid(s.metrics_port + slot)?;
+    let killed = unix_now();
+    let ok = std::process::Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()?;
+    anyhow::ensure!(ok.success(), "kill -KILL {pid}");
+    wait_status(&s.ns, &name, "the failover", Duration::from_secs(30), |st| {
+        st.failovers == 1 && st.commanding.as_ref().is_some_and(|c| c.pod == standby)
+    })
+    .await?;
+    // Armed means its UAV state arrives: the restarted controller met the UAV's publisher.
+    let st = armed_standby(&s, &name, &standby).await?;
+    println!(
+        "MASTER: after the restart, a failover to {standby}; its new standby {} is armed on the UAV's state",
+        st.standby.as_ref().and_then(|b| b.pod.clone()).unwrap_or_default()
+    );
+
+    // A handover to a new revision, pre-flown after the restart.
+    let (rev2, changed) = apply_revision(&s, &with_horizon(&good, 80)).await?;
+    let st = wait_handed_over(&s, &name, &rev2, Duration::from_secs(120)).await?;
+    let (switched, note) = recorded_handover(&s, &name, &st).await?;
+    println!(
+        "MASTER: handover after the restart, {:.1} s after the spec change: {note}",
+        switched - changed
+    );
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    exactly_one_commander(&s, &name, &rev2).await?;
+
+    let report = flight.report.clone();
+    let summary = flight.stop().await?;
+    let started = flight_start(&report)?;
+    let arrived = arrivals(&report)?;
+    let after_switch = arrived.iter().filter(|a| a.stamp >= switched - 0.000_5).count();
+    let windows = [
+        ("master deleted", deleted - started, back - started + 2.0),
+        ("failover", killed - started - AROUND_S, killed - started + 3.0),
+        ("handover", switched - started - AROUND_S, switched - started + 3.0),
+    ];
+    for (what, from, to) in windows {
+        let gaps = command_gaps(&report, from, to)?;
+        println!(
+            "MASTER: {what}: at the UAV the largest gap {:.1} ms over {:.1} s, seq regressions {}, duplicates {}",
+            num(&gaps, "max_gap_ms"),
+            to - from,
+            gaps["seq_regressions"],
+            gaps["seq_duplicates"]
+        );
+        assert!(num(&gaps, "max_gap_ms") <= JITTER_GAP_MS, "{what}: {gaps}");
+        assert_eq!(
+            (num(&gaps, "seq_regressions"), num(&gaps, "seq_duplicates")),
+            (0.0, 0.0),
+            "{what}: {gaps}"
+        );
+    }
+    assert!(
+        after_switch > 300,
+        "the UAV takes the new revision's commands: {after_switch}"
+    );
+    let errors = axis_errors(&report)?;
+    let (worst, rows) = max_axis_error(&errors, deleted - started, f64::MAX);
+    assert!(
+        rows > 500 && within(worst, TOLERANCE_M),
+        "the UAV left the circle by {worst} m"
+    );
+    assert_eq!(num(&summary, "failsafe_engagements"), 0.0, "{summary}");
     Ok(())
 }

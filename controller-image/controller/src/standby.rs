@@ -1,4 +1,4 @@
-//! The hot standby's rules (`docs/design/hot-standby.md`) as functions of values: when an
+//! The hot standby's rules (README, "Hot standby") as functions of values: when an
 //! armed standby takes command, with which term and seq, and when an active controller
 //! that stalled must stay silent and read the topic before it publishes again. Nothing
 //! here does I/O; the controller's control thread asks these at each step.
