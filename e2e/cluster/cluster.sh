@@ -6,6 +6,8 @@
 #   cluster.sh down               stop everything it started, remove its state
 #   cluster.sh status             component pids and node status (exit 0 if all up)
 #   cluster.sh verify-clean       exit 0 only if nothing of the cluster is left
+#   cluster.sh restart COMPONENT  stop one component (containerd, kubelet, ...) and start
+#                                 it again as up does; the pods keep running
 #   cluster.sh kubeconfig         print the admin kubeconfig path
 #   cluster.sh import-image FILE  import an OCI archive into the cluster's containerd
 #   cluster.sh kubectl ARGS...    run the cluster's kubectl with its kubeconfig
@@ -592,6 +594,19 @@ EOF
   printf '%s\n' "$KUBECONFIG_PATH"
 }
 
+# A component stopped (SIGTERM, as systemd would) and started again with the
+# arguments of up. Containers outlive both containerd (their shims keep them) and the
+# kubelet, so the pods run on throughout.
+cmd_restart() {
+  local c="${1:-}"
+  [[ " ${COMPONENTS[*]} " == *" $c "* ]] || die "usage: $0 restart {${COMPONENTS[*]}}"
+  pid_of "$c" >/dev/null || die "$c is not running (run '$0 up')"
+  local t0=$SECONDS
+  stop_comp "$c"
+  cmd_up >/dev/null
+  log "$c restarted in $(( SECONDS - t0 ))s"
+}
+
 # ---------------------------------------------------------------------- down
 # Processes that belong to this cluster although they were not recorded (for
 # example after a crash): our binaries, containerd and its shims whose command
@@ -753,10 +768,11 @@ lock() {
 
 main() {
   local cmd="${1:-}"; shift || true
-  case "$cmd" in up|down) need_root; lock ;; esac
+  case "$cmd" in up|down|restart) need_root; lock ;; esac
   case "$cmd" in
     up) cmd_up ;;
     down) cmd_down ;;
+    restart) cmd_restart "$@" ;;
     status) cmd_status ;;
     verify-clean) cmd_verify_clean ;;
     kubeconfig) [[ -f "$KUBECONFIG_PATH" ]] || die "no kubeconfig at $KUBECONFIG_PATH (run '$0 up')"; printf '%s\n' "$KUBECONFIG_PATH" ;;

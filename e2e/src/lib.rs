@@ -443,6 +443,35 @@ pub async fn local_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
     Ok(None)
 }
 
+/// The local cluster's script when the suite runs on the cluster `e2e/cluster/cluster.sh`
+/// manages (its components can then be restarted); `None`, after printing why the caller
+/// skips, when `KUBECONFIG` names another cluster. With `CI` set, that is an error.
+pub fn local_cluster() -> anyhow::Result<Option<PathBuf>> {
+    let script = repo_root().join("e2e/cluster/cluster.sh");
+    let ours = Command::new(&script)
+        .arg("kubeconfig")
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
+    let used = kubeconfig_path()?;
+    if ours
+        .as_ref()
+        .is_some_and(|p| p.canonicalize().ok() == used.canonicalize().ok())
+    {
+        return Ok(Some(script));
+    }
+    let why = format!(
+        "the suite's cluster ({}) is not the one e2e/cluster/cluster.sh runs, whose containerd and kubelet it restarts",
+        used.display()
+    );
+    if std::env::var_os("CI").is_some() {
+        bail!("{why}: CI is set, so this is a failure");
+    }
+    eprintln!("SKIPPED: {why}");
+    Ok(None)
+}
+
 /// Where a flight named `name` writes its report: under `EDGE_MPC_FLIGHT_REPORTS`, or the
 /// temporary directory.
 pub fn flight_report_dir(name: &str) -> PathBuf {

@@ -1265,6 +1265,8 @@ enum Fault {
     ForceDelete,
     /// SIGSTOP for 2 s, then SIGCONT.
     Pause,
+    /// kill -9 while the operator is dead; the operator starts again after the failover.
+    KillWithoutOperator,
 }
 
 /// The standby pod, once the status says it is armed.
@@ -1294,14 +1296,20 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
     let Some(s) = setup("failover").await? else {
         return Ok(());
     };
-    let _operator = OperatorProcess::start(&s.ns.name, "failover")?;
+    let mut operator = OperatorProcess::start(&s.ns.name, "failover")?;
     let (mut good, rev, flight) = fly_stable_for_faults(&s, "failover").await?;
     let name = good.name_any();
     good.spec.standby.enabled = true;
     apply(&s.ns, &good).await?;
     let mut faults_at = Vec::new();
     let mut st = armed_standby(&s, &name, "").await?;
-    for (i, fault) in [Fault::Kill, Fault::ForceDelete, Fault::Pause].into_iter().enumerate() {
+    let all = [
+        Fault::Kill,
+        Fault::ForceDelete,
+        Fault::Pause,
+        Fault::KillWithoutOperator,
+    ];
+    for (i, fault) in all.into_iter().enumerate() {
         let (active, _) = exactly_one_commander(&s, &name, &rev).await?;
         let standby = st.standby.as_ref().and_then(|b| b.pod.clone()).unwrap_or_default();
         assert_ne!(active, standby);
@@ -1313,9 +1321,12 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
             .ok_or_else(|| anyhow::anyhow!("the commanding pod {active} has no slot label"))?;
         let port = s.metrics_port + slot;
         let pid = listening_pid(port)?;
+        if let Fault::KillWithoutOperator = fault {
+            operator.kill()?;
+        }
         let at = unix_now();
         match fault {
-            Fault::Kill => {
+            Fault::Kill | Fault::KillWithoutOperator => {
                 let ok = std::process::Command::new("kill")
                     .args(["-KILL", &pid.to_string()])
                     .status()?;
@@ -1338,6 +1349,28 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
                     .status()?;
                 anyhow::ensure!(ok.success(), "kill -STOP {pid}");
             }
+        }
+        if let Fault::KillWithoutOperator = fault {
+            // No operator: the standby takes command by itself, as its own status says.
+            wait_for(
+                Duration::from_secs(10),
+                || async {
+                    let reports = controller_reports(&s.ns, &name, s.node, s.metrics_port).await?;
+                    Ok(reports
+                        .iter()
+                        .any(|(p, _, r)| *p == standby && r["role"] == "active" && r["last_failover"].is_object())
+                        .then_some(()))
+                },
+                || async {
+                    format!(
+                        "{standby} to take command without the operator\n{}",
+                        s.ns.describe().await
+                    )
+                },
+            )
+            .await?;
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            operator = OperatorProcess::start(&s.ns.name, "failover")?;
         }
         let failed_over = wait_status(
             &s.ns,
@@ -1448,7 +1481,7 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
         0.0,
         "the autopilot never lost its commands: {summary}"
     );
-    assert!(events >= 3, "FailedOver Events: {events}");
+    assert!(events >= 4, "FailedOver Events: {events}");
     Ok(())
 }
 
@@ -1579,6 +1612,84 @@ async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() 
         rows > 500 && within(worst, TOLERANCE_M),
         "the UAV left the circle by {worst} m"
     );
+    assert_eq!(num(&summary, "failsafe_engagements"), 0.0, "{summary}");
+    Ok(())
+}
+
+/// containerd and then the kubelet of the local cluster restarted mid-flight (SIGTERM and
+/// start, `cluster.sh restart`), a standby armed: the containers outlive both, so the
+/// UAV's commands never stop, nobody fails over, no pod restarts, the standby stays armed.
+/// `NODE:` lines.
+#[tokio::test]
+async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow::Result<()> {
+    let Some(script) = local_cluster()? else {
+        return Ok(());
+    };
+    let Some(s) = setup("restarts").await? else {
+        return Ok(());
+    };
+    let _operator = OperatorProcess::start(&s.ns.name, "restarts")?;
+    let (mut good, rev, flight) = fly_stable_for_faults(&s, "node-restarts").await?;
+    let name = good.name_any();
+    good.spec.standby.enabled = true;
+    apply(&s.ns, &good).await?;
+    armed_standby(&s, &name, "").await?;
+    let pods_before: Vec<(String, String)> = mpc_pods(&s.ns, &name)
+        .await?
+        .iter()
+        .map(|p| (p.name_any(), p.uid().unwrap_or_default()))
+        .collect();
+    let mut windows = Vec::new();
+    for component in ["containerd", "kubelet"] {
+        let at = unix_now();
+        let out = std::process::Command::new(&script)
+            .args(["restart", component])
+            .output()?;
+        anyhow::ensure!(
+            out.status.success(),
+            "cluster.sh restart {component}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let done = unix_now();
+        // The kubelet resyncs its pods and probes them again.
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        let st = armed_standby(&s, &name, "").await?;
+        exactly_one_commander(&s, &name, &rev).await?;
+        assert_eq!(st.failovers, 0, "{component}: nobody failed over");
+        println!("NODE: {component} restarted in {:.1} s mid-flight", done - at);
+        windows.push((component, at, done + 5.0));
+    }
+    let pods_after: Vec<(String, String)> = mpc_pods(&s.ns, &name)
+        .await?
+        .iter()
+        .map(|p| (p.name_any(), p.uid().unwrap_or_default()))
+        .collect();
+    assert_eq!(pods_before, pods_after, "the same pods run on");
+    let st = s.ns.status(&name).await?;
+    let restarts = st.controller.as_ref().map_or(-1, |c| c.restarts);
+    assert_eq!(restarts, 0, "the commanding container never restarted");
+    let report = flight.report.clone();
+    let summary = flight.stop().await?;
+    let started = flight_start(&report)?;
+    let errors = axis_errors(&report)?;
+    for (component, from, to) in windows {
+        let gaps = command_gaps(&report, from - started - AROUND_S, to - started)?;
+        let (during, _) = max_axis_error(&errors, from - started, to - started);
+        println!(
+            "NODE: {component}: at the UAV the largest gap {:.1} ms, seq regressions {}, duplicates {}; largest \
+             axis error {during:.3} m",
+            num(&gaps, "max_gap_ms"),
+            gaps["seq_regressions"],
+            gaps["seq_duplicates"]
+        );
+        assert!(num(&gaps, "max_gap_ms") <= JITTER_GAP_MS, "{component}: {gaps}");
+        assert_eq!(
+            (num(&gaps, "seq_regressions"), num(&gaps, "seq_duplicates")),
+            (0.0, 0.0),
+            "{component}: {gaps}"
+        );
+        assert!(within(during, TOLERANCE_M), "{component}: {during} m off the circle");
+    }
     assert_eq!(num(&summary, "failsafe_engagements"), 0.0, "{summary}");
     Ok(())
 }
