@@ -1165,10 +1165,11 @@ async fn faults(s: &Setup) -> anyhow::Result<()> {
 
 /// The restart path without a standby: the commanding controller's process killed with
 /// SIGKILL (an OOM kill, a crash). The kubelet restarts its container, which comes back in
-/// shadow like every pod the operator made, and the operator hands command to it (no
-/// commander: a ready shadow takes command after silence on the topic). Meanwhile the UAV
-/// gets no command and its autopilot's failsafe holds it level: this is the gap the hot
-/// standby is for, measured here on the UAV's side (`RESTART:`).
+/// shadow like every pod the operator made, finds the record of its last command on the
+/// pod's memory-backed volume, and takes command back by itself once it has the UAV's
+/// state and the topic is silent, without waiting for its readiness probe and the
+/// operator. Meanwhile the UAV gets no command: this is the gap the hot standby is for,
+/// measured here on the UAV's side (`RESTART:`).
 #[tokio::test]
 async fn a_killed_controller_without_a_standby_commands_again_after_its_restart() -> anyhow::Result<()> {
     let Some(s) = setup("restart").await? else {
@@ -1203,8 +1204,16 @@ async fn a_killed_controller_without_a_standby_commands_again_after_its_restart(
         },
     )
     .await?;
-    let (again, _) = exactly_one_commander(&s, &name, &rev).await?;
+    let (again, report) = exactly_one_commander(&s, &name, &rev).await?;
     assert_eq!(again, pod, "the restarted pod commands, no other was made");
+    assert_eq!(
+        report["last_handover"]["how"], "resumed",
+        "it took command back by itself, from its command record: {report}"
+    );
+    assert!(
+        event_count(&s.ns, "Resumed", "took command back by itself").await >= 1,
+        "no Resumed Event"
+    );
     // Long enough to fly back onto the circle from where the failsafe let it coast.
     tokio::time::sleep(Duration::from_secs(20)).await;
     exactly_one_commander(&s, &name, &rev).await?;
@@ -1220,29 +1229,23 @@ async fn a_killed_controller_without_a_standby_commands_again_after_its_restart(
     let end = num(&summary, "duration_s");
     let (last10, rows) = max_axis_error(&errors, end - 10.0, end);
     println!(
-        "RESTART: controller SIGKILLed, no standby: the UAV got no command for {gap_ms:.0} ms (container restart, \
-         then a takeover by silence); failsafe engaged {} times; largest axis error in the 10 s after the kill \
-         {during:.2} m, in the last 10 s {last10:.3} m",
-        summary["failsafe_engagements"]
+        "RESTART: controller SIGKILLed, no standby: the UAV got no command for {gap_ms:.0} ms (the kubelet restarts \
+         the container, which takes command back by itself from its command record); failsafe engaged {} times; \
+         largest axis error in the 10 s after the kill {during:.2} m, in the last 10 s {last10:.3} m; seq: {} \
+         regressions, {} duplicates",
+        summary["failsafe_engagements"], gaps["seq_regressions"], gaps["seq_duplicates"]
     );
-    // A real gap (the process was dead), and command came back. (The restarted process
-    // knows no seq of its own past: the UAV sees the sequence start again, which the
-    // hot standby's failover seq is for; printed, not asserted.)
-    println!(
-        "RESTART: seq after the restart: {} regressions, {} duplicates",
-        gaps["seq_regressions"], gaps["seq_duplicates"]
-    );
-    assert!(
-        gap_ms > AUTOPILOT_TIMEOUT_MS,
-        "no gap at the UAV after the kill: {gaps}"
+    // A real gap (the process was dead), command came back, and its seq went on above
+    // everything it had sent.
+    assert!(gap_ms > 100.0, "no gap at the UAV after the kill: {gaps}");
+    assert_eq!(
+        (num(&gaps, "seq_regressions"), num(&gaps, "seq_duplicates")),
+        (0.0, 0.0),
+        "the resumed seq: {gaps}"
     );
     assert!(
         num(&gaps, "arrivals") > 1000.0,
         "too few commands after the restart: {gaps}"
-    );
-    assert!(
-        num(&summary, "failsafe_engagements") >= 1.0,
-        "the autopilot held the UAV meanwhile: {summary}"
     );
     assert!(
         rows > 500 && within(last10, TOLERANCE_M),

@@ -11,6 +11,7 @@ use k8s_openapi::api::core::v1::{
     EnvVarSource, HTTPGetAction, ObjectFieldSelector, Pod, PodAffinityTerm, PodAntiAffinity, PodSecurityContext,
     PodSpec, Probe, SeccompProfile, SecurityContext, Volume, VolumeMount, WeightedPodAffinityTerm,
 };
+use k8s_openapi::apimachinery::pkg::api::resource::Quantity;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::{LabelSelector, ObjectMeta, OwnerReference};
 use k8s_openapi::apimachinery::pkg::util::intstr::IntOrString;
 use kube::{Resource, ResourceExt};
@@ -36,6 +37,11 @@ pub const ANNOTATION_SPEC_HASH: &str = "edgempc.io/spec-hash";
 pub const CONFIG_KEY: &str = "controller.yaml";
 /// Where the MPC pod mounts its config.
 pub const CONFIG_DIR: &str = "/etc/edge-mpc";
+/// Where the MPC pod keeps the record of its last command: a memory-backed `emptyDir`,
+/// which outlives a restart of the container but not the pod (README, the restart path).
+pub const RUN_DIR: &str = "/run/edge-mpc";
+/// The command record's file in [`RUN_DIR`].
+pub const COMMAND_RECORD: &str = "command.json";
 /// Annotation for fault-injection tests: pods made while it is set abort at that point of
 /// the handover protocol (the controller's `EDGE_MPC_FAILPOINT`, see
 /// controller-image/controller/README.md). Only pods created after it is set get it.
@@ -416,14 +422,24 @@ pub struct Placement<'a> {
 pub fn controller_pod(mpc: &MpcController, rev: &Revision, place: &Placement<'_>) -> Pod {
     let mut spec = rev.pod_spec.clone();
     let port = slot_port(mpc, place.slot);
-    spec.volumes = Some(vec![Volume {
-        name: "config".into(),
-        config_map: Some(ConfigMapVolumeSource {
-            name: config_map_name(mpc, &rev.hash),
-            ..ConfigMapVolumeSource::default()
-        }),
-        ..Volume::default()
-    }]);
+    spec.volumes = Some(vec![
+        Volume {
+            name: "config".into(),
+            config_map: Some(ConfigMapVolumeSource {
+                name: config_map_name(mpc, &rev.hash),
+                ..ConfigMapVolumeSource::default()
+            }),
+            ..Volume::default()
+        },
+        Volume {
+            name: "run".into(),
+            empty_dir: Some(EmptyDirVolumeSource {
+                medium: Some("Memory".into()),
+                size_limit: Some(Quantity("1Mi".into())),
+            }),
+            ..Volume::default()
+        },
+    ]);
     if let Some(container) = spec.containers.first_mut() {
         let envs = container.env.get_or_insert_with(Vec::new);
         // A revision recorded before the master's URI left it still carries one: the
@@ -447,7 +463,14 @@ pub fn controller_pod(mpc: &MpcController, rev: &Revision, place: &Placement<'_>
             },
             "--role".into(),
             "shadow".into(),
+            "--command-record".into(),
+            format!("{RUN_DIR}/{COMMAND_RECORD}"),
         ]);
+        container.volume_mounts.get_or_insert_with(Vec::new).push(VolumeMount {
+            name: "run".into(),
+            mount_path: RUN_DIR.into(),
+            ..VolumeMount::default()
+        });
         container.ports = Some(vec![tcp_port("http", port)]);
         container.readiness_probe = Some(http_probe("/readyz", port, 1, 3));
         container.liveness_probe = Some(Probe {

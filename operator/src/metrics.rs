@@ -45,6 +45,7 @@ pub struct Metrics {
     pub handover_refusals: Counter,
     pub preflights: Family<ResultLabel, Counter>,
     pub failovers: Counter,
+    pub resumes: Counter,
     pub failover_gap: Histogram,
     pub standby_calls_failed: Counter,
 }
@@ -128,6 +129,12 @@ impl Default for Metrics {
             "Failovers seen: the armed standby took command by itself, the command topic silent",
             failovers.clone(),
         );
+        let resumes = Counter::default();
+        registry.register(
+            "resumes",
+            "Commanding controllers whose container restarted and took command back by themselves",
+            resumes.clone(),
+        );
         let failover_gap = Histogram::new(exponential_buckets(0.001, 1.5, 16));
         registry.register(
             "failover_gap_seconds",
@@ -142,6 +149,7 @@ impl Default for Metrics {
         );
         Self {
             failovers,
+            resumes,
             failover_gap,
             standby_calls_failed,
             handovers,

@@ -168,6 +168,11 @@ pub enum Effect {
     },
     /// The armed standby took command by itself: the commander fell silent.
     FailedOver(Box<FailoverStatus>),
+    /// The commanding pod's container restarted and took command back by itself.
+    Resumed {
+        pod: String,
+        term: u64,
+    },
 }
 
 /// The plan of one reconcile.
@@ -454,6 +459,17 @@ fn observe_commander(
             until: None,
         });
     } else if let Some(s) = state.commanding.as_mut() {
+        let resumed = term > s.term
+            && c.report
+                .as_ref()
+                .and_then(|r| r.last_handover.as_ref())
+                .is_some_and(|h| h.term == term && h.side == "incoming" && h.how.as_deref() == Some("resumed"));
+        if resumed {
+            effects.push(Effect::Resumed {
+                pod: c.name.clone(),
+                term,
+            });
+        }
         s.term = term;
     }
     state.term = state.term.max(term);

@@ -811,6 +811,20 @@ async fn report_effect(mpc: &MpcController, ctx: &Context, effect: &plan::Effect
         Effect::CommanderChanged { from, to } => {
             info!(mpccontroller = %name, ?from, %to, "commanding controller observed");
         }
+        Effect::Resumed { pod, term } => {
+            ctx.metrics.resumes.inc();
+            warn!(mpccontroller = %name, %pod, term, "the commanding controller restarted and took command back by itself");
+            ctx.event(
+                mpc,
+                EventType::Warning,
+                "Resumed",
+                "Restart",
+                format!(
+                    "the container of the commanding pod {pod} restarted; nobody commanded meanwhile, so it took command back by itself (term {term})"
+                ),
+            )
+            .await;
+        }
         Effect::FailedOver(f) => {
             ctx.metrics.failovers.inc();
             if let Some(gap) = f.gap_ms {

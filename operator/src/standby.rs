@@ -11,7 +11,9 @@
 //!    one. Every other armed pod (another revision, a spare) is disarmed.
 //! 3. Before a planned change of commander (a takeover this pass) every armed pod is held,
 //!    so that the planned silence never looks like a dead commander.
-//! 4. Without a commander nothing is armed or disarmed: a failover may be under way.
+//! 4. Without a commander nothing is armed or disarmed: a failover, or a restarted
+//!    commander's resume, may be under way. Without `standby.enabled`, every armed pod is
+//!    disarmed once a controller commands.
 
 use jiff::Timestamp;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
@@ -135,12 +137,16 @@ pub fn plan(i: &Inputs<'_>) -> StandbyPlan {
         })
     };
     if !i.spec.enabled {
-        out.disarm = i
-            .pods
-            .iter()
-            .filter(|p| armed_for(p).is_some())
-            .filter_map(call)
-            .collect();
+        // A pod may have armed itself (a restarted commander resuming): left alone while
+        // nobody commands, disarmed once somebody does.
+        if i.commander.is_some() {
+            out.disarm = i
+                .pods
+                .iter()
+                .filter(|p| armed_for(p).is_some())
+                .filter_map(call)
+                .collect();
+        }
         return out;
     }
     let mut status = StandbyStatus::default();
@@ -440,25 +446,34 @@ mod tests {
     }
 
     #[test]
-    fn without_a_commander_nothing_is_armed_or_disarmed_and_disabled_disarms_all() {
+    fn without_a_commander_nothing_is_armed_or_disarmed_and_disabled_disarms_once_one_commands() {
         let pods = [armed(pod("b", "r1", Role::Shadow, 0), 5, None)];
         let p = run(&pods, None, None);
         assert!(p.arm.is_none() && p.disarm.is_empty() && p.create.is_none());
         assert_eq!(p.status.map(|s| s.reason), Some(NO_COMMANDER.into()));
         let slo = SloSpec::default();
-        let off = plan(&Inputs {
-            spec: &StandbySpec::default(),
-            rate_hz: 100.0,
-            pods: &pods,
-            commander: None,
-            takeover: None,
-            evaluation: None,
-            previous: None,
-            slo: &slo,
-            free_slot: Some(1),
-            now: Timestamp::UNIX_EPOCH,
-        });
-        assert_eq!((off.disarm.len(), off.status), (1, None));
+        let off = |commander: Option<&MpcPod>| {
+            plan(&Inputs {
+                spec: &StandbySpec::default(),
+                rate_hz: 100.0,
+                pods: &pods,
+                commander,
+                takeover: None,
+                evaluation: None,
+                previous: None,
+                slo: &slo,
+                free_slot: Some(1),
+                now: Timestamp::UNIX_EPOCH,
+            })
+        };
+        assert_eq!(
+            off(None),
+            StandbyPlan::default(),
+            "a resume may be under way: left alone"
+        );
+        let c = pod("a", "r1", Role::Active, 6);
+        let p = off(Some(&c));
+        assert_eq!((p.disarm.len(), p.status, p.create), (1, None, None));
     }
 
     #[test]

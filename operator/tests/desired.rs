@@ -175,9 +175,27 @@ fn controller_pod_talks_to_the_master_from_the_host_network() {
             "--node-name",
             node_name.as_str(),
             "--role",
-            "shadow"
+            "shadow",
+            "--command-record",
+            "/run/edge-mpc/command.json"
         ],
         "every pod starts in shadow, with its own port and ROS name"
+    );
+    // The command record lives on a memory-backed emptyDir: it outlives the container.
+    let run = pod
+        .spec
+        .as_ref()
+        .and_then(|s| s.volumes.as_ref())
+        .and_then(|v| v.iter().find(|v| v.name == "run"))
+        .and_then(|v| v.empty_dir.clone())
+        .expect("an emptyDir named run");
+    assert_eq!(run.medium.as_deref(), Some("Memory"));
+    let mounts = c.volume_mounts.clone().unwrap_or_default();
+    assert!(
+        mounts
+            .iter()
+            .any(|m| m.name == "run" && m.mount_path == "/run/edge-mpc"),
+        "{mounts:?}"
     );
     assert_eq!(
         pod.metadata.name.as_deref(),

@@ -286,6 +286,9 @@ pub struct Counters {
     /// topic before it published again.
     #[serde(default)]
     pub stalls_total: u64,
+    /// Times it took command back by itself after its container restarted while it commanded.
+    #[serde(default)]
+    pub resumes_total: u64,
 }
 
 #[cfg(test)]

@@ -57,6 +57,11 @@ pub struct Args {
     /// Abort the process (like `kill -9`) at a point of the handover protocol, for fault tests.
     #[arg(long, value_enum, env = "EDGE_MPC_FAILPOINT")]
     pub failpoint: Option<Failpoint>,
+    /// Keep the record of its last command in this file (on a memory-backed volume that
+    /// outlives the container), and take command back by itself at start when the record
+    /// says it commanded a moment ago and nobody commands now (README, the restart path).
+    #[arg(long, env = "EDGE_MPC_COMMAND_RECORD")]
+    pub command_record: Option<PathBuf>,
 }
 
 fn parse_role(s: &str) -> Result<Role, String> {
@@ -272,6 +277,14 @@ impl Shared {
                     first_seq = first.seq,
                     gap_ms = ?first.gap_ms,
                     "failover: the command topic fell silent, took command as the standby"
+                );
+            }
+            Change::TookOver(first) if first.how == How::Resumed => {
+                c.resumes.inc();
+                warn!(
+                    term = first.term,
+                    first_seq = first.seq,
+                    "resumed: it commanded before its restart and nobody commands: took command back"
                 );
             }
             Change::TookOver(first) => {
@@ -778,6 +791,35 @@ pub fn control_loop(
     }
 }
 
+/// Keeps the record of the last command in `path` (see [`crate::resume`]) every 10 ms,
+/// off the control thread: while it commands, and once when it stops commanding (a
+/// controller that yielded or was fenced must not take command back after a restart). A
+/// record it found at start is left as it is until this process commands.
+fn keep_command_record(shared: &Shared, path: &std::path::Path) {
+    let mut written: Option<crate::resume::CommandRecord> = None;
+    while !shared.stopped() {
+        let record = {
+            let h = lock(&shared.handover);
+            h.own_last().map(|(seq, stamp_ns, _)| crate::resume::CommandRecord {
+                role: h.role(),
+                term: h.term(),
+                seq,
+                stamp_ns,
+            })
+        };
+        if let Some(r) = record.filter(|r| Some(*r) != written && (r.role == Role::Active || written.is_some())) {
+            match crate::resume::write(path, &r) {
+                Ok(()) => written = Some(r),
+                Err(e) => {
+                    warn!(path = %path.display(), error = %e, "cannot write the command record");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// Posts `body` as JSON to `base` (`http://host:port`) + `path`: the status code and the
 /// body of the answer. Connection refused, a reset or no answer within `timeout` is an error.
 pub async fn post_json(
@@ -1157,7 +1199,25 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         rate_hz = config.mpc.rate_hz,
         "control law ready"
     );
-    let handover = Handover::new(args.role, config.mpc.period(), Instant::now());
+    let mut handover = Handover::new(args.role, config.mpc.period(), Instant::now());
+    if let Some(path) = &args.command_record {
+        let record = crate::resume::read(path);
+        let resume = record.and_then(|r| crate::resume::resume_from(&r, Time::now().as_nanos(), config.mpc.period()));
+        match resume {
+            Some(r) if args.role == Role::Shadow => {
+                let after = config.mpc.period() * command::DEFAULT_SILENCE_PERIODS;
+                match handover.resume(r, after, Instant::now()) {
+                    Ok(()) => warn!(
+                        term = r.term,
+                        since_ms = r.since.as_secs_f64() * 1e3,
+                        "restarted while commanding: takes command back once the topic is silent"
+                    ),
+                    Err(e) => warn!(error = %e.refusal.error, "cannot resume"),
+                }
+            }
+            _ => debug!(record = ?record, "no command to resume"),
+        }
+    }
     let shared = Arc::new(
         Shared::new(Telemetry::new(rt.status_window.std()), rt.stale_state_after.std()).with_handover(
             handover,
@@ -1252,6 +1312,13 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .spawn(move || control_loop(&s, controller, &command, period, trigger))
         .context("cannot start the control thread")?;
     shared.solver_ready.store(true, Ordering::Release);
+    if let Some(path) = args.command_record.clone() {
+        let s = shared.clone();
+        std::thread::Builder::new()
+            .name("command-record".into())
+            .spawn(move || keep_command_record(&s, &path))
+            .context("cannot start the command record's thread")?;
+    }
     info!(node = node.name(), role = %args.role, "controller running");
 
     let why = wait_for_stop(&node).await;

@@ -66,6 +66,9 @@ pub enum How {
     Silence,
     /// As the armed standby, nobody commanded for `failover_after`: no operator asked.
     Failover,
+    /// Its container restarted while it commanded, and nobody commanded since: it took
+    /// command back by itself (see [`crate::resume`]).
+    Resumed,
 }
 
 impl How {
@@ -74,6 +77,7 @@ impl How {
             How::Yielded => "yielded",
             How::Silence => "silence",
             How::Failover => "failover",
+            How::Resumed => "resumed",
         }
     }
 }
@@ -248,6 +252,9 @@ pub struct Handover {
     /// The failover whose first command is due: its record is made when it is published.
     failing_over: Option<(Failover, u32)>,
     last_failover: Option<FailoverRecord>,
+    /// The arm in force is its own, from the record of a command it gave before its
+    /// container restarted: its takeover is a resume, not a failover.
+    resuming: bool,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -280,6 +287,7 @@ impl Handover {
             quiet_until: None,
             failing_over: None,
             last_failover: None,
+            resuming: false,
         }
     }
 
@@ -369,6 +377,24 @@ impl Handover {
     pub fn disarm_standby(&mut self) {
         self.standby.disarm();
         self.armed_at = None;
+        self.resuming = false;
+    }
+
+    /// At start, after its container restarted while it commanded: it stands by for its
+    /// own term and takes command back once the topic is silent for `failover_after` and
+    /// the UAV's state arrives, continuing above every seq it can have sent.
+    pub fn resume(&mut self, r: crate::resume::Resume, failover_after: Duration, now: Instant) -> Result<(), Refused> {
+        let arm = Arm {
+            term: r.term,
+            failover_after,
+        };
+        self.arm_standby(arm, now)?;
+        self.foreign.highest = Some(Stamped {
+            seq: r.seq_floor,
+            stamp_ns: r.last_stamp_ns,
+        });
+        self.resuming = true;
+        Ok(())
     }
 
     /// The standby side as the status shows it. `state_fresh`: the UAV's state arrives.
@@ -829,10 +855,14 @@ impl Handover {
             return None;
         }
         let armed_at = self.armed_at?;
-        let last = self
-            .foreign
-            .last
-            .map(|(_, at)| (at, self.foreign.highest.map_or(0, |h| h.seq)));
+        // The newest arrival and the highest seq known (a resume knows a seq before any
+        // command arrived: its own last one).
+        let highest = self.foreign.highest.map_or(0, |h| h.seq);
+        let last = match (self.foreign.last, self.foreign.highest) {
+            (Some((_, at)), _) => Some((at, highest)),
+            (None, Some(_)) => Some((armed_at, highest)),
+            (None, None) => None,
+        };
         match self.standby.step(now, armed_at, last, self.period) {
             StandbyStep::Failover(f) => Some(f),
             _ => None,
@@ -843,6 +873,7 @@ impl Handover {
     /// highest seq seen (skipping the silent periods), publishing at this step.
     fn fail_over(&mut self, f: Failover) {
         let highest = self.foreign.highest;
+        let how = if self.resuming { How::Resumed } else { How::Failover };
         self.role = Role::Active;
         self.term = self.term.max(f.term);
         self.holder = highest;
@@ -851,7 +882,7 @@ impl Handover {
         self.phase = Phase::TakingOver {
             term: f.term,
             peer: None,
-            how: How::Failover,
+            how,
             next_seq: None,
             applied: None,
             after: self.foreign.last.map(|(c, _)| c.stamp_ns),

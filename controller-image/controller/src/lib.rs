@@ -23,8 +23,9 @@ pub mod msgs;
 #[cfg(feature = "node")]
 pub mod peer;
 #[cfg(feature = "node")]
-pub mod ros;
+pub mod resume;
 #[cfg(feature = "node")]
+pub mod ros;
 pub mod standby;
 #[cfg(feature = "node")]
 pub mod telemetry;

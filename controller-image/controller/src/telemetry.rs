@@ -117,6 +117,7 @@ pub struct CounterSet {
     pub fenced: Counter,
     pub failovers: Counter,
     pub stalls: Counter,
+    pub resumes: Counter,
 }
 
 /// The controller's measurements.
@@ -316,6 +317,11 @@ impl Telemetry {
                 &c.failovers,
             ),
             (
+                "resumes",
+                "times it took command back by itself after its container restarted",
+                &c.resumes,
+            ),
+            (
                 "stalls",
                 "times it commanded, stalled for more than 3 periods, and listened before publishing again",
                 &c.stalls,
@@ -493,6 +499,7 @@ impl Telemetry {
                 fenced_total: c.fenced.get(),
                 failovers_total: c.failovers.get(),
                 stalls_total: c.stalls.get(),
+                resumes_total: c.resumes.get(),
             },
             ..StatusReport::default()
         }

@@ -757,3 +757,97 @@ fn after_a_master_restart_a_new_controller_meets_a_uav_that_never_registers_agai
     assert!(after > 20, "the UAV takes b's commands: {after}");
     assert!(gap <= HANDOVER_GAP_MAX_MS, "gap {gap:.2} ms");
 }
+
+/// A fresh file for a controller's command record.
+fn record_path(name: &str) -> String {
+    let dir = std::env::temp_dir().join(format!("edge-mpc-record-{}-{}", std::process::id(), free_port()));
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+    dir.join(name).to_string_lossy().into_owned()
+}
+
+#[test]
+fn a_commander_restarted_after_kill_9_takes_command_back_by_itself_when_nobody_commands() {
+    let _serial = serial();
+    let Some(bin) = rosmaster() else { return };
+    let master = Master::start(&bin, free_port());
+    let uav = Uav::start(master.uri());
+    let record = record_path("command.json");
+    let start = |role: &str| {
+        let args = [
+            "--law",
+            "pd",
+            "--role",
+            role,
+            "--node-name",
+            "edge_mpc_controller_a",
+            "--command-record",
+            &record,
+        ];
+        Controller::spawn(&master, CONFIG, &args, &[])
+    };
+    let mut a = start("active");
+    a.wait_ready();
+    wait_for_status("a flying", &a, |s| s.counters.commands_total > 100);
+    signal(&a, "-KILL");
+    let killed = Instant::now();
+    exited(&mut a);
+    // As the kubelet would: the same container again, in shadow, with its record.
+    let found = std::fs::read_to_string(&record).unwrap_or_default();
+    let a2 = start("shadow");
+    a2.wait_ready();
+    let s = wait_for_status("a back in command", &a2, |s| s.role == Role::Active);
+    let back = killed.elapsed();
+    std::thread::sleep(Duration::from_millis(300));
+    let arrivals = uav.arrivals();
+    assert_increasing(&arrivals);
+    let (gap, first_seq) = switch(&arrivals);
+    println!(
+        "kill -9 and restart: the controller took command back by itself {:.0} ms after the kill; gap at the UAV \
+         {gap:.1} ms, first seq {first_seq}; the record it found: {found}",
+        ms(back)
+    );
+    assert_eq!(
+        s.last_handover.as_ref().and_then(|h| h.how.as_deref()),
+        Some("resumed"),
+        "{s:?}"
+    );
+    assert_eq!((s.term, s.counters.resumes_total), (1, 1));
+    assert_eq!(a2.metric("edge_mpc_resumes_total"), Some(1.0));
+}
+
+#[test]
+fn a_restarted_commander_stays_a_shadow_when_the_standby_has_taken_over() {
+    let _serial = serial();
+    let record = record_path("command.json");
+    let a_args = [("EDGE_MPC_COMMAND_RECORD", record.as_str())];
+    let Some(mut r) = rig(&a_args, &[]) else { return };
+    assert_eq!(arm(&r.b, 0, 30.0).0, 200);
+    wait_for_status("b armed", &r.b, |s| s.standby.armed && s.standby.unable.is_none());
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&r.a, "-KILL");
+    exited(&mut r.a);
+    wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
+    let args = [
+        "--law",
+        "pd",
+        "--role",
+        "shadow",
+        "--node-name",
+        "edge_mpc_controller_a",
+    ];
+    let a2 = Controller::spawn(&r._master, CONFIG, &args, &a_args);
+    a2.wait_ready();
+    wait_for_status("a2 seeing b's commands", &a2, |s| {
+        s.uav_link.state_arriving && s.counters.foreign_commands_total > 50
+    });
+    let s = a2.status();
+    assert_eq!(
+        (s.role, s.counters.commands_total, s.counters.resumes_total),
+        (Role::Shadow, 0, 0)
+    );
+    assert!(
+        s.standby.armed,
+        "it stands by for its old term until the operator says otherwise"
+    );
+    assert_increasing(&r.uav.arrivals());
+}
