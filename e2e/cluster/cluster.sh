@@ -8,6 +8,13 @@
 #   cluster.sh verify-clean       exit 0 only if nothing of the cluster is left
 #   cluster.sh restart COMPONENT  stop one component (containerd, kubelet, ...) and start
 #                                 it again as up does; the pods keep running
+#   cluster.sh up --nodes 2       also a second node (add-node)
+#   cluster.sh add-node           a second node: its own kubelet and containerd in their
+#                                 own network namespace, 10.250.0.2 on the bridge edgempcn
+#                                 (the host is 10.250.0.1), as kind does with containers
+#   cluster.sh lose-node          the second node lost: its network cut off, its kubelet,
+#                                 containerd and containers killed
+#   cluster.sh remove-node        the second node gone: Node object, processes, state
 #   cluster.sh kubeconfig         print the admin kubeconfig path
 #   cluster.sh import-image FILE  import an OCI archive into the cluster's containerd
 #   cluster.sh kubectl ARGS...    run the cluster's kubectl with its kubeconfig
@@ -54,6 +61,17 @@ SYSCTL_SAVE="/run/edge-mpc-cluster-sysctls"
 SAVED_SYSCTLS=(vm.overcommit_memory vm.panic_on_oom kernel.panic kernel.panic_on_oops
                kernel.keys.root_maxkeys kernel.keys.root_maxbytes net.ipv4.ip_forward)
 
+# The second node (add-node): a network namespace on a bridge of the host.
+N2_NS="edgempc-n2"
+N2_DIR="$S/n2"
+N2_NAME="$NODE_NAME-n2"
+NODES_BRIDGE="edgempcn"
+NODES_NET="10.250.0"
+N2_IP="$NODES_NET.2"
+N2_VETH="emn2h"
+N2_CTRD_SOCK="$N2_DIR/containerd/containerd.sock"
+N2_POD_CIDR="${EDGE_MPC_N2_POD_CIDR:-10.244.78.0/24}"
+
 # Order matters: started left to right, stopped right to left.
 COMPONENTS=(containerd etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy)
 
@@ -64,6 +82,7 @@ need_root() { [[ $EUID -eq 0 ]] || die "must run as root (it starts containerd a
 
 comp_bin() { # COMPONENT -> binary path
   case "$1" in
+    n2-*) comp_bin "${1#n2-}" ;;
     containerd) command -v containerd || echo /usr/bin/containerd ;;
     etcd|etcdctl) bin_path "$1" "$ETCD_VERSION" ;;
     crictl) bin_path crictl "$CRICTL_VERSION" ;;
@@ -79,6 +98,7 @@ CRICTL() {
   "$(comp_bin crictl)" --config "$cfg" --runtime-endpoint "unix://$CTRD_SOCK" --image-endpoint "unix://$CTRD_SOCK" --timeout 10s "$@"
 }
 CTR() { ctr -a "$CTRD_SOCK" -n k8s.io "$@"; }
+CTR2() { ctr -a "$N2_CTRD_SOCK" -n k8s.io "$@"; }
 
 # ------------------------------------------------------------------ processes
 pid_of() { # COMPONENT -> pid if its recorded process is alive and is that binary
@@ -104,7 +124,12 @@ start_comp() { # COMPONENT ARGS...
   } >>"$LOGS/$c.log"
   # setsid: own session, so the caller's terminal or job control never signals it.
   # 9>&-: the component must not inherit the up/down lock, or it would hold it for its lifetime.
-  setsid "$bin" "$@" >>"$LOGS/$c.log" 2>&1 </dev/null 9>&- &
+  if [[ -n "${IN_NETNS:-}" ]]; then
+    # nsenter changes the network namespace only: the mounts (cgroups) stay the host's.
+    setsid nsenter --net="/run/netns/$IN_NETNS" -- "$bin" "$@" >>"$LOGS/$c.log" 2>&1 </dev/null 9>&- &
+  else
+    setsid "$bin" "$@" >>"$LOGS/$c.log" 2>&1 </dev/null 9>&- &
+  fi
   echo $! >"$RUN/$c.pid"
   sleep 0.3
   pid_of "$c" >/dev/null || fail_with "$c" "exited right after start"
@@ -413,6 +438,10 @@ import_image() { # FILE
   [[ -S "$CTRD_SOCK" ]] || die "the cluster's containerd is not running (run '$0 up' first)"
   log "importing $f into the cluster's containerd"
   CTR images import "$f" | sed 's/^/  /' >&2
+  if [[ -S "$N2_CTRD_SOCK" ]] && pid_of n2-containerd >/dev/null; then
+    log "importing $f into the second node's containerd"
+    CTR2 images import "$f" | sed 's/^/  /' >&2
+  fi
 }
 
 # ------------------------------------------------------------------------ up
@@ -607,6 +636,129 @@ cmd_restart() {
   log "$c restarted in $(( SECONDS - t0 ))s"
 }
 
+# ------------------------------------------------------------- second node
+n2_net_up() {
+  if ! ip link show "$NODES_BRIDGE" >/dev/null 2>&1; then
+    ip link add "$NODES_BRIDGE" type bridge
+    ip addr add "$NODES_NET.1/24" dev "$NODES_BRIDGE"
+    ip link set "$NODES_BRIDGE" up
+  fi
+  [[ -e "/run/netns/$N2_NS" ]] || ip netns add "$N2_NS"
+  if ! ip link show "$N2_VETH" >/dev/null 2>&1; then
+    ip link add "$N2_VETH" type veth peer name eth0 netns "$N2_NS"
+    ip link set "$N2_VETH" master "$NODES_BRIDGE"
+    ip -n "$N2_NS" addr add "$N2_IP/24" dev eth0
+    ip -n "$N2_NS" link set lo up
+    ip -n "$N2_NS" link set eth0 up
+    ip -n "$N2_NS" route add default via "$NODES_NET.1"
+  fi
+  ip link set "$N2_VETH" up
+}
+
+n2_net_down() {
+  ip link show "$N2_VETH" >/dev/null 2>&1 && ip link delete "$N2_VETH"
+  [[ -e "/run/netns/$N2_NS" ]] && ip netns delete "$N2_NS"
+  ip link show "$NODES_BRIDGE" >/dev/null 2>&1 && ip link delete "$NODES_BRIDGE"
+  return 0
+}
+
+n2_ready() { KUBECTL get node "$N2_NAME" -o jsonpath='{.status.conditions[?(@.type=="Ready")].status}' 2>/dev/null | grep -qx True; }
+
+cmd_add_node() {
+  pid_of kube-apiserver >/dev/null || die "the cluster is not up (run '$0 up')"
+  local t0=$SECONDS d
+  mkdir -p "$N2_DIR/containerd/root" "$N2_DIR/containerd/state" "$N2_DIR/containerd/runc" \
+    "$N2_DIR/containerd/opt" "$N2_DIR/cni/net.d" "$N2_DIR/cni/ipam" "$N2_DIR/kubelet" "$N2_DIR/pod-logs"
+  n2_net_up
+  while IFS= read -r d; do mkdir -p "$d/$CGROUP_PARENT/n2"; done < <(cgroup_v1_dirs)
+  # Its containerd: the first one's config with every path its own.
+  sed -e "s|$CTRD/|$N2_DIR/containerd/|g" -e "s|\"$CTRD\"|\"$N2_DIR/containerd\"|g" \
+    -e "s|$CTRD_SOCK|$N2_CTRD_SOCK|g" -e "s|$CNI_CONF_DIR|$N2_DIR/cni/net.d|g" \
+    -e "s|$RUNC_ROOT|$N2_DIR/containerd/runc|g" "$CTRD/config.toml" >"$N2_DIR/containerd/config.toml"
+  sed -e "s|$S/cni/ipam|$N2_DIR/cni/ipam|g" -e "s|$POD_CIDR|$N2_POD_CIDR|g" \
+    "$CNI_CONF_DIR/10-edge-mpc.conflist" >"$N2_DIR/cni/net.d/10-edge-mpc.conflist"
+  IN_NETNS="$N2_NS" start_comp n2-containerd --config "$N2_DIR/containerd/config.toml"
+  wait_for n2-containerd "the second node's containerd socket" 60 CTR2 version
+  local f
+  for f in "$EDGE_MPC_CACHE"/images/*.oci.tar; do
+    [[ -f "$f" ]] || continue
+    log "importing $f into the second node's containerd"
+    CTR2 images import "$f" >/dev/null
+  done
+  # Its identity and its kubelet: the API server at the host's bridge address.
+  gen_cert kubelet-n2 "system:node:$N2_NAME" system:nodes - client
+  gen_cert kubelet-n2-serving "$N2_NAME" - "DNS:$N2_NAME,IP:$N2_IP,IP:127.0.0.1" server
+  write_kubeconfig "$N2_DIR/kubelet.kubeconfig" "system:node:$N2_NAME" kubelet-n2
+  # The API server's certificate names localhost, not the bridge address.
+  sed -i -e "s|server: https://127.0.0.1:$API_PORT|server: https://$NODES_NET.1:$API_PORT\n    tls-server-name: localhost|" \
+    "$N2_DIR/kubelet.kubeconfig"
+  sed -e "s|$CTRD_SOCK|$N2_CTRD_SOCK|g" -e "s|cgroupRoot: /$CGROUP_PARENT|cgroupRoot: /$CGROUP_PARENT/n2|" \
+    -e "s|$PKI/kubelet-serving|$PKI/kubelet-n2-serving|g" -e "s|podLogsDir: $S/pod-logs|podLogsDir: $N2_DIR/pod-logs|" \
+    "$S/kubelet-config.yaml" >"$N2_DIR/kubelet-config.yaml"
+  IN_NETNS="$N2_NS" start_comp n2-kubelet \
+    --config "$N2_DIR/kubelet-config.yaml" \
+    --kubeconfig "$N2_DIR/kubelet.kubeconfig" \
+    --root-dir "$N2_DIR/kubelet" \
+    --hostname-override "$N2_NAME" \
+    --node-ip "$N2_IP" \
+    --v 1
+  wait_for n2-kubelet "node $N2_NAME Ready" "$UP_TIMEOUT" n2_ready
+  log "second node $N2_NAME up in $(( SECONDS - t0 ))s at $N2_IP (network namespace $N2_NS)"
+}
+
+# Processes of the second node: its recorded components, its containers' shims (their
+# command line names its state dir) and everything in its pods' cgroups.
+n2_pids() {
+  local p pid cmd
+  for p in /proc/[0-9]*; do
+    pid="${p#/proc/}"
+    [[ "$pid" == "$$" || "$pid" == "$BASHPID" ]] && continue
+    if grep -qE "^[0-9]+:[^:]*:/$CGROUP_PARENT/n2(/|\$)" "$p/cgroup" 2>/dev/null; then echo "$pid"; continue; fi
+    cmd="$(tr '\0' ' ' <"$p/cmdline" 2>/dev/null)" || continue
+    [[ "$cmd" == *"$N2_DIR/"* ]] && echo "$pid"
+  done
+}
+
+cmd_lose_node() {
+  [[ -e "/run/netns/$N2_NS" ]] || die "there is no second node (run '$0 add-node')"
+  ip link set "$N2_VETH" down
+  local pid
+  for pid in $(n2_pids); do kill -KILL "$pid" 2>/dev/null || true; done
+  rm -f "$RUN/n2-kubelet.pid" "$RUN/n2-containerd.pid"
+  log "second node $N2_NAME lost: cut off the bridge, its kubelet, containerd and containers killed"
+}
+
+cmd_remove_node() {
+  local pid root id m
+  if [[ -d "$N2_DIR" ]] && pid_of kube-apiserver >/dev/null; then
+    KUBECTL delete node "$N2_NAME" --ignore-not-found --wait=false >/dev/null 2>&1 || true
+  fi
+  stop_comp n2-kubelet
+  for pid in $(n2_pids); do kill -KILL "$pid" 2>/dev/null || true; done
+  stop_comp n2-containerd
+  if [[ -d "$N2_DIR/containerd/runc" ]]; then
+    for root in "$N2_DIR"/containerd/runc/*/; do
+      [[ -d "$root" ]] || continue
+      for id in $(runc --root "$root" list -q 2>/dev/null); do
+        runc --root "$root" kill "$id" KILL >/dev/null 2>&1 || true
+        runc --root "$root" delete --force "$id" >/dev/null 2>&1 || true
+      done
+    done
+  fi
+  while IFS= read -r m; do
+    [[ -n "$m" ]] || continue
+    umount "$m" 2>/dev/null || umount -l "$m" 2>/dev/null || log "WARNING: cannot unmount $m"
+  done < <(findmnt -rn -o TARGET | grep -F "$N2_DIR/" | sort -r || true)
+  local d
+  while IFS= read -r d; do
+    [[ -d "$d/$CGROUP_PARENT/n2" ]] && find "$d/$CGROUP_PARENT/n2" -depth -type d -exec rmdir {} + 2>/dev/null
+  done < <(cgroup_v1_dirs)
+  n2_net_down
+  rm -rf "$N2_DIR"
+  rm -f "$PKI"/kubelet-n2*
+  log "second node removed"
+}
+
 # ---------------------------------------------------------------------- down
 # Processes that belong to this cluster although they were not recorded (for
 # example after a crash): our binaries, containerd and its shims whose command
@@ -658,6 +810,7 @@ cmd_down() {
   need_root
   local c pid name
   if [[ ! -d "$S" ]] && [[ -z "$(stray_pids)" ]]; then
+    n2_net_down
     restore_sysctls; remove_cgroups
     ip link show "$CNI_BRIDGE" >/dev/null 2>&1 && ip link delete "$CNI_BRIDGE"
     remove_kube_proxy_rules
@@ -665,6 +818,7 @@ cmd_down() {
     return 0
   fi
   log "stopping the cluster (state: $S)"
+  if [[ -d "$N2_DIR" || -e "/run/netns/$N2_NS" ]]; then cmd_remove_node; fi
   stop_comp kube-proxy
   stop_comp kubelet
   # Remove pods while containerd still runs, so containers stop cleanly.
@@ -731,6 +885,8 @@ cmd_verify_clean() {
   if [[ -n "$strays" ]]; then log "LEFT: processes: $(tr '\n' ';' <<<"$strays")"; problems=1; fi
   if [[ -n "$(our_mounts)" ]]; then log "LEFT: mounts: $(our_mounts | tr '\n' ' ')"; problems=1; fi
   if ip link show "$CNI_BRIDGE" >/dev/null 2>&1; then log "LEFT: network link $CNI_BRIDGE"; problems=1; fi
+  if ip link show "$NODES_BRIDGE" >/dev/null 2>&1; then log "LEFT: network link $NODES_BRIDGE"; problems=1; fi
+  if [[ -e "/run/netns/$N2_NS" ]]; then log "LEFT: network namespace $N2_NS"; problems=1; fi
   if [[ -e "$S" ]]; then log "LEFT: state dir $S"; problems=1; fi
   while IFS= read -r d; do
     if [[ -d "$d/$CGROUP_PARENT" ]]; then log "LEFT: cgroup $d/$CGROUP_PARENT"; problems=1; fi
@@ -768,11 +924,14 @@ lock() {
 
 main() {
   local cmd="${1:-}"; shift || true
-  case "$cmd" in up|down|restart) need_root; lock ;; esac
+  case "$cmd" in up|down|restart|add-node|lose-node|remove-node) need_root; lock ;; esac
   case "$cmd" in
-    up) cmd_up ;;
+    up) cmd_up; if [[ "${1:-}" == --nodes && "${2:-1}" -ge 2 ]]; then cmd_add_node; fi ;;
     down) cmd_down ;;
     restart) cmd_restart "$@" ;;
+    add-node) cmd_add_node ;;
+    lose-node) cmd_lose_node ;;
+    remove-node) cmd_remove_node ;;
     status) cmd_status ;;
     verify-clean) cmd_verify_clean ;;
     kubeconfig) [[ -f "$KUBECONFIG_PATH" ]] || die "no kubeconfig at $KUBECONFIG_PATH (run '$0 up')"; printf '%s\n' "$KUBECONFIG_PATH" ;;
