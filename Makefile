@@ -6,7 +6,7 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover flights demo demo-local fmt
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover flights demo demo-local fmt
 
 all: build
 
@@ -56,6 +56,11 @@ bench:
 # recorded on the UAV side: the gap, and the time from spec change or breach to handover.
 bench-handover: images
 	$(CARGO) test -p edge-mpc-e2e --test handover_bench -- --ignored --nocapture --test-threads=1
+
+# Each fault of the commanding controller (kill -9, forced pod delete, SIGSTOP 2 s) 10
+# times with a hot standby and 10 times without, in one flight: the longest gap at the UAV.
+bench-failover: images
+	$(CARGO) test -p edge-mpc-e2e --test failover_bench -- --ignored --nocapture --test-threads=1
 
 # The README's flight table: every trajectory without and with the paper's delays and
 # RotorS' noise on the cluster, and the comparisons (about 20 minutes).

@@ -1,6 +1,7 @@
 # Least privilege: the operator reads its MpcControllers, writes their status, and owns
-# the pods, ConfigMaps and ControllerRevisions it creates for them; it records Events
-# and holds one Lease in its own namespace for leader election.
+# the pods, ConfigMaps and ControllerRevisions it creates for them; it reads whether the
+# nodes are Ready (a pod on a lost node is no standby); it records Events and holds one
+# Lease in its own namespace for leader election.
 apiVersion: v1
 kind: ServiceAccount
 metadata:
@@ -21,6 +22,9 @@ rules:
   - apiGroups: [""]
     resources: [pods, configmaps]
     verbs: [get, list, watch, create, patch, delete]
+  - apiGroups: [""]
+    resources: [nodes]
+    verbs: [get, list]
   - apiGroups: [apps]
     resources: [controllerrevisions]
     verbs: [get, list, watch, create, patch, delete]

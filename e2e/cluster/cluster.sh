@@ -22,7 +22,9 @@
 #
 # Environment: EDGE_MPC_CACHE (default /var/cache/edge-mpc) for built binaries,
 # EDGE_MPC_CLUSTER_STATE (default /var/lib/edge-mpc/cluster) for everything the
-# running cluster owns, EDGE_MPC_UP_TIMEOUT (seconds, default 300).
+# running cluster owns, EDGE_MPC_UP_TIMEOUT (seconds, default 300),
+# EDGE_MPC_NODE_MONITOR_GRACE (default 20s: how long a silent node stays Ready; upstream's
+# 50s would make the lost-node test wait longer for nothing).
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -530,6 +532,7 @@ cmd_up() {
     --service-cluster-ip-range "$SERVICE_CIDR" \
     --cert-dir "$S/controller-manager-certs" \
     --controllers '*' \
+    --node-monitor-grace-period "${EDGE_MPC_NODE_MONITOR_GRACE:-20s}" \
     --v 1
 
   start_comp kube-scheduler \

@@ -83,9 +83,16 @@ pub async fn controller_reports(
         let rev = pod.labels().get("edgempc.io/revision").cloned().unwrap_or_default();
         let slot: Option<u16> = pod.labels().get("edgempc.io/slot").and_then(|v| v.parse().ok());
         let running = pod.status.as_ref().and_then(|st| st.phase.as_deref()) == Some("Running");
+        // The pod's own node (a second node has its own address), else `node`.
+        let host: IpAddr = pod
+            .status
+            .as_ref()
+            .and_then(|st| st.host_ip.as_deref())
+            .and_then(|h| h.parse().ok())
+            .unwrap_or(node);
         let report = match slot {
             Some(slot) if running && pod.metadata.deletion_timestamp.is_none() => {
-                let addr = SocketAddr::new(node, metrics_port + slot);
+                let addr = SocketAddr::new(host, metrics_port + slot);
                 match http(addr, "GET", "/status", "text/plain", "").await {
                     Ok((200, body)) => serde_json::from_str(&body).unwrap_or(Value::Null),
                     _ => Value::Null,

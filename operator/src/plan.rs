@@ -78,6 +78,9 @@ pub struct MpcPod {
     pub url: Option<String>,
     /// The node it runs on.
     pub node: Option<String>,
+    /// Its node is lost: not Ready (unreachable, or its kubelet stopped reporting). Such a
+    /// pod cannot be relied on to stand by, whatever its own status said last.
+    pub node_lost: bool,
 }
 
 impl MpcPod {

@@ -333,8 +333,10 @@ async fn observe_mpc_pods(
     let timeout = mpc.spec.slo.interval.std().min(Duration::from_secs(2));
     let mut observed = Vec::with_capacity(live_pods.len());
     let mut readings = BTreeMap::new();
+    let lost = lost_nodes(ctx).await;
     for pod in live_pods {
         let (mut view, url) = pod_facts(mpc, pod);
+        view.node_lost = view.node.as_ref().is_some_and(|n| lost.contains(n));
         if url.is_some() && pod.status.as_ref().and_then(|s| s.phase.as_deref()) == Some("Running") {
             let reading = ctx
                 .probe
@@ -356,6 +358,29 @@ async fn observe_mpc_pods(
         observed.push(view);
     }
     (observed, readings)
+}
+
+/// The nodes that are not Ready (unreachable, their kubelet silent): a pod on one is no
+/// standby. Nodes that cannot be read count as Ready.
+async fn lost_nodes(ctx: &Context) -> std::collections::BTreeSet<String> {
+    let nodes: Api<k8s_openapi::api::core::v1::Node> = Api::all(ctx.client.clone());
+    match nodes.list(&ListParams::default()).await {
+        Ok(list) => list
+            .items
+            .into_iter()
+            .filter(|n| {
+                !n.status
+                    .as_ref()
+                    .and_then(|s| s.conditions.as_ref())
+                    .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Ready" && c.status == "True"))
+            })
+            .map(|n| n.name_any())
+            .collect(),
+        Err(e) => {
+            debug!(error = %e, "cannot list nodes: every node counts as Ready");
+            Default::default()
+        }
+    }
 }
 
 /// The evaluations due this pass (the commander's as commanding, a pre-flight shadow's
@@ -621,6 +646,7 @@ fn pod_facts(mpc: &MpcController, pod: &Pod) -> (plan::MpcPod, Option<String>) {
         report: None,
         url: url.clone(),
         node: pod.spec.as_ref().and_then(|s| s.node_name.clone()),
+        node_lost: false,
     };
     (view, url)
 }

@@ -4,8 +4,10 @@
 //!
 //! The rules:
 //! 1. The standby is a pod of the commanding revision other than the commander, not
-//!    reporting `active`: the one armed for the commander's term first, then a ready
-//!    shadow, then any (starting, or not answering). Without one, one is made.
+//!    reporting `active` and not on a lost node: the one armed for the commander's term
+//!    first, then a ready shadow, then any (starting, or not answering). Without one, one
+//!    is made (so a standby on a lost node is replaced once Kubernetes says the node is
+//!    not Ready).
 //! 2. A ready standby that reports its state arriving and has not failed its last SLO
 //!    evaluation in shadow is armed for the commander's term; it is disarmed when it fails
 //!    one. Every other armed pod (another revision, a spare) is disarmed.
@@ -90,6 +92,7 @@ pub fn candidate<'a>(pods: &'a [MpcPod], commander: &MpcPod) -> Option<&'a MpcPo
     pods.iter()
         .filter(|p| {
             !p.terminating
+                && !p.node_lost
                 && p.name != commander.name
                 && p.revision == commander.revision
                 && p.report.as_ref().is_none_or(|r| r.role != Role::Active)
@@ -474,6 +477,16 @@ mod tests {
         let c = pod("a", "r1", Role::Active, 6);
         let p = off(Some(&c));
         assert_eq!((p.disarm.len(), p.status, p.create), (1, None, None));
+    }
+
+    #[test]
+    fn a_pod_on_a_lost_node_is_no_standby_and_a_new_one_is_made() {
+        let mut lost = pod("b", "r1", Role::Shadow, 0);
+        lost.report = None;
+        lost.node_lost = true;
+        let p = run(&[pod("a", "r1", Role::Active, 2), lost], None, None);
+        assert_eq!(p.pod, None);
+        assert_eq!(p.create.map(|n| (n.revision, n.standby)), Some(("r1".into(), true)));
     }
 
     #[test]

@@ -127,6 +127,10 @@ pub fn advertise_host(master_uri: &str, env: impl Fn(&str) -> Option<String>) ->
     Ok(probe.local_addr()?.ip().to_string())
 }
 
+/// How long a restarted commander waits for its command subscription to connect to every
+/// publisher the master lists before it counts silence anyway (one that cannot be reached).
+const RESUME_SETTLE: Duration = Duration::from_secs(2);
+
 /// Largest difference between a state's stamp and its arrival taken as a delay, seconds.
 const MAX_CLOCK_OFFSET: f64 = 1.0;
 
@@ -1199,24 +1203,15 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         rate_hz = config.mpc.rate_hz,
         "control law ready"
     );
-    let mut handover = Handover::new(args.role, config.mpc.period(), Instant::now());
-    if let Some(path) = &args.command_record {
-        let record = crate::resume::read(path);
-        let resume = record.and_then(|r| crate::resume::resume_from(&r, Time::now().as_nanos(), config.mpc.period()));
-        match resume {
-            Some(r) if args.role == Role::Shadow => {
-                let after = config.mpc.period() * command::DEFAULT_SILENCE_PERIODS;
-                match handover.resume(r, after, Instant::now()) {
-                    Ok(()) => warn!(
-                        term = r.term,
-                        since_ms = r.since.as_secs_f64() * 1e3,
-                        "restarted while commanding: takes command back once the topic is silent"
-                    ),
-                    Err(e) => warn!(error = %e.refusal.error, "cannot resume"),
-                }
-            }
-            _ => debug!(record = ?record, "no command to resume"),
-        }
+    let handover = Handover::new(args.role, config.mpc.period(), Instant::now());
+    // The record of a command given before a restart of the container: acted on once the
+    // command topic can be seen (below).
+    let record = args.command_record.as_deref().and_then(crate::resume::read);
+    let resume = record
+        .and_then(|r| crate::resume::resume_from(&r, Time::now().as_nanos(), config.mpc.period()))
+        .filter(|_| args.role == Role::Shadow);
+    if record.is_some() && resume.is_none() {
+        debug!(record = ?record, "no command to resume");
     }
     let shared = Arc::new(
         Shared::new(Telemetry::new(rt.status_window.std()), rt.stale_state_after.std()).with_handover(
@@ -1267,6 +1262,30 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let topic = command_topic.clone();
     node.subscribe::<RollPitchYawrateThrust>(&command_topic, move |m, _| s.on_command(&topic, m))
         .await;
+    if let Some(r) = resume {
+        // Silence counts only once this controller can see the commands: connected to
+        // every publisher of the topic the master lists (a standby that took over is one).
+        let (s, n, topic) = (shared.clone(), node.clone(), command_topic.clone());
+        let after = config.mpc.period() * command::DEFAULT_SILENCE_PERIODS;
+        tokio::spawn(async move {
+            let deadline = Instant::now() + RESUME_SETTLE;
+            while !(n.is_registered() && n.subscription_settled(&topic)) && Instant::now() < deadline {
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+            let result = lock(&s.handover).resume(r, after, Instant::now());
+            match result {
+                Ok(()) => {
+                    warn!(
+                        term = r.term,
+                        since_ms = r.since.as_secs_f64() * 1e3,
+                        "restarted while commanding: takes command back if the topic stays silent"
+                    );
+                    s.wake_control();
+                }
+                Err(e) => warn!(error = %e.refusal.error, "cannot resume"),
+            }
+        });
+    }
     let topic = uav.resolve(&uav.odometry_topic);
     let s = shared.clone();
     node.subscribe::<Odometry>(&topic.clone(), move |m, t| s.on_odometry(&topic, m, t))

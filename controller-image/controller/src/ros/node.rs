@@ -379,6 +379,21 @@ impl RosNode {
         out
     }
 
+    /// Whether a subscription is connected to every publisher the master lists for its
+    /// topic, other than this node (`false` for a topic it does not subscribe).
+    pub fn subscription_settled(&self, topic: &str) -> bool {
+        let subs = lock(&self.inner.subs);
+        let Some(t) = subs.get(topic) else {
+            return false;
+        };
+        let links = lock(&t.links);
+        let me = self.uri().trim_end_matches('/');
+        lock(&t.wanted)
+            .iter()
+            .filter(|u| u.trim_end_matches('/') != me)
+            .all(|u| links.contains_key(u))
+    }
+
     /// TCPROS connections of a subscribed topic.
     pub fn subscriber_links(&self, topic: &str) -> Vec<LinkInfo> {
         let subs = lock(&self.inner.subs);
