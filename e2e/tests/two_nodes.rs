@@ -27,8 +27,12 @@ use edge_mpc_operator::crd::{AntiAffinity, MpcController, MpcControllerStatus, N
 use kube::ResourceExt;
 
 const TOLERANCE_M: f64 = 0.4;
-/// As in rollback.rs: a failover's gap at the UAV, and any gap around an event.
-const FAILOVER_GAP_MS: f64 = 60.0;
+/// The standby's silence in this flight: two kubelets and two containerds on two cores
+/// delay a command by 30 ms at times, which the default of 3 periods takes for a dead
+/// commander (a failover nobody needed: seen once).
+const FAILOVER_AFTER_MS: u64 = 50;
+/// A failover's gap at the UAV: the silence, the step that sees it, scheduling.
+const FAILOVER_GAP_MS: f64 = FAILOVER_AFTER_MS as f64 + 10.0 + 20.0;
 const JITTER_GAP_MS: f64 = 100.0;
 const HANDOVER_GAP_MS: f64 = 15.0;
 
@@ -159,6 +163,7 @@ fn spec(master_port: u16, metrics_port: u16) -> anyhow::Result<MpcController> {
     mpc.spec.controller.log_level = "info,edge_mpc_controller::ros=debug".into();
     mpc.spec.standby.enabled = true;
     mpc.spec.standby.anti_affinity = AntiAffinity::Required;
+    mpc.spec.standby.failover_after = Some(GoDuration::from_millis(FAILOVER_AFTER_MS));
     Ok(mpc)
 }
 

@@ -361,6 +361,8 @@ impl Handover {
         if !unchanged || self.armed_at.is_none() {
             self.armed_at = Some(now);
         }
+        // Armed by the operator: a failover from now on, not the resume of its own command.
+        self.resuming = false;
         Ok(())
     }
 
