@@ -603,7 +603,10 @@ spec:
                   nodeSelector:
                     additionalProperties:
                       type: string
-                    description: Node labels the MPC pod must be scheduled on.
+                    description: |-
+                      Node labels the MPC pod must be scheduled on. The managed ROS master takes them (and
+                      the tolerations) when it is made; a later change moves the MPC pods only, each
+                      pre-flown on its new node and handed over: a live migration.
                     nullable: true
                     type: object
                   resources:

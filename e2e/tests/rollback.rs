@@ -664,8 +664,8 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
     let mut no_image = good.clone();
     no_image.spec.controller.image = "edge-mpc/controller:not-built".into();
     no_image.spec.controller.image_pull_policy = PullPolicy::Never;
-    // (More CPU than the node has: a nodeSelector would move the ROS master pod too, which
-    // follows the controller's placement.)
+    // (More CPU than the node has: a nodeSelector no node matches would leave the ROS
+    // master pod, which takes the controller's placement when it is made, as it is.)
     let mut unschedulable = good.clone();
     let cpu = k8s_openapi::apimachinery::pkg::api::resource::Quantity("64".into());
     unschedulable.spec.controller.resources = Some(k8s_openapi::api::core::v1::ResourceRequirements {

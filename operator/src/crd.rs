@@ -204,7 +204,9 @@ pub struct ControllerPodSpec {
     /// which keeps the control loop's CPU from being taken by best-effort pods.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub resources: Option<ResourceRequirements>,
-    /// Node labels the MPC pod must be scheduled on.
+    /// Node labels the MPC pod must be scheduled on. The managed ROS master takes them (and
+    /// the tolerations) when it is made; a later change moves the MPC pods only, each
+    /// pre-flown on its new node and handed over: a live migration.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub node_selector: Option<BTreeMap<String, String>>,
     /// Tolerations of the MPC and master pods (edge nodes are often tainted).

@@ -242,11 +242,17 @@ pub fn rosmaster_pod(mpc: &MpcController) -> Option<Pod> {
         tolerations: mpc.spec.controller.tolerations.clone(),
         ..PodSpec::default()
     };
+    // A running master is replaced when its own spec changes, never because the MPC pods'
+    // placement did: every controller holds its master's address from its creation, so a
+    // master moved with a live migration of the controller would leave them all without
+    // one. (It takes the controller's placement when it is made.)
+    let hashed = PodSpec {
+        node_selector: None,
+        tolerations: None,
+        ..pod_spec.clone()
+    };
     let mut meta = metadata(mpc, rosmaster_pod_name(mpc), "rosmaster");
-    meta.annotations = Some(BTreeMap::from([(
-        ANNOTATION_SPEC_HASH.to_owned(),
-        short_hash(&pod_spec),
-    )]));
+    meta.annotations = Some(BTreeMap::from([(ANNOTATION_SPEC_HASH.to_owned(), short_hash(&hashed))]));
     Some(Pod {
         metadata: meta,
         spec: Some(pod_spec),

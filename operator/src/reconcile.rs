@@ -1125,7 +1125,15 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
             .await;
             Ok(live)
         }
-        Some(_) => Ok(pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?),
+        Some(live) => {
+            // Its placement is the one it was made with (see desired::rosmaster_pod).
+            let mut want = want;
+            if let (Some(w), Some(l)) = (want.spec.as_mut(), live.spec.as_ref()) {
+                w.node_selector = l.node_selector.clone();
+                w.tolerations = l.tolerations.clone();
+            }
+            Ok(pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?)
+        }
         None => {
             let created = pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?;
             ctx.event_about(

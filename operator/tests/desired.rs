@@ -383,6 +383,16 @@ fn resources_and_placement_come_from_the_spec() {
         master.spec.as_ref().and_then(|s| s.tolerations.as_ref()).map(Vec::len),
         Some(1)
     );
+    // A later change of the MPC pods' placement (a live migration) does not replace it.
+    let mut moved = mpc.clone();
+    moved.spec.controller.node_selector =
+        Some(BTreeMap::from([("kubernetes.io/hostname".to_owned(), "n2".to_owned())]));
+    let after = desired::rosmaster_pod(&moved).expect("master");
+    assert_eq!(desired::pod_spec_hash(&after), desired::pod_spec_hash(&master));
+    let mut new_image = mpc.clone();
+    new_image.spec.ros_master.image = "localhost/other:1".into();
+    let replaced = desired::rosmaster_pod(&new_image).expect("master");
+    assert_ne!(desired::pod_spec_hash(&replaced), desired::pod_spec_hash(&master));
 }
 
 #[test]
