@@ -183,7 +183,7 @@ wait_for() { # COMPONENT DESCRIPTION TIMEOUT COMMAND...
 ensure_packages() {
   local missing=() p
   local -A need=([containerd]=containerd [ctr]=containerd [runc]=runc [openssl]=openssl
-                 [buildah]=buildah [curl]=curl [ip]=iproute2 [findmnt]=util-linux [iptables]=iptables
+                 [buildah]=buildah [curl]=curl [ip]=iproute2 [findmnt]=util-linux [nsenter]=util-linux [iptables]=iptables
                  [conntrack]=conntrack)
   for p in "${!need[@]}"; do command -v "$p" >/dev/null || missing+=("${need[$p]}"); done
   [[ -x /usr/lib/cni/bridge && -x /usr/lib/cni/host-local && -x /usr/lib/cni/loopback ]] \

@@ -5,6 +5,11 @@
 //! SIGSTOP for 2 s then SIGCONT. For each fault it prints the longest time the UAV went
 //! without a command (p50 and max over the runs, from every command's arrival on the UAV
 //! side) beside the 1 s an autopilot waits (PX4 `COM_OF_LOSS_T`): `BENCH:` lines.
+//!
+//! Every kill -9 hits a container that has not crashed before (the kubelet delays the
+//! restart of one that crashed within 10 minutes, 10 s more each time): with a standby the
+//! killed pod, standing by after its restart, is replaced by a new one; without, a
+//! configuration change hands command to a new pod first.
 
 use std::net::{IpAddr, SocketAddr};
 use std::time::Duration;
@@ -113,6 +118,9 @@ fn spec(master_port: u16, metrics_port: u16) -> anyhow::Result<MpcController> {
     slo.consecutive_breaches = 3;
     slo.no_data = NoDataPolicy::Inconclusive;
     mpc.spec.rollout.auto_rollback = false;
+    mpc.spec.rollout.analysis = GoDuration::from_secs(3);
+    mpc.spec.rollout.preflight = Some(GoDuration::from_secs(3));
+    mpc.spec.rollout.keep_previous = Some(GoDuration::from_secs(2));
     mpc.spec.standby.enabled = true;
     Ok(mpc)
 }
@@ -153,6 +161,7 @@ async fn failovers_and_restarts_measured_at_the_uav() -> anyhow::Result<()> {
     };
     let faults = [Fault::Kill, Fault::ForceDelete, Fault::Pause];
     let mut events: Vec<(bool, Fault, f64)> = Vec::new();
+    let mut horizon = 100;
     for standby in [true, false] {
         if !standby {
             mpc.spec.standby.enabled = false;
@@ -160,12 +169,48 @@ async fn failovers_and_restarts_measured_at_the_uav() -> anyhow::Result<()> {
         }
         for fault in faults {
             for i in 0..runs {
+                if fault == Fault::Kill && !standby {
+                    // A new pod commands: a configuration change, pre-flown and handed over.
+                    let before = b.ns.status(&b.name).await?.handovers;
+                    horizon = if horizon == 100 { 90 } else { 100 };
+                    mpc.spec.mpc.horizon = horizon;
+                    apply(&b.ns, &mpc).await?;
+                    wait_for(
+                        Duration::from_secs(120),
+                        || async { Ok((b.ns.status(&b.name).await?.handovers > before).then_some(())) },
+                        || async { format!("a handover to a new pod\n{}", b.ns.describe().await) },
+                    )
+                    .await?;
+                }
                 let (pod, port) = b.commander(standby).await?;
                 // A second of steady flight between faults.
                 tokio::time::sleep(Duration::from_secs(1)).await;
                 let at = b.fault(fault, &pod, port).await?;
                 println!("fault {i}: {fault:?} of {pod} (standby {standby})");
                 events.push((standby, fault, at));
+                if fault == Fault::Kill && standby {
+                    // The killed pod stands by once restarted: a new pod takes its place.
+                    let (next, _) = b.commander(true).await?;
+                    anyhow::ensure!(next != pod, "{pod} still commands after its kill");
+                    kubectl(&["-n", &b.ns.name, "delete", "pod", &pod, "--wait=false"])?;
+                    wait_for(
+                        Duration::from_secs(120),
+                        || async {
+                            let st = b.ns.status(&b.name).await?;
+                            let armed = st
+                                .standby
+                                .as_ref()
+                                .is_some_and(|s| s.armed && s.pod.as_deref() != Some(pod.as_str()));
+                            let ready = st
+                                .conditions
+                                .iter()
+                                .any(|c| c.type_ == "StandbyReady" && c.status == "True");
+                            Ok((armed && ready).then_some(()))
+                        },
+                        || async { format!("a new standby armed in place of {pod}\n{}", b.ns.describe().await) },
+                    )
+                    .await?;
+                }
             }
         }
     }
@@ -179,14 +224,20 @@ async fn failovers_and_restarts_measured_at_the_uav() -> anyhow::Result<()> {
         num(&summary, "duration_s")
     );
     println!("BENCH: | fault | standby | runs | longest gap at the UAV, p50 / max | seq back or twice |");
+    // Each fault's window ends where the next begins.
+    let ends: Vec<f64> = events.iter().skip(1).map(|e| e.2).chain([unix_now()]).collect();
     for standby in [true, false] {
         for fault in faults {
             let mut gaps = Vec::new();
             let mut anomalies = 0.0;
-            for (s, f, at) in events.iter().filter(|(s, f, _)| *s == standby && *f == fault) {
-                let _ = (s, f);
+            for (k, (_, _, at)) in events
+                .iter()
+                .enumerate()
+                .filter(|(_, (s, f, _))| *s == standby && *f == fault)
+            {
                 let from = at - started;
-                let g = command_gaps(&report, from, from + if standby { 5.0 } else { 20.0 })?;
+                let to = (ends[k] - started).min(from + 20.0);
+                let g = command_gaps(&report, from, to)?;
                 gaps.push(num(&g, "max_gap_ms"));
                 anomalies += num(&g, "seq_regressions") + num(&g, "seq_duplicates");
             }

@@ -1203,13 +1203,17 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         rate_hz = config.mpc.rate_hz,
         "control law ready"
     );
-    let handover = Handover::new(args.role, config.mpc.period(), Instant::now());
-    // The record of a command given before a restart of the container: acted on once the
-    // command topic can be seen (below).
+    let mut handover = Handover::new(args.role, config.mpc.period(), Instant::now());
+    // The record of a command given before a restart of the container: its seq is the
+    // floor of every command from now on; the resume waits until the command topic can be
+    // seen (below).
     let record = args.command_record.as_deref().and_then(crate::resume::read);
     let resume = record
         .and_then(|r| crate::resume::resume_from(&r, Time::now().as_nanos(), config.mpc.period()))
         .filter(|_| args.role == Role::Shadow);
+    if let Some(r) = resume {
+        handover.seed_seq_floor(r.seq_floor, r.last_stamp_ns);
+    }
     if record.is_some() && resume.is_none() {
         debug!(record = ?record, "no command to resume");
     }

@@ -382,6 +382,18 @@ impl Handover {
         self.resuming = false;
     }
 
+    /// At start, after its container restarted while it commanded: every command it sends
+    /// from now on, however it gets command (its resume, or a takeover the operator asks
+    /// for first), continues above `seq_floor`, so the UAV never sees the sequence go back.
+    pub fn seed_seq_floor(&mut self, seq_floor: u32, stamp_ns: i64) {
+        if self.foreign.highest.is_none_or(|h| h.seq < seq_floor) {
+            self.foreign.highest = Some(Stamped {
+                seq: seq_floor,
+                stamp_ns,
+            });
+        }
+    }
+
     /// At start, after its container restarted while it commanded: it stands by for its
     /// own term and takes command back once the topic is silent for `failover_after` and
     /// the UAV's state arrives, continuing above every seq it can have sent.
@@ -1925,5 +1937,15 @@ mod tests {
             b.h.arm_standby(arm(1, 30), c.at(301.0).at).map_err(|r| r.status),
             Err(409)
         );
+    }
+
+    #[test]
+    fn a_restarted_commander_handed_command_by_silence_before_its_resume_continues_above_its_floor() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Shadow, c);
+        a.h.seed_seq_floor(700, c.at(0.0).wall_ns);
+        assert!(a.h.takeover(&takeover(3, None), true, c.at(1.0)).is_ok());
+        let (plan, _) = a.h.plan_step(c.at(40.0));
+        assert_eq!((plan.publish, plan.next_seq), (true, Some(701)));
     }
 }
