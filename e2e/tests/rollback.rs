@@ -1501,8 +1501,9 @@ async fn counter_of(s: &Setup, name: &str, counter: &str) -> anyhow::Result<Vec<
 /// roscpp or rospy node (it never registers again with the new master): the flight goes
 /// on over the links; the controllers register the UAV's publisher and subscriber again
 /// with the new master, so that a pod made afterwards meets the UAV: a failover, whose
-/// new standby is made after the restart, and a handover to a new revision, pre-flown on
-/// the UAV's state and taking command of it. `MASTER:` lines.
+/// new standby is made after the restart, a handover to a new revision, pre-flown on the
+/// UAV's state and taking command of it, and a rollback of a revision that breaches once
+/// it commands. `MASTER:` lines.
 #[tokio::test]
 async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() -> anyhow::Result<()> {
     let Some(s) = setup("master").await? else {
@@ -1576,6 +1577,34 @@ async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() 
         "MASTER: handover after the restart, {:.1} s after the spec change: {note}",
         switched - changed
     );
+    exactly_one_commander(&s, &name, &rev2).await?;
+    wait_status(&s.ns, &name, "revision 2 stable", Duration::from_secs(60), |st| {
+        st.stable_revision.as_deref() == Some(rev2.as_str())
+    })
+    .await?;
+
+    // A rollback: a revision that passes its pre-flight (a shadow has no downlink) and
+    // breaches a downlink objective no link meets once it commands, handed back.
+    let mut bad = with_horizon(&good, 70);
+    bad.spec.rollout.auto_rollback = true;
+    bad.spec.slo.downlink_p99 = Some(GoDuration(Duration::from_micros(1)));
+    let (rev3, _) = apply_revision(&s, &bad).await?;
+    wait_handed_over(&s, &name, &rev3, Duration::from_secs(120)).await?;
+    let st = wait_status(
+        &s.ns,
+        &name,
+        "the rollback to revision 2",
+        Duration::from_secs(120),
+        |st| {
+            st.last_rollback
+                .as_ref()
+                .is_some_and(|r| r.from == rev3 && r.to == rev2)
+                && st.current_revision.as_deref() == Some(rev2.as_str())
+        },
+    )
+    .await?;
+    let (back_at, note) = recorded_handover(&s, &name, &st).await?;
+    println!("MASTER: rollback after the restart: {note}");
     tokio::time::sleep(Duration::from_secs(3)).await;
     exactly_one_commander(&s, &name, &rev2).await?;
 
@@ -1588,6 +1617,7 @@ async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() 
         ("master deleted", deleted - started, back - started + 2.0),
         ("failover", killed - started - AROUND_S, killed - started + 3.0),
         ("handover", switched - started - AROUND_S, switched - started + 3.0),
+        ("rollback", back_at - started - AROUND_S, back_at - started + 3.0),
     ];
     for (what, from, to) in windows {
         let gaps = command_gaps(&report, from, to)?;
@@ -1634,40 +1664,52 @@ async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow
     let _operator = OperatorProcess::start(&s.ns.name, "restarts")?;
     let (mut good, rev, flight) = fly_stable_for_faults(&s, "node-restarts").await?;
     let name = good.name_any();
-    good.spec.standby.enabled = true;
-    apply(&s.ns, &good).await?;
-    armed_standby(&s, &name, "").await?;
-    let pods_before: Vec<(String, String)> = mpc_pods(&s.ns, &name)
-        .await?
-        .iter()
-        .map(|p| (p.name_any(), p.uid().unwrap_or_default()))
-        .collect();
     let mut windows = Vec::new();
-    for component in ["containerd", "kubelet"] {
-        let at = unix_now();
-        let out = std::process::Command::new(&script)
-            .args(["restart", component])
-            .output()?;
-        anyhow::ensure!(
-            out.status.success(),
-            "cluster.sh restart {component}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let done = unix_now();
-        // The kubelet resyncs its pods and probes them again.
-        tokio::time::sleep(Duration::from_secs(5)).await;
-        let st = armed_standby(&s, &name, "").await?;
-        exactly_one_commander(&s, &name, &rev).await?;
-        assert_eq!(st.failovers, 0, "{component}: nobody failed over");
-        println!("NODE: {component} restarted in {:.1} s mid-flight", done - at);
-        windows.push((component, at, done + 5.0));
+    // Without a standby, then with one.
+    for standby in [false, true] {
+        if standby {
+            good.spec.standby.enabled = true;
+            apply(&s.ns, &good).await?;
+            armed_standby(&s, &name, "").await?;
+        }
+        let pods = || async {
+            Ok::<_, anyhow::Error>(
+                mpc_pods(&s.ns, &name)
+                    .await?
+                    .iter()
+                    .map(|p| (p.name_any(), p.uid().unwrap_or_default()))
+                    .collect::<Vec<(String, String)>>(),
+            )
+        };
+        let pods_before = pods().await?;
+        for component in ["containerd", "kubelet"] {
+            let at = unix_now();
+            let out = std::process::Command::new(&script)
+                .args(["restart", component])
+                .output()?;
+            anyhow::ensure!(
+                out.status.success(),
+                "cluster.sh restart {component}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let done = unix_now();
+            // The kubelet resyncs its pods and probes them again.
+            tokio::time::sleep(Duration::from_secs(5)).await;
+            let st = if standby {
+                armed_standby(&s, &name, "").await?
+            } else {
+                s.ns.status(&name).await?
+            };
+            exactly_one_commander(&s, &name, &rev).await?;
+            assert_eq!(st.failovers, 0, "{component}: nobody failed over");
+            println!(
+                "NODE: {component} restarted in {:.1} s mid-flight (standby {standby})",
+                done - at
+            );
+            windows.push((component, standby, at, done + 5.0));
+        }
+        assert_eq!(pods_before, pods().await?, "the same pods run on (standby {standby})");
     }
-    let pods_after: Vec<(String, String)> = mpc_pods(&s.ns, &name)
-        .await?
-        .iter()
-        .map(|p| (p.name_any(), p.uid().unwrap_or_default()))
-        .collect();
-    assert_eq!(pods_before, pods_after, "the same pods run on");
     let st = s.ns.status(&name).await?;
     let restarts = st.controller.as_ref().map_or(-1, |c| c.restarts);
     assert_eq!(restarts, 0, "the commanding container never restarted");
@@ -1675,12 +1717,12 @@ async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow
     let summary = flight.stop().await?;
     let started = flight_start(&report)?;
     let errors = axis_errors(&report)?;
-    for (component, from, to) in windows {
+    for (component, standby, from, to) in windows {
         let gaps = command_gaps(&report, from - started - AROUND_S, to - started)?;
         let (during, _) = max_axis_error(&errors, from - started, to - started);
         println!(
-            "NODE: {component}: at the UAV the largest gap {:.1} ms, seq regressions {}, duplicates {}; largest \
-             axis error {during:.3} m",
+            "NODE: {component} (standby {standby}): at the UAV the largest gap {:.1} ms, seq regressions {}, \
+             duplicates {}; largest axis error {during:.3} m",
             num(&gaps, "max_gap_ms"),
             gaps["seq_regressions"],
             gaps["seq_duplicates"]

@@ -598,9 +598,31 @@ fn handover_in_flight(state: &RolloutState, now: Timestamp) -> bool {
         .is_some_and(|h| secs(&h.requested_at, now) <= HANDOVER_SETTLE_SECONDS && h.last_error.is_none())
 }
 
+/// How long after the last command it saw an armed standby is left to take command by
+/// itself before the operator hands command by silence (it fails over within
+/// `failoverAfter` of the silence; this is for one that cannot).
+pub const STANDBY_FAILOVER_GRACE_MS: f64 = 2000.0;
+
 /// No controller commands: hand command to a ready shadow, or make the target's pod.
 fn restore(state: &mut RolloutState, world: &World<'_>, target: &str, out: &mut Plan) {
     if handover_in_flight(state, world.now) {
+        return;
+    }
+    // An armed standby that could take command saw the silence begin a moment ago: it
+    // takes command by itself; a takeover now would race it (the commander's pod deleted,
+    // say, while its process still publishes).
+    let failing_over = world.pods.iter().any(|p| {
+        !p.terminating
+            && p.report.as_ref().is_some_and(|r| {
+                r.standby.armed
+                    && r.standby.unable.is_none()
+                    && r.standby
+                        .last_command_age_ms
+                        .is_some_and(|a| a < STANDBY_FAILOVER_GRACE_MS)
+            })
+    });
+    if failing_over {
+        out.soon = true;
         return;
     }
     let last = state.commanding.as_ref().map(|c| c.pod.clone());

@@ -1267,3 +1267,42 @@ fn a_planned_rollout_holds_the_standby_and_the_old_revisions_spares_go_after_it(
         [("r1", true)]
     );
 }
+
+#[test]
+fn without_a_commander_an_armed_standby_is_left_to_take_command_by_itself() {
+    let spec = StandbySpec {
+        enabled: true,
+        ..StandbySpec::default()
+    };
+    let (slo, rollout) = (SloSpec::default(), RolloutSpec::default());
+    let none = BTreeMap::new();
+    // The commander's pod was deleted; its process may still publish. The standby is
+    // armed and saw a command 40 ms ago.
+    let mut standby = live("uav1-mpc-r1-s1", "r1", 1, Role::Shadow, 0);
+    if let Some(r) = standby.report.as_mut() {
+        r.standby.armed = true;
+        r.standby.guarded_term = Some(1);
+        r.standby.last_command_age_ms = Some(40.0);
+    }
+    let pods = vec![standby.clone()];
+    let p = plan::plan(
+        &commanding("uav1-mpc-r1", 1),
+        &standby_world(&pods, &none, &spec, 30),
+        &slo,
+        &rollout,
+    );
+    assert_eq!(p.takeover, None, "no takeover races the standby's failover");
+    assert!(p.soon && p.create.is_empty());
+    // Still nobody commands 2 s after the last command: the operator hands command.
+    if let Some(r) = standby.report.as_mut() {
+        r.standby.last_command_age_ms = Some(2500.0);
+    }
+    let pods = vec![standby];
+    let p = plan::plan(
+        &commanding("uav1-mpc-r1", 1),
+        &standby_world(&pods, &none, &spec, 33),
+        &slo,
+        &rollout,
+    );
+    assert_eq!(p.takeover.map(|t| t.pod), Some("uav1-mpc-r1-s1".to_owned()));
+}

@@ -398,6 +398,12 @@ impl Handover {
     /// own term and takes command back once the topic is silent for `failover_after` and
     /// the UAV's state arrives, continuing above every seq it can have sent.
     pub fn resume(&mut self, r: crate::resume::Resume, failover_after: Duration, now: Instant) -> Result<(), Refused> {
+        if self.standby.arm().is_some() || self.role == Role::Active {
+            // The operator armed it (or gave it command) first: that arm, for the
+            // commander's term, stands.
+            self.seed_seq_floor(r.seq_floor, r.last_stamp_ns);
+            return Ok(());
+        }
         let arm = Arm {
             term: r.term,
             failover_after,
@@ -1947,5 +1953,24 @@ mod tests {
         assert!(a.h.takeover(&takeover(3, None), true, c.at(1.0)).is_ok());
         let (plan, _) = a.h.plan_step(c.at(40.0));
         assert_eq!((plan.publish, plan.next_seq), (true, Some(701)));
+    }
+
+    #[test]
+    fn a_late_resume_leaves_the_operators_arm_in_force() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Shadow, c);
+        assert_eq!(a.h.arm_standby(arm(2, 30), c.at(0.0).at), Ok(()));
+        let r = crate::resume::Resume {
+            term: 1,
+            seq_floor: 500,
+            last_stamp_ns: c.at(0.0).wall_ns,
+            since: Duration::from_millis(900),
+        };
+        assert_eq!(a.h.resume(r, 3 * P, c.at(5.0).at), Ok(()));
+        assert_eq!(a.h.standby_state(c.at(5.0).at, true).guarded_term, Some(2));
+        // Its failover is the operator's standby's (term 3), above the floor.
+        let (plan, _) = a.h.plan_step(c.at(40.0));
+        assert_eq!((plan.publish, plan.next_seq), (true, Some(500 + 1 + 4)));
+        assert_eq!(a.h.term(), 3);
     }
 }
