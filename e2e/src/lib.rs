@@ -853,7 +853,12 @@ pub fn command_gaps(report: &Path, from: f64, to: f64) -> anyhow::Result<serde_j
     let out = Command::new(uav_sim_binary()?)
         .arg("gaps")
         .arg(report)
-        .args(["--from", &format!("{from:.3}"), "--to", &format!("{to:.3}")])
+        // A window that begins before the flight's t = 0 (an event right as it started)
+        // begins at 0: nothing arrived before.
+        .args([
+            format!("--from={:.3}", from.max(0.0)),
+            format!("--to={:.3}", to.max(0.0)),
+        ])
         .output()?;
     if !out.status.success() {
         bail!(
