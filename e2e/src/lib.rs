@@ -869,3 +869,48 @@ pub fn command_gaps(report: &Path, from: f64, to: f64) -> anyhow::Result<serde_j
     }
     Ok(serde_json::from_slice(&out.stdout)?)
 }
+
+/// Whether the status has condition `type_` with status `value`.
+pub fn has_condition(status: &MpcControllerStatus, type_: &str, value: &str) -> bool {
+    status.conditions.iter().any(|c| c.type_ == type_ && c.status == value)
+}
+
+/// Waits until the status of MpcController `name` satisfies `check`; the namespace's
+/// description with `what` when it does not within `timeout`.
+pub async fn wait_status(
+    ns: &TestNamespace,
+    name: &str,
+    what: &str,
+    timeout: Duration,
+    check: impl Fn(&MpcControllerStatus) -> bool,
+) -> anyhow::Result<MpcControllerStatus> {
+    let check = &check;
+    wait_for(
+        timeout,
+        || async move {
+            let s = ns.status(name).await?;
+            Ok(check(&s).then_some(s))
+        },
+        || async move { format!("{what}\n{}", ns.describe().await) },
+    )
+    .await
+}
+
+/// A number of a JSON object (NaN when missing), as the simulator's reports have them.
+pub fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or(f64::NAN)
+}
+
+/// A benchmark's setting from the environment, or `default`.
+pub fn setting(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+/// The median and the maximum (NaN for none).
+pub fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    (v[(v.len() - 1) / 2], v[v.len() - 1])
+}

@@ -19,18 +19,6 @@ use edge_mpc_e2e::*;
 use edge_mpc_operator::crd::{MpcController, NoDataPolicy};
 use kube::ResourceExt;
 
-fn setting(name: &str, default: usize) -> usize {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
-}
-
-fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    (v[(v.len() - 1) / 2], v[v.len() - 1])
-}
-
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Fault {
     Kill,
@@ -255,8 +243,4 @@ async fn failovers_and_restarts_measured_at_the_uav() -> anyhow::Result<()> {
         summary["failsafe_engagements"], summary["max_error_m"]
     );
     Ok(())
-}
-
-fn num(v: &serde_json::Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or(f64::NAN)
 }

@@ -19,18 +19,6 @@ use kube::ResourceExt;
 /// Seconds either side of a handover over which the command gaps are also summed up.
 const AROUND_S: f64 = 1.0;
 
-fn setting(name: &str, default: usize) -> usize {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
-}
-
-fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    (v[(v.len() - 1) / 2], v[v.len() - 1])
-}
-
 /// Waits until the last handover is one to a revision other than `from`, completed
 /// after `after` handovers; returns the status.
 async fn next_handover(ns: &TestNamespace, name: &str, count: u64, what: &str) -> anyhow::Result<MpcControllerStatus> {

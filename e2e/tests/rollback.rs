@@ -148,30 +148,6 @@ fn condition<'a>(status: &'a MpcControllerStatus, type_: &str) -> Option<&'a Con
     status.conditions.iter().find(|c| c.type_ == type_)
 }
 
-fn has_condition(status: &MpcControllerStatus, type_: &str, value: &str) -> bool {
-    condition(status, type_).is_some_and(|c| c.status == value)
-}
-
-/// Waits until the status satisfies `check`.
-async fn wait_status(
-    ns: &TestNamespace,
-    name: &str,
-    what: &str,
-    timeout: Duration,
-    check: impl Fn(&MpcControllerStatus) -> bool,
-) -> anyhow::Result<MpcControllerStatus> {
-    let check = &check;
-    wait_for(
-        timeout,
-        || async move {
-            let s = ns.status(name).await?;
-            Ok(check(&s).then_some(s))
-        },
-        || async move { format!("{what}\n{}", ns.describe().await) },
-    )
-    .await
-}
-
 /// Applies `mpc` and returns the revision it asks for, once the operator has recorded it.
 async fn apply_revision(s: &Setup, mpc: &MpcController) -> anyhow::Result<(String, f64)> {
     let name = mpc.name_any();
@@ -323,10 +299,6 @@ fn max_axis_error(errors: &[(f64, f64)], from: f64, to: f64) -> (f64, usize) {
 /// A measurement at most `bound` (a missing one, NaN, is not).
 fn within(value: f64, bound: f64) -> bool {
     value.is_finite() && value <= bound
-}
-
-fn num(v: &Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or(f64::NAN)
 }
 
 /// Measures each window's command gaps at the UAV and the tracking error in it, prints

@@ -23,7 +23,7 @@ use std::time::Duration;
 
 use edge_mpc_config::Duration as GoDuration;
 use edge_mpc_e2e::*;
-use edge_mpc_operator::crd::{AntiAffinity, MpcController, MpcControllerStatus, NoDataPolicy};
+use edge_mpc_operator::crd::{AntiAffinity, MpcController, NoDataPolicy};
 use kube::ResourceExt;
 
 const TOLERANCE_M: f64 = 0.4;
@@ -74,29 +74,6 @@ impl Drop for SecondNode {
     fn drop(&mut self) {
         let _ = self.remove();
     }
-}
-
-fn has_condition(st: &MpcControllerStatus, type_: &str, value: &str) -> bool {
-    st.conditions.iter().any(|c| c.type_ == type_ && c.status == value)
-}
-
-async fn wait_status(
-    ns: &TestNamespace,
-    name: &str,
-    what: &str,
-    timeout: Duration,
-    check: impl Fn(&MpcControllerStatus) -> bool,
-) -> anyhow::Result<MpcControllerStatus> {
-    let check = &check;
-    wait_for(
-        timeout,
-        || async move {
-            let s = ns.status(name).await?;
-            Ok(check(&s).then_some(s))
-        },
-        || async move { format!("{what}\n{}", ns.describe().await) },
-    )
-    .await
 }
 
 /// Where each MPC pod of `name` runs: pod -> node.
@@ -169,10 +146,6 @@ fn spec(master_port: u16, metrics_port: u16) -> anyhow::Result<MpcController> {
 
 fn gaps(report: &Path, started: f64, from: f64, to: f64) -> anyhow::Result<serde_json::Value> {
     command_gaps(report, from - started, to - started)
-}
-
-fn num(v: &serde_json::Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or(f64::NAN)
 }
 
 #[tokio::test]

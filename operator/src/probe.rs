@@ -91,63 +91,41 @@ impl StatusProbe {
         timeout: Duration,
     ) -> Result<TakeoverResponse, String> {
         let url = format!("{base}{TAKEOVER_PATH}");
-        let call = async {
-            let body = serde_json::to_vec(request).map_err(|e| e.to_string())?;
-            let req = hyper::Request::post(url.as_str())
-                .header(hyper::header::CONTENT_TYPE, "application/json")
-                .body(Full::new(Bytes::from(body)))
-                .map_err(|e| e.to_string())?;
-            let (status, body) = exchange(&self.post, req).await?;
-            if status.is_success() {
-                serde_json::from_slice::<TakeoverResponse>(&body).map_err(|e| format!("not a takeover answer: {e}"))
-            } else {
-                let why = serde_json::from_slice::<Refusal>(&body)
-                    .map(|r| r.error)
-                    .unwrap_or_else(|_| String::from_utf8_lossy(&body).into_owned());
-                Err(format!("HTTP {status}: {why}"))
-            }
-        };
-        match tokio::time::timeout(timeout, call).await {
-            Ok(r) => r.map_err(|e| format!("{url}: {e}")),
-            Err(_) => Err(format!("{url}: no answer within {timeout:?}")),
-        }
+        self.call(hyper::Method::POST, &url, Some(request), "a takeover answer", timeout)
+            .await
     }
 
     /// Arms the controller at `base` as the standby.
     pub async fn arm(&self, base: &str, request: &ArmRequest, timeout: Duration) -> Result<StandbyState, String> {
-        self.standby_call(
-            hyper::Method::POST,
-            &format!("{base}{STANDBY_PATH}"),
-            Some(request),
-            timeout,
-        )
-        .await
+        let url = format!("{base}{STANDBY_PATH}");
+        self.call(hyper::Method::POST, &url, Some(request), "a standby state", timeout)
+            .await
     }
 
     /// Holds the standby at `base`.
     pub async fn hold(&self, base: &str, request: &HoldRequest, timeout: Duration) -> Result<StandbyState, String> {
-        self.standby_call(
-            hyper::Method::POST,
-            &format!("{base}{HOLD_PATH}"),
-            Some(request),
-            timeout,
-        )
-        .await
+        let url = format!("{base}{HOLD_PATH}");
+        self.call(hyper::Method::POST, &url, Some(request), "a standby state", timeout)
+            .await
     }
 
     /// Disarms the standby at `base`.
     pub async fn disarm(&self, base: &str, timeout: Duration) -> Result<StandbyState, String> {
-        self.standby_call::<()>(hyper::Method::DELETE, &format!("{base}{STANDBY_PATH}"), None, timeout)
+        let url = format!("{base}{STANDBY_PATH}");
+        self.call::<(), _>(hyper::Method::DELETE, &url, None, "a standby state", timeout)
             .await
     }
 
-    async fn standby_call<T: serde::Serialize>(
+    /// One JSON call to a controller: its answer as `A`, or its refusal (or what went
+    /// wrong) in words, prefixed with the URL.
+    async fn call<T: serde::Serialize, A: serde::de::DeserializeOwned>(
         &self,
         method: hyper::Method,
         url: &str,
         body: Option<&T>,
+        what: &str,
         timeout: Duration,
-    ) -> Result<StandbyState, String> {
+    ) -> Result<A, String> {
         let call = async {
             let bytes = match body {
                 Some(b) => serde_json::to_vec(b).map_err(|e| e.to_string())?,
@@ -161,7 +139,7 @@ impl StatusProbe {
                 .map_err(|e| e.to_string())?;
             let (status, body) = exchange(&self.post, req).await?;
             if status.is_success() {
-                serde_json::from_slice::<StandbyState>(&body).map_err(|e| format!("not a standby state: {e}"))
+                serde_json::from_slice::<A>(&body).map_err(|e| format!("not {what}: {e}"))
             } else {
                 let why = serde_json::from_slice::<Refusal>(&body)
                     .map(|r| r.error)
