@@ -385,6 +385,22 @@ async fn reconciling_again_changes_nothing_and_puts_children_back() -> anyhow::R
     )
     .await?;
     wait_condition(&ns, &name, "Ready", "True", READY_TIMEOUT).await?;
+    // The controller registers with the new master at its next check of the master
+    // (every 500 ms); its pod's Ready condition can still be the one from before.
+    let node = node_ip(&client).await?;
+    if is_local_address(node) {
+        let slot: u16 = commanding_pod(&ns, &name)
+            .await?
+            .and_then(|p| p.labels().get("edgempc.io/slot").and_then(|s| s.parse().ok()))
+            .unwrap_or(0);
+        let addr = SocketAddr::new(node, mpc.spec.controller.metrics_port + slot);
+        wait_for(
+            Duration::from_secs(30),
+            || async { Ok((http(addr, "GET", "/readyz", "text/plain", "").await?.0 == 200).then_some(())) },
+            || async { format!("the controller registered with the new master\n{}", ns.describe().await) },
+        )
+        .await?;
+    }
     check_running(&client, &ns, &mpc).await?;
 
     // A configuration change flies the new revision in shadow and hands command to it.
