@@ -1937,11 +1937,19 @@ spec:
                 - execution
                 - uplink
                 type: object
+              observedAbort:
+                description: The value of the `edgempc.io/abort` annotation the operator last acted on.
+                nullable: true
+                type: string
               observedGeneration:
                 description: The generation of the spec this status describes.
                 format: int64
                 nullable: true
                 type: integer
+              observedPromote:
+                description: The value of the `edgempc.io/promote` annotation the operator last acted on.
+                nullable: true
+                type: string
               observedRetry:
                 description: The value of the `edgempc.io/retry` annotation the operator last acted on.
                 nullable: true
@@ -2038,6 +2046,11 @@ spec:
                   phase:
                     description: Starting (pod not ready yet), Analyzing, Passed or Failed.
                     type: string
+                  promoted:
+                    description: |-
+                      Promoted by hand (the `edgempc.io/promote` annotation): it passes as soon as its
+                      pod is ready and standing by, whatever the rest of the period would have shown.
+                    type: boolean
                   readyAt:
                     description: 'When its pod became ready: the pre-flight period counts from here.'
                     format: date-time

@@ -500,6 +500,12 @@ pub struct MpcControllerStatus {
     /// The value of the `edgempc.io/retry` annotation the operator last acted on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observed_retry: Option<String>,
+    /// The value of the `edgempc.io/promote` annotation the operator last acted on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_promote: Option<String>,
+    /// The value of the `edgempc.io/abort` annotation the operator last acted on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_abort: Option<String>,
     /// The highest command term the operator has handed out; every takeover carries a
     /// larger one, so a stale request cannot move command.
     #[serde(default, skip_serializing_if = "is_zero")]
@@ -639,6 +645,10 @@ pub struct PreflightStatus {
     /// Why it failed, with the numbers, once it has.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub message: Option<String>,
+    /// Promoted by hand (the `edgempc.io/promote` annotation): it passes as soon as its
+    /// pod is ready and standing by, whatever the rest of the period would have shown.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub promoted: bool,
 }
 
 /// One handover: who gave command to whom, at which term, and what the incoming

@@ -9,6 +9,7 @@
 pub mod crd;
 pub mod desired;
 pub mod http;
+pub mod manual;
 pub mod metrics;
 pub mod names;
 pub mod plan;

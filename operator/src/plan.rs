@@ -111,6 +111,9 @@ pub struct World<'a> {
     /// The hot standby asked for, and the control rate its default silence counts in.
     pub standby: &'a StandbySpec,
     pub rate_hz: f64,
+    /// The pause annotation is set: no pod is created or deleted, and no revision takes
+    /// command for a rollout ([`crate::manual`]).
+    pub paused: bool,
 }
 
 /// A pod to make.
@@ -197,6 +200,8 @@ pub struct Plan {
     pub soon: bool,
     /// The hot standby: its pod, and the calls to make.
     pub standby: StandbyPlan,
+    /// What the pause withheld this pass, in words (empty when not paused).
+    pub withheld: Vec<String>,
 }
 
 fn secs(from: &Time, to: Timestamp) -> f64 {
@@ -334,7 +339,7 @@ pub fn plan(state: &RolloutState, world: &World<'_>, slo_spec: &SloSpec, rollout
         evaluation: standby_pod.and_then(|p| world.evaluations.get(&p.name)),
         previous: state.standby.as_ref(),
         slo: slo_spec,
-        free_slot: if world.can_create {
+        free_slot: if world.can_create && !world.paused {
             crate::desired::free_slot(&used)
         } else {
             None
@@ -370,6 +375,9 @@ pub fn plan(state: &RolloutState, world: &World<'_>, slo_spec: &SloSpec, rollout
             out.delete.push(p.name.clone());
         }
     }
+    if world.paused {
+        withhold(&mut out);
+    }
     out.shadow = state
         .preflight
         .as_ref()
@@ -386,6 +394,18 @@ pub fn plan(state: &RolloutState, world: &World<'_>, slo_spec: &SloSpec, rollout
     out.state = state;
     out.effects = effects;
     out
+}
+
+/// The pause: what the plan would create or delete is withheld, and said.
+fn withhold(out: &mut Plan) {
+    for n in out.create.drain(..) {
+        let what = if n.standby { "a standby pod" } else { "a pod" };
+        out.withheld.push(format!("create {what} of revision {}", n.revision));
+    }
+    for d in out.delete.drain(..) {
+        out.withheld.push(format!("delete pod {d}"));
+    }
+    out.standby.create = None;
 }
 
 /// Updates the record of who commands from what the pods report, and completes a
@@ -644,6 +664,7 @@ fn restore(state: &mut RolloutState, world: &World<'_>, target: &str, out: &mut 
         return;
     }
     if pod_of(world.pods, target).is_none() && world.can_create {
+        // Withheld at the end of the plan while paused.
         create(world, target, out);
     }
 }
@@ -690,6 +711,17 @@ fn change(
         return;
     }
     let reason = if rolling_back { REASON_ROLLBACK } else { REASON_ROLLOUT };
+    // Paused: no pre-flight starts (its pod would have to be made).
+    if world.paused
+        && !state
+            .preflight
+            .as_ref()
+            .is_some_and(|p| p.revision == target && p.phase != PREFLIGHT_FAILED_PHASE)
+    {
+        out.withheld
+            .push(format!("start the pre-flight of revision {target} ({reason})"));
+        return;
+    }
     let mut pf = match state.preflight.take() {
         Some(p) if p.revision == target && p.phase != PREFLIGHT_FAILED_PHASE => p,
         _ => {
@@ -709,6 +741,11 @@ fn change(
     let shadow = pod_of(world.pods, target);
     let outcome = preflight::judge(&mut pf, shadow, world.evaluations, slo_spec, rollout_spec, now);
     match outcome {
+        preflight::Outcome::NeedsPod if world.paused => {
+            // Its progress deadline counts from when its pod may be made.
+            pf.started_at = Some(Time(now));
+            out.withheld.push(format!("create a pod of revision {target}"));
+        }
         preflight::Outcome::NeedsPod => {
             if world.can_create && !create(world, target, out) {
                 // Every slot is taken: the previous commander makes room.
@@ -770,7 +807,9 @@ fn change(
                 }
                 return;
             }
-            if let Some(pod) = shadow.filter(|p| p.standing_by()) {
+            if world.paused && reason == REASON_ROLLOUT {
+                out.withheld.push(format!("hand command to revision {target}"));
+            } else if let Some(pod) = shadow.filter(|p| p.standing_by()) {
                 out.takeover = ask(state, pod, Some(commander), reason, now);
             }
         }
@@ -788,7 +827,7 @@ pub mod preflight {
 
     use super::{MpcPod, secs};
     use crate::crd::{PreflightStatus, RolloutSpec, SloEvaluation, SloSpec};
-    use crate::names::{PREFLIGHT_ANALYZING, PREFLIGHT_PASSED, REASON_ROLLBACK};
+    use crate::names::{PREFLIGHT_ANALYZING, PREFLIGHT_PASSED, PROMOTE_ANNOTATION, REASON_ROLLBACK};
     use crate::slo::{self, Evaluation, Verdict};
 
     /// Where a pre-flight stands after one pass.
@@ -855,6 +894,12 @@ pub mod preflight {
         if pf.ready_at.is_none() {
             pf.ready_at = Some(Time(pod.ready_since.unwrap_or(now).max(started.0).min(now)));
             pf.phase = PREFLIGHT_ANALYZING.into();
+        }
+        if pf.promoted {
+            return Outcome::Passed {
+                seconds: pf.ready_at.as_ref().map_or(0.0, |t| secs(t, now)),
+                message: format!("promoted by hand ({PROMOTE_ANNOTATION})"),
+            };
         }
         if let Some(e) = evaluations.get(&pod.name) {
             let counted = slo::counted_as(e.verdict, slo_spec.no_data);

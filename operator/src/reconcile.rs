@@ -22,7 +22,7 @@ use crate::probe::{self, StatusProbe};
 use crate::revisions;
 use crate::rollout::{self, RolloutState};
 use crate::status::{self, Observed};
-use crate::{plan, pods, slo};
+use crate::{manual, plan, pods, slo};
 use edge_mpc_api::handover::TakeoverRequest;
 use edge_mpc_api::standby::{ArmRequest, DEFAULT_HOLD_MS, HoldRequest};
 use std::collections::BTreeMap;
@@ -155,16 +155,34 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     let config_maps: Api<ConfigMap> = Api::namespaced(ctx.client.clone(), &ns);
     let history_api: Api<ControllerRevision> = Api::namespaced(ctx.client.clone(), &ns);
     let mut observed_error = None;
+    // Hands off (`kubectl mpc pause`): no pod is created, deleted or replaced.
+    let paused = manual::paused(mpc.annotations());
+    let mut withheld = Vec::new();
 
     // 1. The ROS master, and from it the URI the controller must use.
     let master = match desired::rosmaster_pod(mpc) {
+        Some(want) if paused => {
+            let live = pods.get_opt(&want.name_any()).await?;
+            match &live {
+                None => withheld.push(format!("create ROS master pod {}", want.name_any())),
+                Some(l) if desired::pod_spec_hash(l) != desired::pod_spec_hash(&want) => {
+                    withheld.push(format!("replace ROS master pod {}: its spec changed", want.name_any()));
+                }
+                Some(_) => {}
+            }
+            live
+        }
         Some(want) => Some(ensure_rosmaster(mpc, ctx, &pods, want).await?),
         None => {
             let name = desired::rosmaster_pod_name(mpc);
             if let Some(stale) = pods.get_opt(&name).await?
                 && owned_by(&stale, mpc)
             {
-                pods.delete(&name, &DeleteParams::default()).await?;
+                if paused {
+                    withheld.push(format!("delete ROS master pod {name}: rosMaster.managed is false"));
+                } else {
+                    pods.delete(&name, &DeleteParams::default()).await?;
+                }
             }
             None
         }
@@ -206,6 +224,18 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         let slo_spec = &mpc.spec.slo;
         let now = jiff::Timestamp::now();
 
+        // Promote and abort, asked for by hand.
+        let (by_hand_state, by_hand) = manual::apply(
+            &state,
+            &manual::Asked::from_annotations(mpc.annotations()),
+            &update.hash,
+            now,
+        );
+        state = by_hand_state;
+        for effect in &by_hand {
+            report_by_hand(mpc, ctx, effect).await;
+        }
+
         // What every MPC pod says it does, and the evaluations due this pass.
         let (observed, readings) = observe_mpc_pods(mpc, ctx, &live_pods).await;
         let (evaluations, read_latency) = evaluate_due(mpc, ctx, &state, &observed, &readings, now);
@@ -220,11 +250,14 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             now,
             standby: &mpc.spec.standby,
             rate_hz: mpc.spec.mpc.rate_hz,
+            paused,
         };
         let mut planned = plan::plan(&state, &world, slo_spec, &mpc.spec.rollout);
         // Record the decision before acting on it: an operator that stops between the
         // two finds it in the status (a takeover's term, a rollback) and carries on.
+        withheld.extend(planned.withheld.iter().cloned());
         let decisive = planned.takeover.is_some()
+            || !by_hand.is_empty()
             || planned
                 .effects
                 .iter()
@@ -241,6 +274,8 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                 target_revision: Some(planned.target.clone()),
                 rollout: Some(planned.state.clone()),
                 latency: latency.clone(),
+                paused,
+                withheld: withheld.clone(),
             };
             write_status(mpc, ctx, &api, &observed).await?;
             if planned.takeover.is_some() {
@@ -308,6 +343,8 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         target_revision,
         rollout: rollout_state,
         latency,
+        paused,
+        withheld,
     };
     let new_status = write_status(mpc, ctx, &api, &observed).await?;
 
@@ -321,6 +358,56 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         Duration::from_secs(5)
     };
     Ok(Action::requeue(next_evaluation.map_or(fallback, |d| d.min(fallback))))
+}
+
+/// An Event for what was asked by hand, and what came of it.
+async fn report_by_hand(mpc: &MpcController, ctx: &Context, effect: &manual::Effect) {
+    let name = mpc.name_any();
+    match effect {
+        manual::Effect::Promoted(p) => {
+            let note = match p {
+                manual::Promotion::Preflight { revision } => format!(
+                    "promoted by hand: the pre-flight of revision {revision} ends as passed; it takes command once it stands by"
+                ),
+                manual::Promotion::Analysis { revision } => {
+                    ctx.metrics.promotions.inc();
+                    format!("promoted by hand: revision {revision} is stable now")
+                }
+            };
+            info!(mpccontroller = %name, %note, "promoted");
+            ctx.event(mpc, EventType::Normal, "PromotedByHand", "Promote", note)
+                .await;
+        }
+        manual::Effect::Aborted(a) => {
+            let note = match a {
+                manual::Abort::Preflight { revision, commanding } => format!(
+                    "aborted by hand: the pre-flight of revision {revision} is stopped; revision {} commands on",
+                    commanding.as_deref().unwrap_or("none")
+                ),
+                manual::Abort::Analysis { revision, stable } => {
+                    format!("aborted by hand: revision {revision} is rolled back to stable revision {stable}")
+                }
+            };
+            info!(mpccontroller = %name, %note, "aborted");
+            ctx.event(mpc, EventType::Normal, "Aborted", "Abort", note).await;
+        }
+        manual::Effect::Refused { ask, reason } => {
+            warn!(mpccontroller = %name, ask, %reason, "nothing to act on");
+            let reason_word = if *ask == "promote" {
+                "NothingToPromote"
+            } else {
+                "NothingToAbort"
+            };
+            ctx.event(
+                mpc,
+                EventType::Warning,
+                reason_word,
+                "Refuse",
+                format!("{ask} asked for: {reason}"),
+            )
+            .await;
+        }
+    }
 }
 
 /// Each MPC pod as the plan sees it, with what its `/status` said (read from every

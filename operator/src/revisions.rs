@@ -29,6 +29,45 @@ pub struct RevisionData {
     pub config: ControllerConfig,
     /// The MPC pod's spec, before the revision's ConfigMap is mounted.
     pub pod_spec: PodSpec,
+    /// The parts of the MpcController's spec that made it, as they were: what an undo
+    /// puts back (`kubectl mpc undo`). Absent in revisions recorded before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spec: Option<RevisionSpec>,
+}
+
+/// The parts of the spec a revision is made of: the UAV, the MPC and the MPC pod. (The
+/// SLOs, the rollout, the standby and the ROS master are not part of a revision, apart
+/// from `slo.window`, which sizes the controller's status window.)
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(rename_all = "camelCase")]
+pub struct RevisionSpec {
+    pub uav: edge_mpc_config::UavSpec,
+    pub mpc: edge_mpc_config::MpcParams,
+    pub controller: crate::crd::ControllerPodSpec,
+    /// `slo.window`, as a Go duration.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slo_window: Option<String>,
+}
+
+impl RevisionSpec {
+    pub fn of(mpc: &MpcController) -> Self {
+        Self {
+            uav: mpc.spec.uav.clone(),
+            mpc: mpc.spec.mpc.clone(),
+            controller: mpc.spec.controller.clone(),
+            slo_window: Some(mpc.spec.slo.window.to_string()),
+        }
+    }
+}
+
+/// What a ControllerRevision holds, read back.
+pub fn data_of(cr: &ControllerRevision) -> Result<RevisionData, String> {
+    let raw = cr
+        .data
+        .as_ref()
+        .ok_or_else(|| format!("ControllerRevision {} has no data", cr.name_any()))?;
+    serde_json::from_value(raw.0.clone())
+        .map_err(|e| format!("ControllerRevision {} holds no MPC revision: {e}", cr.name_any()))
 }
 
 /// Name of the ControllerRevision of one revision.
@@ -42,6 +81,7 @@ pub fn controller_revision(mpc: &MpcController, rev: &Revision, number: i64) -> 
         hash: rev.hash.clone(),
         config: rev.config.clone(),
         pod_spec: rev.pod_spec.clone(),
+        spec: Some(RevisionSpec::of(mpc)),
     };
     let mut metadata = desired::metadata(mpc, name(mpc, &rev.hash), "mpc");
     metadata
@@ -57,12 +97,7 @@ pub fn controller_revision(mpc: &MpcController, rev: &Revision, number: i64) -> 
 
 /// The revision a ControllerRevision holds, ready to be run again.
 pub fn revision_of(cr: &ControllerRevision) -> Result<Revision, String> {
-    let raw = cr
-        .data
-        .as_ref()
-        .ok_or_else(|| format!("ControllerRevision {} has no data", cr.name_any()))?;
-    let data: RevisionData = serde_json::from_value(raw.0.clone())
-        .map_err(|e| format!("ControllerRevision {} holds no MPC revision: {e}", cr.name_any()))?;
+    let data = data_of(cr)?;
     let config_yaml = serde_yaml_ng::to_string(&data.config).unwrap_or_default();
     Ok(Revision {
         hash: data.hash,

@@ -40,6 +40,8 @@ pub struct RolloutState {
     pub analysis: Option<AnalysisStatus>,
     pub last_rollback: Option<RollbackRecord>,
     pub observed_retry: Option<String>,
+    pub observed_promote: Option<String>,
+    pub observed_abort: Option<String>,
     pub term: u64,
     pub commanding: Option<CommanderStatus>,
     pub preflight: Option<PreflightStatus>,
@@ -60,6 +62,8 @@ impl RolloutState {
             analysis: s.analysis.clone(),
             last_rollback: s.last_rollback.clone(),
             observed_retry: s.observed_retry.clone(),
+            observed_promote: s.observed_promote.clone(),
+            observed_abort: s.observed_abort.clone(),
             term: s.term,
             commanding: s.commanding.clone(),
             preflight: s.preflight.clone(),
@@ -80,6 +84,8 @@ impl RolloutState {
         status.analysis = self.analysis;
         status.last_rollback = self.last_rollback;
         status.observed_retry = self.observed_retry;
+        status.observed_promote = self.observed_promote;
+        status.observed_abort = self.observed_abort;
         status.term = self.term;
         status.commanding = self.commanding;
         status.preflight = self.preflight;

@@ -11,7 +11,9 @@ use crate::rollout::{self, RolloutState};
 use crate::slo::{self, Reading, Verdict};
 use crate::{desired, names};
 
-pub use crate::names::{DEGRADED, PROGRESSING, READY, RETRY_ANNOTATION, ROLLED_BACK, SLOS_MET, STANDBY_READY};
+pub use crate::names::{
+    DEGRADED, PAUSED, PAUSED_ANNOTATION, PROGRESSING, READY, RETRY_ANNOTATION, ROLLED_BACK, SLOS_MET, STANDBY_READY,
+};
 use crate::pods::FAILING_REASONS;
 pub use crate::pods::is_ready;
 
@@ -37,6 +39,9 @@ pub struct Observed<'a> {
     pub rollout: Option<RolloutState>,
     /// A new latency summary read from the controller; the stored one is kept when unset.
     pub latency: Option<LatencySummary>,
+    /// The pause annotation is set, and what it withheld this pass.
+    pub paused: bool,
+    pub withheld: Vec<String>,
 }
 
 /// A summary of a pod for the status.
@@ -262,7 +267,15 @@ pub fn compute(
             ),
         ),
         (None, None, true) => (
-            rollout::LATENCY_SLO_BREACHED,
+            if rollout
+                .last_rollback
+                .as_ref()
+                .is_some_and(|r| r.reason == names::ABORTED)
+            {
+                names::ABORTED
+            } else {
+                rollout::LATENCY_SLO_BREACHED
+            },
             rollout
                 .last_rollback
                 .as_ref()
@@ -275,10 +288,14 @@ pub fn compute(
                         )
                     },
                     |r| {
-                        format!(
-                            "revision {} breached its latency SLOs ({}) and was rolled back to {}",
-                            r.from, r.message, r.to
-                        )
+                        if r.reason == names::ABORTED {
+                            format!("{} and was rolled back to {}", r.message, r.to)
+                        } else {
+                            format!(
+                                "revision {} breached its latency SLOs ({}) and was rolled back to {}",
+                                r.from, r.message, r.to
+                            )
+                        }
                     },
                 ),
         ),
@@ -294,7 +311,11 @@ pub fn compute(
 
     let (rolled_back_reason, rolled_back_message) = match (&rollout.last_rollback, rolled_back) {
         (Some(r), true) => (
-            rollout::LATENCY_SLO_BREACHED,
+            if r.reason == names::ABORTED {
+                names::ABORTED
+            } else {
+                rollout::LATENCY_SLO_BREACHED
+            },
             format!(
                 "rolled back from revision {} to {} at {}: {}",
                 r.from, r.to, r.time.0, r.message
@@ -379,6 +400,7 @@ pub fn compute(
         );
         new_conditions.push(condition(STANDBY_READY, ok, &reason, message, generation, &now));
     }
+    new_conditions.push(paused_condition(observed, generation, &now));
     let old_conditions: Vec<Condition> = previous
         .map(|p| p.conditions.as_slice())
         .unwrap_or_default()
@@ -389,6 +411,8 @@ pub fn compute(
     let old_conditions = old_conditions.as_slice();
     let phase = if failure.is_some() || breached.is_some() {
         "Degraded"
+    } else if observed.paused {
+        "Paused"
     } else if rollout.handover.is_some() {
         "HandingOver"
     } else if preflight.is_some() {
@@ -424,6 +448,38 @@ pub fn compute(
     };
     rollout.store(&mut status);
     status
+}
+
+/// The Paused condition: whether the operator keeps its hands off the pods, and what it
+/// holds back.
+fn paused_condition(observed: &Observed<'_>, generation: Option<i64>, now: &Time) -> Condition {
+    if !observed.paused {
+        return condition(
+            PAUSED,
+            false,
+            "NotPaused",
+            format!(
+                "the operator manages the pods; set the {PAUSED_ANNOTATION} annotation to true (kubectl mpc pause) to keep its hands off them"
+            ),
+            generation,
+            now,
+        );
+    }
+    let waiting = if observed.withheld.is_empty() {
+        "nothing waits".to_owned()
+    } else {
+        format!("waiting: {}", observed.withheld.join("; "))
+    };
+    condition(
+        PAUSED,
+        true,
+        "Paused",
+        format!(
+            "the {PAUSED_ANNOTATION} annotation is set: the operator creates, deletes and replaces no pod (it still hands command to a ready pod when none commands, and reports); {waiting}. kubectl mpc resume NAME lets it carry on"
+        ),
+        generation,
+        now,
+    )
 }
 
 /// Keeps the `lastTransitionTime` of conditions whose status did not change, and any

@@ -720,3 +720,37 @@ fn conditions_of_other_owners_are_kept() {
     let next = status::compute(&mpc, &Observed::default(), Some(&previous), now(2));
     assert_eq!(cond(&next, "SLOMet").status, "True");
 }
+
+#[test]
+fn a_paused_controller_says_so_and_what_waits() {
+    let mpc = default_mpc();
+    let master = mk_pod("hb-rosmaster", "Running", true, None, None);
+    let ctl = mk_pod("hb-mpc", "Running", true, Some("abc"), None);
+    let observed = |paused: bool, withheld: Vec<String>| Observed {
+        master: Some(&master),
+        controller: Some(&ctl),
+        master_uri: Some(MASTER.into()),
+        update_revision: Some("abc".into()),
+        paused,
+        withheld,
+        ..Observed::default()
+    };
+    let running = status::compute(&mpc, &observed(false, vec![]), None, now(100));
+    assert_eq!(cond(&running, "Paused").status, "False");
+    assert_eq!(cond(&running, "Paused").reason, "NotPaused");
+    assert_eq!(running.phase.as_deref(), Some("Running"));
+
+    let waiting = vec!["start the pre-flight of revision def (Rollout)".to_owned()];
+    let paused = status::compute(&mpc, &observed(true, waiting), Some(&running), now(110));
+    let c = cond(&paused, "Paused");
+    assert_eq!((c.status.as_str(), c.reason.as_str()), ("True", "Paused"));
+    assert!(
+        c.message.contains("waiting: start the pre-flight of revision def"),
+        "{}",
+        c.message
+    );
+    assert_eq!(c.last_transition_time, now(110));
+    assert_eq!(paused.phase.as_deref(), Some("Paused"));
+    // Ready is about the pods, not the pause.
+    assert_eq!(cond(&paused, "Ready").status, "True");
+}

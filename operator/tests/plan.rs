@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use edge_mpc_api::handover::{HandoverRecord, Role, TakeoverResponse};
 use edge_mpc_api::status::{DelaySummary, DistanceSummary, Quality, StatusReport};
 use edge_mpc_operator::crd::{HandoverStatus, RolloutSpec, SloSpec, StandbySpec};
+use edge_mpc_operator::manual;
 use edge_mpc_operator::names::{
     PREFLIGHT_ANALYZING, PREFLIGHT_FAILED_PHASE, PREFLIGHT_PASSED, PREFLIGHT_STARTING, REASON_RESTORE, REASON_ROLLBACK,
     REASON_ROLLOUT,
@@ -113,6 +114,8 @@ struct Rig {
     evaluated: Vec<(String, Mode)>,
     /// Every takeover term asked for, in order.
     terms: Vec<u64>,
+    /// The pause annotation is set.
+    paused: bool,
 }
 
 impl Rig {
@@ -129,6 +132,7 @@ impl Rig {
             health: BTreeMap::new(),
             evaluated: Vec::new(),
             terms: Vec::new(),
+            paused: false,
         }
     }
 
@@ -209,6 +213,7 @@ impl Rig {
             now,
             standby: &StandbySpec::default(),
             rate_hz: 100.0,
+            paused: self.paused,
         };
         let p = plan::plan(&self.state, &world, &self.slo, &self.rollout);
         self.check(t, &p);
@@ -1083,6 +1088,7 @@ fn standby_world<'a>(
         now: ts(t),
         standby: spec,
         rate_hz: 100.0,
+        paused: false,
     }
 }
 
@@ -1305,4 +1311,170 @@ fn without_a_commander_an_armed_standby_is_left_to_take_command_by_itself() {
         &rollout,
     );
     assert_eq!(p.takeover.map(|t| t.pod), Some("uav1-mpc-r1-s1".to_owned()));
+}
+
+// ---------------------------------------------------------------------------------------
+// By hand: pause, promote, abort
+
+impl Rig {
+    /// A promote or abort annotation with a new token, acted on before the pass at `t`.
+    fn by_hand(&mut self, t: i64, promote: Option<&str>, abort: Option<&str>) -> Vec<manual::Effect> {
+        let asked = manual::Asked { promote, abort };
+        let (state, effects) = manual::apply(&self.state, &asked, &self.update, ts(t));
+        self.state = state;
+        effects
+    }
+}
+
+#[test]
+fn paused_a_spec_change_waits_and_nothing_is_created_or_deleted() {
+    let mut rig = Rig::new().a_stable();
+    rig.paused = true;
+    rig.spec(B);
+    for t in (100..200).step_by(2) {
+        let p = rig.pass(t);
+        assert_eq!((p.create.as_slice(), p.delete.as_slice()), (&[][..], &[][..]), "t={t}");
+        assert!(p.takeover.is_none(), "t={t}");
+        assert_eq!(p.target, B, "t={t}");
+        assert_eq!(
+            p.withheld,
+            vec![format!("start the pre-flight of revision {B} (Rollout)")],
+            "t={t}"
+        );
+        assert!(
+            rig.state.preflight.is_none(),
+            "t={t}: no pre-flight starts while paused"
+        );
+    }
+    assert_eq!(rig.commanding().0, A);
+    // Resumed: the pre-flight starts, with its whole progress deadline ahead.
+    rig.paused = false;
+    let p = rig.pass(200);
+    assert_eq!(p.create, vec![new_pod(B, 1)]);
+    assert_eq!(p.effects, vec![started(B, REASON_ROLLOUT)]);
+    assert!(p.withheld.is_empty());
+}
+
+#[test]
+fn paused_a_passed_preflight_does_not_take_command_until_resumed() {
+    let mut rig = Rig::new().a_stable();
+    rig.spec(B);
+    assert_eq!(rig.pass(100).create, vec![new_pod(B, 1)]);
+    rig.paused = true;
+    rig.up(B, 104);
+    for t in (104..140).step_by(2) {
+        let p = rig.pass(t);
+        assert!(p.takeover.is_none(), "t={t}");
+        assert!(p.delete.is_empty(), "t={t}");
+    }
+    assert_eq!(rig.preflight().phase, PREFLIGHT_PASSED);
+    assert_eq!(rig.pass(140).withheld, vec![format!("hand command to revision {B}")]);
+    rig.paused = false;
+    let order = rig.pass(142).takeover.expect("the takeover once resumed");
+    assert_eq!(order, order_to((B, 1), Some((A, 0)), 2, REASON_ROLLOUT));
+}
+
+#[test]
+fn paused_a_pod_that_waits_for_one_keeps_its_progress_deadline() {
+    let mut rig = Rig::new().a_stable();
+    rig.spec(B);
+    assert_eq!(rig.pass(100).create, vec![new_pod(B, 1)]);
+    // The pod is gone (deleted by hand) while paused: it is not made again, and the
+    // pre-flight does not fail for want of it, however long the pause.
+    rig.pods.retain(|p| p.revision != B);
+    rig.paused = true;
+    for t in (102..400).step_by(10) {
+        let p = rig.pass(t);
+        assert_eq!(p.withheld, vec![format!("create a pod of revision {B}")], "t={t}");
+        assert_ne!(rig.preflight().phase, PREFLIGHT_FAILED_PHASE, "t={t}");
+    }
+    rig.paused = false;
+    assert_eq!(rig.pass(400).create, vec![new_pod(B, 1)]);
+    rig.up(B, 402);
+    let p = rig.pass(404);
+    assert_ne!(rig.preflight().phase, PREFLIGHT_FAILED_PHASE, "{p:?}");
+}
+
+#[test]
+fn paused_command_still_moves_to_a_standing_by_pod_when_nothing_commands() {
+    let mut rig = Rig::new().b_commands();
+    rig.paused = true;
+    // B's process dies (its pod not ready, no report); A is kept in shadow.
+    {
+        let b = rig.pod_mut(B);
+        b.ready = false;
+        b.report = None;
+    }
+    let p = rig.pass(120);
+    let order = p
+        .takeover
+        .clone()
+        .expect("command goes to the pod standing by, paused or not");
+    assert_eq!(order.pod, pod_name(A));
+    assert!(p.create.is_empty() && p.delete.is_empty(), "{p:?}");
+}
+
+#[test]
+fn promote_ends_a_preflight_at_once_and_hands_over() {
+    let mut rig = Rig::new().a_stable();
+    rig.spec(B);
+    assert_eq!(rig.pass(100).create, vec![new_pod(B, 1)]);
+    rig.up(B, 101);
+    assert!(rig.pass(102).takeover.is_none(), "the pre-flight is 10 s");
+    assert_eq!(
+        rig.by_hand(103, Some("t1"), None),
+        vec![manual::Effect::Promoted(manual::Promotion::Preflight {
+            revision: B.into()
+        })]
+    );
+    let p = rig.pass(104);
+    assert!(
+        matches!(&p.effects[..], [Effect::PreflightPassed { message, .. }] if message.contains("promoted by hand")),
+        "{:?}",
+        p.effects
+    );
+    assert_eq!(p.takeover, Some(order_to((B, 1), Some((A, 0)), 2, REASON_ROLLOUT)));
+}
+
+#[test]
+fn abort_of_a_preflight_keeps_the_commander_and_deletes_the_shadow() {
+    let mut rig = Rig::new().a_stable();
+    rig.spec(B);
+    assert_eq!(rig.pass(100).create, vec![new_pod(B, 1)]);
+    rig.up(B, 104);
+    rig.pass(106);
+    assert!(matches!(
+        &rig.by_hand(107, None, Some("t1"))[..],
+        [manual::Effect::Aborted(_)]
+    ));
+    let p = rig.pass(108);
+    assert_eq!(p.target, A);
+    assert!(p.takeover.is_none());
+    assert_eq!(p.delete, vec![pod_name(B)]);
+    assert_eq!(rig.state.failed.as_deref(), Some(B));
+    // Not run again while the spec asks for it...
+    for t in (110..140).step_by(2) {
+        let p = rig.pass(t);
+        assert!(p.create.is_empty() && p.takeover.is_none(), "t={t}");
+    }
+    // ...until retried.
+    rig.retry = Some("r1".into());
+    assert_eq!(rig.pass(140).create, vec![new_pod(B, 1)]);
+}
+
+#[test]
+fn abort_after_the_handover_hands_command_back_to_the_kept_stable_pod() {
+    let mut rig = Rig::new().b_commands();
+    assert!(matches!(
+        &rig.by_hand(116, None, Some("t1"))[..],
+        [manual::Effect::Aborted(_)]
+    ));
+    let p = rig.pass(116);
+    assert_eq!(p.target, A);
+    assert_eq!(p.takeover, Some(order_to((A, 0), Some((B, 1)), 3, REASON_ROLLBACK)));
+    let rb = rig.state.last_rollback.as_ref().expect("a rollback record");
+    assert_eq!(
+        (rb.from.as_str(), rb.to.as_str(), rb.reason.as_str()),
+        (B, A, "Aborted")
+    );
 }

@@ -1390,6 +1390,7 @@ fn compute(rig: &Rig, d: &Decision, pod_rev: &str, now: i64) -> MpcControllerSta
         target_revision: Some(d.target.clone()),
         rollout: Some(d.state.clone()),
         latency: None,
+        ..Observed::default()
     };
     status::compute(&mpc, &observed, None, time(now))
 }
