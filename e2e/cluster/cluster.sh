@@ -18,6 +18,7 @@
 #   cluster.sh kubeconfig         print the admin kubeconfig path
 #   cluster.sh import-image FILE  import an OCI archive into the cluster's containerd
 #   cluster.sh kubectl ARGS...    run the cluster's kubectl with its kubeconfig
+#   cluster.sh bin COMPONENT      print the path of a component's binary (kubectl, etcd...)
 #   cluster.sh crictl ARGS...     run crictl against the cluster's containerd
 #
 # Environment: EDGE_MPC_CACHE (default /var/cache/edge-mpc) for built binaries,
@@ -940,6 +941,7 @@ main() {
     kubeconfig) [[ -f "$KUBECONFIG_PATH" ]] || die "no kubeconfig at $KUBECONFIG_PATH (run '$0 up')"; printf '%s\n' "$KUBECONFIG_PATH" ;;
     import-image) [[ $# -ge 1 ]] || die "usage: $0 import-image FILE..."; local f; for f in "$@"; do import_image "$f"; done ;;
     kubectl) KUBECTL "$@" ;;
+    bin) comp_bin "${1:?bin COMPONENT}" ;;
     crictl) CRICTL "$@" ;;
     -h|--help|help) usage ;;
     *) usage >&2; exit 2 ;;

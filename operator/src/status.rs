@@ -199,6 +199,16 @@ pub fn compute(
                 h.reason
             ),
         )
+    } else if let Some(p) = preflight.filter(|p| p.promoted) {
+        (
+            true,
+            "Preflight",
+            format!(
+                "revision {} was promoted by hand ({}): it takes command as soon as its pod stands by",
+                p.revision,
+                names::PROMOTE_ANNOTATION
+            ),
+        )
     } else if let Some(p) = preflight {
         let since = p
             .ready_at
