@@ -14,7 +14,7 @@
 //! when `CI` is set.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
@@ -38,7 +38,7 @@ struct Run {
 }
 
 /// Runs `kubectl mpc ARGS` against the suite's cluster with the plugin on PATH.
-fn kubectl_mpc(plugin: &PathBuf, args: &[&str]) -> anyhow::Result<Run> {
+fn kubectl_mpc(plugin: &Path, args: &[&str]) -> anyhow::Result<Run> {
     let dir = plugin.parent().expect("the binary's directory");
     let path = format!("{}:{}", dir.display(), std::env::var("PATH").unwrap_or_default());
     let kubeconfig = kubeconfig_path()?;
@@ -76,7 +76,7 @@ fn kubectl_mpc(plugin: &PathBuf, args: &[&str]) -> anyhow::Result<Run> {
 }
 
 /// `kubectl mpc ARGS`, which must succeed; its output.
-fn ok(plugin: &PathBuf, args: &[&str]) -> anyhow::Result<String> {
+fn ok(plugin: &Path, args: &[&str]) -> anyhow::Result<String> {
     println!("PLUGIN: $ kubectl mpc {}", args.join(" "));
     let run = kubectl_mpc(plugin, args)?;
     anyhow::ensure!(run.ok, "kubectl mpc {} failed: {}", args.join(" "), run.stderr);
