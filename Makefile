@@ -6,12 +6,17 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover flights demo demo-local fmt
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover flights demo demo-local fmt install
 
 all: build
 
 build:
 	$(CARGO) build --workspace --all-targets
+
+# The kubectl plugin: kubectl runs kubectl-mpc from PATH for `kubectl mpc ...`.
+PREFIX ?= /usr/local
+install:
+	$(CARGO) install --locked --path kubectl-mpc --root $(PREFIX)
 
 crds:
 	$(CARGO) run -q -p edge-mpc-operator --bin crdgen > crds/mpccontroller.yaml

@@ -68,3 +68,29 @@ subjects:
   - kind: ServiceAccount
     name: edge-mpc-operator
     namespace: edge-mpc-system
+---
+# For people: the built-in view and edit roles (and admin, which includes edit) grant
+# these by aggregation, so whoever may read a namespace can run `kubectl mpc status` and
+# `history` (ControllerRevisions and Events are in view already), and whoever may edit it
+# can pause, resume, promote, abort, retry and undo (annotations and the spec).
+apiVersion: rbac.authorization.k8s.io/v1
+kind: ClusterRole
+metadata:
+  name: edge-mpc-view
+  labels:
+    rbac.authorization.k8s.io/aggregate-to-view: "true"
+rules:
+  - apiGroups: [edgempc.io]
+    resources: [mpccontrollers, mpccontrollers/status]
+    verbs: [get, list, watch]
+---
+apiVersion: rbac.authorization.k8s.io/v1
+kind: ClusterRole
+metadata:
+  name: edge-mpc-edit
+  labels:
+    rbac.authorization.k8s.io/aggregate-to-edit: "true"
+rules:
+  - apiGroups: [edgempc.io]
+    resources: [mpccontrollers]
+    verbs: [create, update, patch, delete]

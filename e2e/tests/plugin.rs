@@ -37,8 +37,8 @@ struct Run {
     stderr: String,
 }
 
-/// Runs `kubectl mpc ARGS` against the suite's cluster with the plugin on PATH.
-fn kubectl_mpc(plugin: &Path, args: &[&str]) -> anyhow::Result<Run> {
+/// `kubectl mpc ARGS` against the suite's cluster with the plugin on PATH, not started.
+fn kubectl_mpc_command(plugin: &Path, args: &[&str]) -> anyhow::Result<Command> {
     let dir = plugin.parent().expect("the binary's directory");
     let path = format!("{}:{}", dir.display(), std::env::var("PATH").unwrap_or_default());
     let kubeconfig = kubeconfig_path()?;
@@ -57,13 +57,18 @@ fn kubectl_mpc(plugin: &Path, args: &[&str]) -> anyhow::Result<Run> {
         );
         PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
     };
-    let out = Command::new(kubectl)
-        .arg("mpc")
+    let mut cmd = Command::new(kubectl);
+    cmd.arg("mpc")
         .args(args)
         .env("PATH", path)
         .env("KUBECONFIG", kubeconfig)
-        .env("NO_COLOR", "1")
-        .output()?;
+        .env("NO_COLOR", "1");
+    Ok(cmd)
+}
+
+/// Runs `kubectl mpc ARGS` against the suite's cluster with the plugin on PATH.
+fn kubectl_mpc(plugin: &Path, args: &[&str]) -> anyhow::Result<Run> {
+    let out = kubectl_mpc_command(plugin, args)?.output()?;
     let run = Run {
         ok: out.status.success(),
         stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -127,6 +132,10 @@ async fn kubectl_mpc_operates_a_flying_controller() -> anyhow::Result<()> {
     let n = ns.name.clone();
     let first_rev = desired::revision(&first).hash;
 
+    // Who may run it: the built-in view and edit roles take deploy/rbac.yaml's
+    // edge-mpc-view and edge-mpc-edit by aggregation.
+    people_may_use_it(&n)?;
+
     // The first revision commands and becomes stable, the UAV flying.
     apply(&ns, &first).await?;
     let live = wait_condition(&ns, &name, "Ready", "True", Duration::from_secs(180)).await?;
@@ -168,6 +177,18 @@ async fn kubectl_mpc_operates_a_flying_controller() -> anyhow::Result<()> {
     assert_eq!(json["stableRevision"], first_rev.as_str());
     assert_eq!(json["pods"][0]["role"], "commanding");
     assert!(json["objectives"].as_array().is_some_and(|o| !o.is_empty()), "{json}");
+    // --watch draws the screen again and again (separated by --- when piped).
+    let mut watch = kubectl_mpc_command(&plugin, &["status", &name, "-n", &n, "--watch", "--interval", "1s"])?
+        .stdout(std::process::Stdio::piped())
+        .spawn()?;
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    watch.kill()?;
+    let watched = String::from_utf8_lossy(&watch.wait_with_output()?.stdout).into_owned();
+    let screens = watched.matches("MpcController ").count();
+    assert!(
+        screens >= 2 && watched.contains("\n---\n"),
+        "{screens} screens in 4 s:\n{watched}"
+    );
     let refused = kubectl_mpc(&plugin, &["status", "no-such-controller", "-n", &n])?;
     assert!(!refused.ok && refused.stderr.contains("no MpcController no-such-controller"));
 
@@ -357,4 +378,53 @@ async fn kubectl_mpc_operates_a_flying_controller() -> anyhow::Result<()> {
     assert!(worst < TOLERANCE_M, "tracking: {summary}");
     ns.delete().await?;
     Ok(())
+}
+
+/// Applies deploy/rbac.yaml's roles for people, binds `view` and `edit` to two
+/// ServiceAccounts of `ns`, and checks what each may do to MpcControllers.
+fn people_may_use_it(ns: &str) -> anyhow::Result<()> {
+    let rbac = std::fs::read_to_string(repo_root().join("deploy/rbac.yaml"))?;
+    let roles: Vec<&str> = rbac
+        .split("\n---\n")
+        .filter(|d| d.contains("name: edge-mpc-view") || d.contains("name: edge-mpc-edit"))
+        .collect();
+    anyhow::ensure!(roles.len() == 2, "deploy/rbac.yaml has the two roles for people");
+    let file = std::env::temp_dir().join(format!("edge-mpc-people-{ns}.yaml"));
+    std::fs::write(&file, roles.join("\n---\n"))?;
+    kubectl(&["apply", "-f", &file.to_string_lossy()])?;
+    for (sa, role) in [("viewer", "view"), ("editor", "edit")] {
+        kubectl(&["-n", ns, "create", "serviceaccount", sa])?;
+        kubectl(&[
+            "-n",
+            ns,
+            "create",
+            "rolebinding",
+            sa,
+            "--clusterrole",
+            role,
+            &format!("--serviceaccount={ns}:{sa}"),
+        ])?;
+    }
+    let can = |sa: &str, verb: &str| -> anyhow::Result<bool> {
+        let who = format!("--as=system:serviceaccount:{ns}:{sa}");
+        // `auth can-i` exits 1 for "no".
+        Ok(
+            kubectl(&["-n", ns, "auth", "can-i", verb, "mpccontrollers.edgempc.io", &who])
+                .map(|o| o.trim() == "yes")
+                .unwrap_or(false),
+        )
+    };
+    // The aggregation controller fills the built-in roles in within moments.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let got = (can("viewer", "get")?, can("viewer", "patch")?, can("editor", "patch")?);
+        if got == (true, false, true) {
+            return Ok(());
+        }
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "viewer get, viewer patch, editor patch: want (true, false, true), got {got:?}"
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
 }
