@@ -336,8 +336,14 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 .patch(&name, &params().validation_strict(), &Patch::<()>::Json(json_patch))
                 .await
                 .context("the spec could not be set (changed meanwhile? run the undo again)")?;
+            let commanding = mpc.status.as_ref().and_then(|s| s.current_revision.as_deref()) == Some(hash.as_str());
             println!(
-                "undo: the spec of {name} now asks for revision {number}'s configuration ({hash}); the operator rolls it out (pre-flight, then handover)"
+                "undo: the spec of {name} now asks for revision {number}'s configuration ({hash}); {}",
+                if commanding {
+                    "it is the revision that commands, so no pod changes"
+                } else {
+                    "the operator rolls it out (pre-flight, then handover)"
+                }
             );
             if let Some(mpc) = t
                 .wait_for(&name, wait, |m| {

@@ -185,6 +185,15 @@ pub fn compute(
             "RolloutStalled",
             "the rollout cannot progress until the failure is fixed".to_owned(),
         )
+    } else if observed.paused && !observed.withheld.is_empty() {
+        (
+            false,
+            names::PAUSED,
+            format!(
+                "paused ({PAUSED_ANNOTATION}): waiting: {}",
+                observed.withheld.join("; ")
+            ),
+        )
     } else if !ready {
         (true, ready_reason, ready_message.clone())
     } else if let Some(h) = &rollout.handover {

@@ -751,6 +751,9 @@ fn a_paused_controller_says_so_and_what_waits() {
     );
     assert_eq!(c.last_transition_time, now(110));
     assert_eq!(paused.phase.as_deref(), Some("Paused"));
+    let p = cond(&paused, "Progressing");
+    assert_eq!((p.status.as_str(), p.reason.as_str()), ("False", "Paused"));
+    assert!(p.message.contains("waiting: start the pre-flight"), "{}", p.message);
     // Ready is about the pods, not the pause.
     assert_eq!(cond(&paused, "Ready").status, "True");
 }
