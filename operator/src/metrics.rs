@@ -1,13 +1,19 @@
 //! Prometheus metrics of the operator.
 
-use std::time::Duration;
+use std::collections::HashMap;
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 
+use k8s_openapi::apimachinery::pkg::apis::meta::v1::Condition;
+use kube::ResourceExt;
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
+
+use crate::crd::{MpcController, MpcControllerStatus};
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct ResultLabel {
@@ -26,6 +32,28 @@ pub struct ReasonLabel {
     /// Rollout, Rollback or Restore.
     pub reason: String,
 }
+
+/// One condition of one MpcController, as its last written status has it.
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ConditionLabels {
+    /// The MpcController's namespace (scrape it with `honorLabels`, or Prometheus renames
+    /// this to `exported_namespace`).
+    pub namespace: String,
+    pub mpccontroller: String,
+    /// The condition's type: Ready, Progressing, Degraded, RolledBack, SLOsMet, StandbyReady.
+    pub condition: String,
+    /// True, False or Unknown.
+    pub status: String,
+    pub reason: String,
+}
+
+/// How long the condition series of an MpcController outlive its last status write. The
+/// operator writes the status of every MpcController at least every 300 s (the longest
+/// requeue), so only one that is no longer reconciled (deleted) loses its series.
+pub const CONDITION_SERIES_TTL: Duration = Duration::from_secs(600);
+
+/// The condition series of each MpcController (namespace, name) and when they were set.
+type ConditionSeries = HashMap<(String, String), (Instant, Vec<ConditionLabels>)>;
 
 /// The operator's metrics, registered once.
 #[derive(Debug)]
@@ -48,6 +76,9 @@ pub struct Metrics {
     pub resumes: Counter,
     pub failover_gap: Histogram,
     pub standby_calls_failed: Counter,
+    /// 1 for each condition of each MpcController, labelled with its status and reason.
+    pub conditions: Family<ConditionLabels, Gauge>,
+    condition_series: Mutex<ConditionSeries>,
 }
 
 impl Default for Metrics {
@@ -147,7 +178,15 @@ impl Default for Metrics {
             "Arm, hold and disarm calls to standby controllers that failed or were refused",
             standby_calls_failed.clone(),
         );
+        let conditions = Family::<ConditionLabels, Gauge>::default();
+        registry.register(
+            "condition",
+            "Conditions of each MpcController as its last status has them: 1 for each, with its status and reason",
+            conditions.clone(),
+        );
         Self {
+            conditions,
+            condition_series: Mutex::default(),
             failovers,
             resumes,
             failover_gap,
@@ -185,8 +224,64 @@ impl Metrics {
             .inc();
     }
 
+    /// Sets the condition series of an MpcController to those of the status just written.
+    pub fn observe_status(&self, mpc: &MpcController, status: &MpcControllerStatus) {
+        let namespace = mpc.namespace().unwrap_or_default();
+        self.observe_conditions(&namespace, &mpc.name_any(), &status.conditions);
+    }
+
+    /// Sets the condition series of one MpcController to the conditions of the status just
+    /// written: one series per condition; a condition whose status or reason changed, or
+    /// that is gone (StandbyReady once the standby is off), loses its old series.
+    pub fn observe_conditions(&self, namespace: &str, name: &str, conditions: &[Condition]) {
+        self.observe_conditions_at(namespace, name, conditions, Instant::now());
+    }
+
+    fn observe_conditions_at(&self, namespace: &str, name: &str, conditions: &[Condition], now: Instant) {
+        let labels: Vec<ConditionLabels> = conditions
+            .iter()
+            .map(|c| ConditionLabels {
+                namespace: namespace.to_owned(),
+                mpccontroller: name.to_owned(),
+                condition: c.type_.clone(),
+                status: c.status.clone(),
+                reason: c.reason.clone(),
+            })
+            .collect();
+        let mut series = self.series();
+        let key = (namespace.to_owned(), name.to_owned());
+        if let Some((_, old)) = series.get(&key) {
+            for gone in old.iter().filter(|l| !labels.contains(l)) {
+                self.conditions.remove(gone);
+            }
+        }
+        for l in &labels {
+            self.conditions.get_or_create(l).set(1);
+        }
+        series.insert(key, (now, labels));
+    }
+
+    /// Drops the condition series of the MpcControllers whose status was not written for
+    /// [`CONDITION_SERIES_TTL`].
+    fn forget_stale_conditions(&self, now: Instant) {
+        self.series().retain(|_, (at, labels)| {
+            let keep = now.saturating_duration_since(*at) <= CONDITION_SERIES_TTL;
+            if !keep {
+                for l in labels.iter() {
+                    self.conditions.remove(l);
+                }
+            }
+            keep
+        });
+    }
+
+    fn series(&self) -> MutexGuard<'_, ConditionSeries> {
+        self.condition_series.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// The metrics in the Prometheus text format.
     pub fn encode(&self) -> String {
+        self.forget_stale_conditions(Instant::now());
         let mut out = String::new();
         if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
             out.clear();
@@ -218,5 +313,73 @@ mod tests {
             text.contains("edge_mpc_operator_reconcile_duration_seconds_count 3"),
             "{text}"
         );
+    }
+
+    fn condition(type_: &str, status: &str, reason: &str) -> Condition {
+        Condition {
+            type_: type_.into(),
+            status: status.into(),
+            reason: reason.into(),
+            message: String::new(),
+            observed_generation: Some(1),
+            last_transition_time: k8s_openapi::apimachinery::pkg::apis::meta::v1::Time(jiff::Timestamp::UNIX_EPOCH),
+        }
+    }
+
+    #[test]
+    fn conditions_follow_the_last_status_of_each_mpccontroller() {
+        let m = Metrics::default();
+        let t0 = Instant::now();
+        let series = |namespace: &str, name: &str, c: &str, status: &str, reason: &str| {
+            format!(
+                "edge_mpc_operator_condition{{namespace=\"{namespace}\",mpccontroller=\"{name}\",condition=\"{c}\",status=\"{status}\",reason=\"{reason}\"}} 1"
+            )
+        };
+        m.observe_conditions_at(
+            "flight",
+            "hb",
+            &[
+                condition("SLOsMet", "True", "SLOsMet"),
+                condition("StandbyReady", "False", "Starting"),
+            ],
+            t0,
+        );
+        m.observe_conditions_at("lab", "hb", &[condition("SLOsMet", "Unknown", "NotEvaluated")], t0);
+        let text = m.encode();
+        for want in [
+            series("flight", "hb", "SLOsMet", "True", "SLOsMet"),
+            series("flight", "hb", "StandbyReady", "False", "Starting"),
+            series("lab", "hb", "SLOsMet", "Unknown", "NotEvaluated"),
+        ] {
+            assert!(text.contains(&want), "{want} in {text}");
+        }
+
+        // A breach replaces the SLOsMet series; the standby turned off drops its condition.
+        let t1 = t0 + Duration::from_secs(5);
+        m.observe_conditions_at(
+            "flight",
+            "hb",
+            &[condition("SLOsMet", "False", "LatencySLOBreached")],
+            t1,
+        );
+        let text = m.encode();
+        assert!(
+            text.contains(&series("flight", "hb", "SLOsMet", "False", "LatencySLOBreached")),
+            "{text}"
+        );
+        assert!(!text.contains("reason=\"SLOsMet\""), "{text}");
+        assert!(!text.contains("StandbyReady"), "{text}");
+        assert!(
+            text.contains(&series("lab", "hb", "SLOsMet", "Unknown", "NotEvaluated")),
+            "{text}"
+        );
+
+        // An MpcController not reconciled any more (deleted) loses its series after the TTL.
+        m.forget_stale_conditions(t0 + CONDITION_SERIES_TTL + Duration::from_secs(1));
+        let text = m.encode();
+        assert!(!text.contains("namespace=\"lab\""), "{text}");
+        assert!(text.contains("namespace=\"flight\""), "{text}");
+        m.forget_stale_conditions(t1 + CONDITION_SERIES_TTL + Duration::from_secs(1));
+        assert!(!m.encode().contains("edge_mpc_operator_condition{"), "{}", m.encode());
     }
 }

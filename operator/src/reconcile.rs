@@ -816,6 +816,7 @@ async fn write_status(
         api.patch_status(&mpc.name_any(), &apply_params(), &Patch::Apply(&patch))
             .await?;
     }
+    ctx.metrics.observe_status(mpc, &new_status);
     Ok(new_status)
 }
 

@@ -659,6 +659,7 @@ pub fn control_loop(
     trigger: ControlTrigger,
 ) {
     let t = &shared.telemetry;
+    t.set_period(period);
     let mut next = Instant::now() + period;
     let mut seen = 0u64;
     let mut last_step = Instant::now();
@@ -743,7 +744,7 @@ pub fn control_loop(
             shared.record_sent(cmd.header.seq, cmd.header.stamp);
             publisher.send(&cmd);
             let published = Instant::now();
-            t.counters.commands.inc();
+            t.command_published(published);
             let change = lock(&shared.handover).published(
                 cmd.header.seq,
                 cmd.header.stamp.as_nanos(),

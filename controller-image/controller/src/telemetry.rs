@@ -139,6 +139,11 @@ pub struct Telemetry {
     cpu_system: Gauge<f64, AtomicU64>,
     role: Gauge,
     term: Gauge,
+    period: Gauge<f64, AtomicU64>,
+    last_command_age: Gauge<f64, AtomicU64>,
+    started: Instant,
+    /// When the last command was published: nanoseconds after `started`, plus one (0: none yet).
+    last_command: AtomicU64,
     handover_gap: Histogram,
     /// Counters since start.
     pub counters: CounterSet,
@@ -171,6 +176,10 @@ impl Telemetry {
             cpu_system: Gauge::default(),
             role: Gauge::default(),
             term: Gauge::default(),
+            period: Gauge::default(),
+            last_command_age: Gauge::default(),
+            started: Instant::now(),
+            last_command: AtomicU64::new(0),
             handover_gap: Histogram::new(GAP_BUCKETS.iter().copied()),
             counters: CounterSet::default(),
             windows: Mutex::default(),
@@ -236,6 +245,18 @@ impl Telemetry {
             "term",
             "the highest handover term the controller has seen",
             t.term.clone(),
+        );
+        r.register_with_unit(
+            "control_period",
+            "the control period, 1 / mpc.rateHz",
+            prometheus_client::registry::Unit::Seconds,
+            t.period.clone(),
+        );
+        r.register_with_unit(
+            "last_command_age",
+            "time since this controller last published a command (since it started, if it has not), at the scrape",
+            prometheus_client::registry::Unit::Seconds,
+            t.last_command_age.clone(),
         );
         let c = &t.counters;
         for (name, help, counter) in [
@@ -361,6 +382,27 @@ impl Telemetry {
         self.term.set(i64::try_from(term).unwrap_or(i64::MAX));
     }
 
+    /// Sets the control period.
+    pub fn set_period(&self, period: Duration) {
+        self.period.set(period.as_secs_f64());
+    }
+
+    /// Counts a command published at `at`.
+    pub fn command_published(&self, at: Instant) {
+        self.counters.commands.inc();
+        let nanos = u64::try_from(at.saturating_duration_since(self.started).as_nanos()).unwrap_or(u64::MAX - 1);
+        self.last_command.store(nanos + 1, Ordering::Relaxed);
+    }
+
+    /// Time from the last command this controller published (from its start, if none) to `now`.
+    pub fn command_age(&self, now: Instant) -> Duration {
+        let last = match self.last_command.load(Ordering::Relaxed) {
+            0 => self.started,
+            n => self.started + Duration::from_nanos(n - 1),
+        };
+        now.saturating_duration_since(last)
+    }
+
     /// Records the command gap of a takeover.
     pub fn handover_gap(&self, seconds: f64) {
         self.handover_gap.observe(seconds.max(0.0));
@@ -405,6 +447,8 @@ impl Telemetry {
         let cpu = cpu_time();
         self.cpu_user.set(cpu.user_seconds);
         self.cpu_system.set(cpu.system_seconds);
+        self.last_command_age
+            .set(self.command_age(Instant::now()).as_secs_f64());
         let mut out = String::new();
         if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
             out.clear();
@@ -608,6 +652,37 @@ mod tests {
         );
         assert!(text.contains("edge_mpc_handover_gap_seconds_count 1"), "{text}");
         assert!(text.contains("edge_mpc_reclaims_total 0"), "{text}");
+    }
+
+    #[test]
+    fn command_age_counts_from_the_last_command() {
+        let t = Telemetry::new(Duration::from_secs(10));
+        t.set_period(Duration::from_millis(10));
+        let start = t.started;
+        // None yet: from the start.
+        assert_eq!(
+            t.command_age(start + Duration::from_millis(30)),
+            Duration::from_millis(30)
+        );
+        t.command_published(start + Duration::from_millis(100));
+        t.command_published(start + Duration::from_millis(110));
+        assert_eq!(
+            t.command_age(start + Duration::from_millis(150)),
+            Duration::from_millis(40)
+        );
+        // A clock read before the command: no negative age.
+        assert_eq!(t.command_age(start), Duration::ZERO);
+        let text = t.prometheus_text();
+        assert!(text.contains("edge_mpc_commands_total 2"), "{text}");
+        assert!(text.contains("edge_mpc_control_period_seconds 0.01"), "{text}");
+        let age: f64 = text
+            .lines()
+            .find_map(|l| l.strip_prefix("edge_mpc_last_command_age_seconds "))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no command age in {text}"));
+        // The scrape is now, at least as late as the second command.
+        let elapsed = t.started.elapsed().as_secs_f64();
+        assert!((0.0..=elapsed).contains(&age), "{age} {elapsed}");
     }
 
     #[test]
