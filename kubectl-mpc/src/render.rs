@@ -127,6 +127,20 @@ impl Table {
     }
 }
 
+/// Characters of an evaluation's message on the screen (the whole one is in `-o json`,
+/// and the newest one's numbers are in the objectives' table above it).
+pub const EVALUATION_CHARS: usize = 100;
+
+/// `text` cut to `max` characters, with an ellipsis when cut.
+pub fn shorten(text: &str, max: usize) -> String {
+    if text.chars().count() <= max {
+        return text.to_owned();
+    }
+    let mut s: String = text.chars().take(max.saturating_sub(1)).collect();
+    s.push('…');
+    s
+}
+
 fn plain(s: impl Into<String>) -> (String, Tone) {
     (s.into(), Tone::Plain)
 }
@@ -264,7 +278,7 @@ pub fn status(v: &StatusView, style: &Style) -> String {
             t.row(vec![
                 plain(e.time.clone()),
                 (e.counted_as.clone(), verdict_tone(&e.counted_as)),
-                plain(e.message.clone()),
+                plain(shorten(&e.message, EVALUATION_CHARS)),
             ]);
         }
         t.render(style, &mut out);

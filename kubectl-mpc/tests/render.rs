@@ -277,6 +277,18 @@ fn json_output_carries_the_whole_view() {
 }
 
 #[test]
+fn long_evaluation_messages_are_cut_on_the_screen_only() {
+    let (_, v) = rolled_back();
+    let screen = render::status(&v, &Style::default());
+    let long = &v.evaluations[0].message;
+    assert!(long.chars().count() > render::EVALUATION_CHARS);
+    assert!(!screen.contains(long.as_str()));
+    assert!(screen.contains(&render::shorten(long, render::EVALUATION_CHARS)));
+    assert_eq!(render::shorten("abc", 3), "abc");
+    assert_eq!(render::shorten("abcd", 3), "ab…");
+}
+
+#[test]
 fn ages_read_like_kubectl() {
     assert_eq!(render::age(5), "5s");
     assert_eq!(render::age(130), "2m10s");
