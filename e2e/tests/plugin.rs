@@ -313,6 +313,8 @@ async fn kubectl_mpc_operates_a_flying_controller() -> anyhow::Result<()> {
             .is_some_and(|m| m.contains("aborted by hand")),
         "{st:#?}"
     );
+    assert_eq!(ns.operator_event_count("RolloutAbortedByHand").await, 1);
+    assert_eq!(ns.operator_event_count("PreflightAbortedByHand").await, 1);
     let refused = kubectl_mpc(&plugin, &["abort", &name, "-n", &n])?;
     assert!(
         !refused.ok && refused.stderr.contains("nothing to abort"),

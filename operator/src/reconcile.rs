@@ -379,6 +379,11 @@ async fn report_by_hand(mpc: &MpcController, ctx: &Context, effect: &manual::Eff
                 .await;
         }
         manual::Effect::Aborted(a) => {
+            // Two reasons: Events of one reason are aggregated and keep the first note.
+            let reason = match a {
+                manual::Abort::Preflight { .. } => "PreflightAbortedByHand",
+                manual::Abort::Analysis { .. } => "RolloutAbortedByHand",
+            };
             let note = match a {
                 manual::Abort::Preflight { revision, commanding } => format!(
                     "aborted by hand: the pre-flight of revision {revision} is stopped; revision {} commands on",
@@ -389,7 +394,7 @@ async fn report_by_hand(mpc: &MpcController, ctx: &Context, effect: &manual::Eff
                 }
             };
             info!(mpccontroller = %name, %note, "aborted");
-            ctx.event(mpc, EventType::Normal, "Aborted", "Abort", note).await;
+            ctx.event(mpc, EventType::Normal, reason, "Abort", note).await;
         }
         manual::Effect::Refused { ask, reason } => {
             warn!(mpccontroller = %name, ask, %reason, "nothing to act on");
