@@ -68,6 +68,7 @@ fn kubectl_mpc_command(plugin: &Path, args: &[&str]) -> anyhow::Result<Command> 
 
 /// Runs `kubectl mpc ARGS` against the suite's cluster with the plugin on PATH.
 fn kubectl_mpc(plugin: &Path, args: &[&str]) -> anyhow::Result<Run> {
+    println!("PLUGIN: $ kubectl mpc {}", args.join(" "));
     let out = kubectl_mpc_command(plugin, args)?.output()?;
     let run = Run {
         ok: out.status.success(),
@@ -82,7 +83,6 @@ fn kubectl_mpc(plugin: &Path, args: &[&str]) -> anyhow::Result<Run> {
 
 /// `kubectl mpc ARGS`, which must succeed; its output.
 fn ok(plugin: &Path, args: &[&str]) -> anyhow::Result<String> {
-    println!("PLUGIN: $ kubectl mpc {}", args.join(" "));
     let run = kubectl_mpc(plugin, args)?;
     anyhow::ensure!(run.ok, "kubectl mpc {} failed: {}", args.join(" "), run.stderr);
     Ok(run.stdout)

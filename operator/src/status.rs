@@ -222,7 +222,7 @@ pub fn compute(
         let since = p
             .ready_at
             .as_ref()
-            .map_or_else(|| "its pod is ready".to_owned(), |t| format!("since {}", t.0));
+            .map_or_else(|| "from when its pod is ready".to_owned(), |t| format!("since {}", t.0));
         (
             true,
             "Preflight",
