@@ -5,9 +5,16 @@
 //! exposition of the registries the operator and the controller really build. A metric,
 //! label, label value, port or pod label renamed in the code and not in the manifests
 //! fails here.
+//!
+//! Then Prometheus' own promtool (scripts/promtool.sh finds it, or unpacks Debian's)
+//! checks the rule file, the PrometheusRule's `.spec`, and runs the alerts' unit tests,
+//! deploy/monitoring/rules-test.yaml, on it; their input series are checked against the
+//! registries too. Without promtool those tests print SKIPPED and pass, unless `CI` is set.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use edge_mpc_controller::telemetry::{StepMarks, Telemetry};
@@ -1245,5 +1252,448 @@ fn kustomization_ships_every_file() {
     }
     for want in ["podmonitor.yaml", "prometheusrule.yaml", "grafana-dashboard.json"] {
         assert!(files.iter().any(|f| f == want), "{want} not in the kustomization");
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The alerts run: Prometheus' own promtool checks the rule file and runs the alerts' unit
+// tests, deploy/monitoring/rules-test.yaml, on it.
+
+/// The file rules-test.yaml reads the rules from, next to it: the PrometheusRule's `.spec`.
+const RULE_FILE: &str = "edge-mpc-rules.yaml";
+
+/// deploy/monitoring/rules-test.yaml, typed as promtool reads it (it refuses unknown fields too).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RuleTests {
+    rule_files: Vec<String>,
+    evaluation_interval: Option<String>,
+    #[serde(default)]
+    group_eval_order: Vec<String>,
+    tests: Vec<RuleTestGroup>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RuleTestGroup {
+    name: String,
+    interval: Option<String>,
+    #[serde(default)]
+    input_series: Vec<InputSeries>,
+    #[serde(default)]
+    alert_rule_test: Vec<AlertRuleTest>,
+    #[serde(default)]
+    promql_expr_test: Vec<serde_yaml_ng::Value>,
+    external_labels: Option<BTreeMap<String, String>>,
+    external_url: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct InputSeries {
+    series: String,
+    values: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AlertRuleTest {
+    eval_time: String,
+    alertname: String,
+    #[serde(default)]
+    exp_alerts: Vec<ExpAlert>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExpAlert {
+    #[serde(default)]
+    exp_labels: BTreeMap<String, String>,
+    #[serde(default)]
+    exp_annotations: BTreeMap<String, String>,
+}
+
+fn rule_tests() -> RuleTests {
+    serde_yaml_ng::from_str(&read("deploy/monitoring/rules-test.yaml"))
+        .unwrap_or_else(|e| panic!("rules-test.yaml: {e}"))
+}
+
+/// The PrometheusRule's `.spec`, a plain Prometheus rule file, as a YAML value.
+fn rule_file_spec() -> serde_yaml_ng::Value {
+    let rule: serde_yaml_ng::Value =
+        serde_yaml_ng::from_str(&read("deploy/monitoring/prometheusrule.yaml")).expect("prometheusrule.yaml");
+    rule.get("spec").cloned().expect("prometheusrule.yaml has a spec")
+}
+
+/// The rule named `alert` of a rule file.
+fn rule_mut<'a>(spec: &'a mut serde_yaml_ng::Value, alert: &str) -> &'a mut serde_yaml_ng::Value {
+    spec["groups"]
+        .as_sequence_mut()
+        .expect("groups")
+        .iter_mut()
+        .flat_map(|g| g["rules"].as_sequence_mut().expect("rules").iter_mut())
+        .find(|r| r["alert"].as_str() == Some(alert))
+        .unwrap_or_else(|| panic!("no alert {alert}"))
+}
+
+/// Replaces `from` by `to` in the field `field` of the rule `alert`.
+fn break_rule(spec: &mut serde_yaml_ng::Value, alert: &str, field: &str, from: &str, to: &str) {
+    let r = rule_mut(spec, alert);
+    let text = r[field]
+        .as_str()
+        .unwrap_or_else(|| panic!("{alert}: no {field}"))
+        .to_owned();
+    assert!(text.contains(from), "{alert}: {field} {text:?} has no {from:?}");
+    r[field] = serde_yaml_ng::Value::String(text.replace(from, to));
+}
+
+/// A directory of its own under the temporary directory, removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("edge-mpc-monitoring-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        Self(dir)
+    }
+
+    fn write(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.0.join(name);
+        std::fs::write(&p, text).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        p
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The path of promtool, from scripts/promtool.sh (which fetches and caches Debian's on a
+/// miss). Without one the test prints SKIPPED and the caller returns, unless `CI` is set:
+/// then it fails.
+fn promtool() -> Option<PathBuf> {
+    static FOUND: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let found = FOUND.get_or_init(|| {
+        let script = repo("scripts/promtool.sh");
+        let out = Command::new(&script)
+            .output()
+            .map_err(|e| format!("cannot run {}: {e}", script.display()))?;
+        let path = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+        if out.status.success() && !path.is_empty() {
+            Ok(PathBuf::from(path))
+        } else {
+            Err(format!(
+                "scripts/promtool.sh found no promtool ({}): {}",
+                out.status,
+                String::from_utf8_lossy(&out.stderr).trim()
+            ))
+        }
+    });
+    match found {
+        Ok(p) => Some(p.clone()),
+        Err(why) => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "{why}: CI is set, so this is a failure"
+            );
+            eprintln!("SKIPPED: {why}");
+            None
+        }
+    }
+}
+
+/// Runs promtool with `args` in `dir`; whether it succeeded, and its stdout and stderr.
+fn run_promtool(promtool: &Path, dir: &Path, args: &[&str]) -> (bool, String) {
+    let out = Command::new(promtool)
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e}", promtool.display()));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("$ promtool {}\n{text}", args.join(" "));
+    (out.status.success(), text)
+}
+
+/// A temporary directory with the rule file `spec` and a copy of rules-test.yaml.
+fn rules_dir(name: &str, spec: &serde_yaml_ng::Value) -> TempDir {
+    let dir = TempDir::new(name);
+    dir.write(
+        RULE_FILE,
+        &serde_yaml_ng::to_string(spec).expect("the rule file as YAML"),
+    );
+    dir.write("rules-test.yaml", &read("deploy/monitoring/rules-test.yaml"));
+    dir
+}
+
+#[test]
+fn rules_test_covers_every_alert() {
+    let rule = prometheus_rule();
+    let tests = rule_tests();
+    assert_eq!(
+        tests.rule_files,
+        [RULE_FILE],
+        "rules-test.yaml reads the rule file the tests write"
+    );
+    assert!(tests.group_eval_order.is_empty());
+    // promtool evaluates every group at each evaluation_interval, whatever the group's own
+    // interval: the two agree, so that the tests see the timing Prometheus has.
+    let interval = tests.evaluation_interval.as_deref().expect("evaluation_interval");
+    for g in &rule.spec.groups {
+        assert_eq!(
+            g.interval.as_deref(),
+            Some(interval),
+            "group {}: its interval is not rules-test.yaml's evaluation_interval",
+            g.name
+        );
+    }
+    let alerts: BTreeMap<&str, &Rule> = rule
+        .spec
+        .groups
+        .iter()
+        .flat_map(|g| &g.rules)
+        .filter_map(|r| r.alert.as_deref().map(|a| (a, r)))
+        .collect();
+    let mut fires: BTreeMap<&str, usize> = alerts.keys().map(|a| (*a, 0)).collect();
+    let mut quiet = fires.clone();
+    let mut names = BTreeSet::new();
+    for g in &tests.tests {
+        assert!(names.insert(g.name.as_str()), "test {:?} twice", g.name);
+        assert!(
+            g.interval.as_deref().is_some_and(|i| prometheus_duration(i).is_some()),
+            "{}: interval",
+            g.name
+        );
+        assert!(g.promql_expr_test.is_empty() && g.external_labels.is_none() && g.external_url.is_none());
+        assert!(!g.alert_rule_test.is_empty(), "test {:?} tests no alert", g.name);
+        for t in &g.alert_rule_test {
+            let what = format!("test {:?}, {} at {}", g.name, t.alertname, t.eval_time);
+            assert!(prometheus_duration(&t.eval_time).is_some(), "{what}: eval_time");
+            let r = alerts
+                .get(t.alertname.as_str())
+                .unwrap_or_else(|| panic!("{what}: no such alert in prometheusrule.yaml"));
+            let cases = if t.exp_alerts.is_empty() {
+                &mut quiet
+            } else {
+                &mut fires
+            };
+            *cases.get_mut(t.alertname.as_str()).expect("an alert") += 1;
+            for a in &t.exp_alerts {
+                // promtool compares the labels and the annotations whole.
+                for (k, v) in &r.labels {
+                    assert_eq!(a.exp_labels.get(k), Some(v), "{what}: label {k}");
+                }
+                assert_eq!(
+                    a.exp_annotations.keys().collect::<Vec<_>>(),
+                    r.annotations.keys().collect::<Vec<_>>(),
+                    "{what}: the annotations"
+                );
+            }
+        }
+    }
+    for (alert, n) in &fires {
+        assert!(*n > 0, "rules-test.yaml has no case where {alert} fires");
+        assert!(
+            quiet[alert] > 0,
+            "rules-test.yaml has no case where {alert} must not fire"
+        );
+    }
+    println!(
+        "rules-test.yaml: {} test groups, {} alerts; cases that fire / that do not: {}",
+        tests.tests.len(),
+        alerts.len(),
+        fires
+            .iter()
+            .map(|(a, n)| format!("{a} {n}/{}", quiet[a]))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+}
+
+/// The values the input series may give the labels the code fills from its own words.
+fn series_values(label: &str) -> Option<Vec<String>> {
+    use edge_mpc_operator::standby;
+    match label {
+        "condition" | "status" => known_values(label),
+        "reason" => Some(
+            [
+                names::LATENCY_SLO_BREACHED,
+                // status.rs's reason of SLOsMet False after a failed evaluation.
+                "SLOFailing",
+                standby::ARMED,
+                standby::ARMING,
+                standby::NO_COMMANDER,
+                standby::CREATING,
+                standby::STARTING,
+                standby::NO_STATUS,
+                standby::UNABLE,
+                standby::SLOS_FAILING,
+                standby::HELD,
+            ]
+            .into_iter()
+            .map(str::to_owned)
+            .collect(),
+        ),
+        _ => None,
+    }
+}
+
+#[test]
+fn rules_test_series_are_the_ones_the_code_exports() {
+    let world = world();
+    let mut errors = Vec::new();
+    let mut n = 0;
+    for g in &rule_tests().tests {
+        for s in &g.input_series {
+            n += 1;
+            let what = format!("test {:?}: series {}", g.name, s.series);
+            assert!(!s.values.trim().is_empty(), "{what}: no values");
+            let vs = match parser::parse(&s.series) {
+                Ok(Expr::VectorSelector(vs)) => vs,
+                other => {
+                    errors.push(format!("{what}: not a series ({other:?})"));
+                    continue;
+                }
+            };
+            let labels = match world.selector(&vs) {
+                Ok((_, labels)) => labels,
+                Err(e) => {
+                    errors.push(format!("{what}: {e}"));
+                    continue;
+                }
+            };
+            // Exactly the labels the series has once scraped.
+            let given: BTreeSet<String> = all_matchers(&vs)
+                .into_iter()
+                .filter(|m| m.name != "__name__")
+                .map(|m| m.name.clone())
+                .collect();
+            if given != labels {
+                errors.push(format!(
+                    "{what}: labels {given:?}, but the scraped series has {labels:?}"
+                ));
+            }
+            for m in all_matchers(&vs) {
+                if let Some(known) = series_values(&m.name)
+                    && !known.contains(&m.value)
+                {
+                    errors.push(format!(
+                        "{what}: {}={:?} is none of the code's {known:?}",
+                        m.name, m.value
+                    ));
+                }
+            }
+        }
+    }
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+    assert!(n >= 13, "only {n} input series");
+}
+
+#[test]
+fn promtool_checks_the_rule_file() {
+    let Some(promtool) = promtool() else { return };
+    let dir = TempDir::new("check");
+    dir.write(RULE_FILE, &serde_yaml_ng::to_string(&rule_file_spec()).expect("YAML"));
+    let (ok, out) = run_promtool(&promtool, &dir.0, &["check", "rules", RULE_FILE]);
+    assert!(ok, "promtool check rules failed (its output above)");
+    let alerts: usize = prometheus_rule().spec.groups.iter().map(|g| g.rules.len()).sum();
+    assert!(out.contains(&format!("SUCCESS: {alerts} rules found")), "{out}");
+}
+
+#[test]
+fn promtool_check_rules_fails_on_a_broken_rule() {
+    let Some(promtool) = promtool() else { return };
+    // A PromQL syntax error, and a duration Prometheus does not read.
+    for (alert, field, from, to, says) in [
+        (
+            "EdgeMpcRolledBack",
+            "expr",
+            "[10m]))",
+            "[10m])",
+            "unclosed left parenthesis",
+        ),
+        (
+            "EdgeMpcControllerDown",
+            "for",
+            "2m",
+            "2 minutes",
+            "not a valid duration string",
+        ),
+    ] {
+        let mut spec = rule_file_spec();
+        break_rule(&mut spec, alert, field, from, to);
+        let dir = TempDir::new(&format!("broken-{field}"));
+        dir.write(RULE_FILE, &serde_yaml_ng::to_string(&spec).expect("YAML"));
+        let (ok, out) = run_promtool(&promtool, &dir.0, &["check", "rules", RULE_FILE]);
+        assert!(!ok, "promtool check rules passed a broken {field} of {alert}");
+        assert!(
+            out.contains(says),
+            "broken {field} of {alert}: promtool does not say {says:?} (its output above)"
+        );
+    }
+}
+
+#[test]
+fn promtool_runs_the_alert_unit_tests() {
+    let Some(promtool) = promtool() else { return };
+    let dir = rules_dir("test", &rule_file_spec());
+    let (ok, out) = run_promtool(&promtool, &dir.0, &["test", "rules", "rules-test.yaml"]);
+    assert!(ok, "promtool test rules failed (its output above)");
+    assert!(out.contains("SUCCESS"), "{out}");
+}
+
+#[test]
+fn promtool_unit_tests_catch_a_changed_alert() {
+    let Some(promtool) = promtool() else { return };
+    // Each change is caught by a case of rules-test.yaml: one that must not fire, or one
+    // that fires with other labels.
+    for (alert, field, from, to, caught_by) in [
+        (
+            "EdgeMpcHandoverRefused",
+            "expr",
+            "> 3",
+            ">= 3",
+            "EdgeMpcHandoverRefused does not fire on 3 refusals in 15m",
+        ),
+        (
+            "EdgeMpcStandbyNotReady",
+            "for",
+            "5m",
+            "4m",
+            "EdgeMpcStandbyNotReady fires after 5m, across a change of reason",
+        ),
+        (
+            "EdgeMpcCommanderSilent",
+            "expr",
+            "and on (namespace, pod)",
+            "or on (namespace, pod)",
+            "EdgeMpcCommanderSilent fires for the commander, not for its standby",
+        ),
+        (
+            "EdgeMpcNoCommander",
+            "expr",
+            "max by (namespace, mpccontroller)",
+            "max by (namespace, mpccontroller, pod)",
+            "EdgeMpcNoCommander fires when every pod is shadow for 1m",
+        ),
+    ] {
+        let mut spec = rule_file_spec();
+        break_rule(&mut spec, alert, field, from, to);
+        let dir = rules_dir(&format!("mutant-{alert}"), &spec);
+        let (ok, out) = run_promtool(&promtool, &dir.0, &["test", "rules", "rules-test.yaml"]);
+        assert!(
+            !ok,
+            "{alert} with {field} {from:?} -> {to:?} passes rules-test.yaml (promtool's output above)"
+        );
+        assert!(
+            out.contains(&format!("name: {caught_by},")),
+            "{alert} with {field} {from:?} -> {to:?}: not caught by {caught_by:?} (promtool's output above)"
+        );
     }
 }
