@@ -682,6 +682,8 @@ spec:
                 x-kubernetes-validations:
                 - message: controller.staleStateAfter must be a positive duration such as 100ms
                   rule: duration(self.staleStateAfter) > duration('0s')
+                - message: 'controller.resources: cpu, memory and ephemeral-storage must be quantities such as 500m, 2 or 256Mi'
+                  rule: '!has(self.resources) || ((!has(self.resources.limits) || [''cpu'', ''memory'', ''ephemeral-storage''].all(k, !(k in self.resources.limits) || isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || [''cpu'', ''memory'', ''ephemeral-storage''].all(k, !(k in self.resources.requests) || isQuantity(string(self.resources.requests[k])))))'
               mpc:
                 default:
                   constraints:
@@ -754,6 +756,9 @@ spec:
                         maximum: 3.2
                         minimum: 0.0001
                         type: number
+                        x-kubernetes-validations:
+                        - message: must be at least 0.0001
+                          rule: self >= 0.0001
                       pitch:
                         default:
                           max: 0.4
@@ -766,6 +771,9 @@ spec:
                             maximum: 1.5
                             minimum: 0.0001
                             type: number
+                            x-kubernetes-validations:
+                            - message: must be at least 0.0001
+                              rule: self >= 0.0001
                         type: object
                       roll:
                         default:
@@ -779,6 +787,9 @@ spec:
                             maximum: 1.5
                             minimum: 0.0001
                             type: number
+                            x-kubernetes-validations:
+                            - message: must be at least 0.0001
+                              rule: self >= 0.0001
                         type: object
                       thrust:
                         default:
@@ -857,6 +868,9 @@ spec:
                           maximum: 10.0
                           minimum: 0.01
                           type: number
+                          x-kubernetes-validations:
+                          - message: must be at least 0.01
+                            rule: self >= 0.01
                         maxItems: 2
                         minItems: 2
                         type: array
@@ -867,6 +881,9 @@ spec:
                         maximum: 30.0
                         minimum: 0.1
                         type: number
+                        x-kubernetes-validations:
+                        - message: must be at least 0.1
+                          rule: self >= 0.1
                       tau:
                         default:
                         - 0.2
@@ -877,6 +894,9 @@ spec:
                           maximum: 10.0
                           minimum: 0.001
                           type: number
+                          x-kubernetes-validations:
+                          - message: must be at least 0.001
+                            rule: self >= 0.001
                         maxItems: 2
                         minItems: 2
                         type: array
@@ -924,6 +944,9 @@ spec:
                         maximum: 1.0
                         minimum: 1e-12
                         type: number
+                        x-kubernetes-validations:
+                        - message: must be at least 0.000000000001
+                          rule: self >= 0.000000000001
                     type: object
                   stepSeconds:
                     description: Prediction step in seconds; when unset it is one control period, 1 / rateHz.
@@ -932,6 +955,9 @@ spec:
                     minimum: 0.0001
                     nullable: true
                     type: number
+                    x-kubernetes-validations:
+                    - message: must be at least 0.0001
+                      rule: self >= 0.0001
                   weights:
                     default:
                       input:
@@ -1138,6 +1164,8 @@ spec:
                     type: string
                 type: object
                 x-kubernetes-validations:
+                - message: 'rosMaster.resources: cpu, memory and ephemeral-storage must be quantities such as 500m, 2 or 256Mi'
+                  rule: '!has(self.resources) || ((!has(self.resources.limits) || [''cpu'', ''memory'', ''ephemeral-storage''].all(k, !(k in self.resources.limits) || isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || [''cpu'', ''memory'', ''ephemeral-storage''].all(k, !(k in self.resources.requests) || isQuantity(string(self.resources.requests[k])))))'
                 - message: rosMaster.uri is required when rosMaster.managed is false
                   rule: self.managed || has(self.uri)
                 - message: 'rosMaster.uri names an external master: set rosMaster.managed to false to use it'
@@ -1312,6 +1340,7 @@ spec:
                     default: command/roll_pitch_yawrate_thrust
                     description: Topic the controller publishes its command on, `mav_msgs/RollPitchYawrateThrust` (thrust.z in newtons).
                     minLength: 1
+                    pattern: ^\S+$
                     type: string
                   latencyFeedbackTopic:
                     default: command/latency_feedback
@@ -1319,6 +1348,7 @@ spec:
                       Topic on which the UAV side reports when each command arrived (the downlink delay, d3).
                       Optional: a UAV that does not publish it leaves d3 unmeasured.
                     minLength: 1
+                    pattern: ^\S+$
                     type: string
                   massKg:
                     default: 0.716
@@ -1327,6 +1357,9 @@ spec:
                     maximum: 100.0
                     minimum: 0.01
                     type: number
+                    x-kubernetes-validations:
+                    - message: must be at least 0.01
+                      rule: self >= 0.01
                   name:
                     default: hummingbird
                     description: Name of the UAV, used in logs, metrics labels and events.
@@ -1337,11 +1370,13 @@ spec:
                     default: odometry_sensor1/odometry
                     description: Topic of the UAV's state, `nav_msgs/Odometry` with the twist in the body frame (as RotorS publishes it).
                     minLength: 1
+                    pattern: ^\S+$
                     type: string
                   referenceTopic:
                     default: command/trajectory
                     description: Topic of the reference trajectory, `trajectory_msgs/MultiDOFJointTrajectory`.
                     minLength: 1
+                    pattern: ^\S+$
                     type: string
                   rosNamespace:
                     default: /hummingbird
@@ -1352,12 +1387,17 @@ spec:
                     default: command/pose
                     description: Topic of a single position setpoint, `geometry_msgs/PoseStamped`.
                     minLength: 1
+                    pattern: ^\S+$
                     type: string
                 type: object
             type: object
             x-kubernetes-validations:
             - message: 'standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander'
               rule: '!has(self.standby) || !has(self.standby.failoverAfter) || double(duration(self.standby.failoverAfter).getMilliseconds()) * (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0) >= 2000.0'
+            - message: 'controller.metricsPort must be at most 65530: the MPC pods take metricsPort to metricsPort + 5 (one port per slot) on the node''s network'
+              rule: '!has(self.controller) || !has(self.controller.metricsPort) || self.controller.metricsPort <= 65530'
+            - message: 'rosMaster.port must lie outside controller.metricsPort to metricsPort + 5: the MPC pods take those six ports (one per slot) on the node''s network, beside the ROS master''s'
+              rule: '!has(self.rosMaster) || !has(self.controller) || !self.rosMaster.managed || self.rosMaster.port < self.controller.metricsPort || self.rosMaster.port > self.controller.metricsPort + 5'
           status:
             description: What the operator observed and did.
             nullable: true
@@ -2289,6 +2329,9 @@ spec:
         - spec
         title: MpcController
         type: object
+        x-kubernetes-validations:
+        - message: 'metadata.name must be at most 63 characters: it is the value of the edgempc.io/mpccontroller label on every pod, ConfigMap and ControllerRevision the operator makes'
+          rule: self.metadata.name.size() <= 63
     served: true
     storage: true
     subresources:

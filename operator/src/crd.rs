@@ -84,7 +84,11 @@ pub const DEFAULT_CONTROLLER_IMAGE: &str = "localhost/edge-mpc/controller:0.1.0"
 #[serde(rename_all = "camelCase")]
 #[schemars(extend("x-kubernetes-validations" = [
     {"rule": "!has(self.standby) || !has(self.standby.failoverAfter) || double(duration(self.standby.failoverAfter).getMilliseconds()) * (has(self.mpc) && has(self.mpc.rateHz) ? self.mpc.rateHz : 100.0) >= 2000.0",
-     "message": "standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander"}
+     "message": "standby.failoverAfter must be at least two control periods (20ms at mpc.rateHz 100): a shorter silence is a late command, not a dead commander"},
+    {"rule": "!has(self.controller) || !has(self.controller.metricsPort) || self.controller.metricsPort <= 65530",
+     "message": "controller.metricsPort must be at most 65530: the MPC pods take metricsPort to metricsPort + 5 (one port per slot) on the node's network"},
+    {"rule": "!has(self.rosMaster) || !has(self.controller) || !self.rosMaster.managed || self.rosMaster.port < self.controller.metricsPort || self.rosMaster.port > self.controller.metricsPort + 5",
+     "message": "rosMaster.port must lie outside controller.metricsPort to metricsPort + 5: the MPC pods take those six ports (one per slot) on the node's network, beside the ROS master's"}
 ]))]
 pub struct MpcControllerSpec {
     /// The target UAV: its name, ROS namespace, topics and mass. Defaults to the RotorS hummingbird.
@@ -155,6 +159,8 @@ pub enum AntiAffinity {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
 #[serde(rename_all = "camelCase", default)]
 #[schemars(extend("x-kubernetes-validations" = [
+    {"rule": "!has(self.resources) || ((!has(self.resources.limits) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.limits) || isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.requests) || isQuantity(string(self.resources.requests[k])))))",
+     "message": "rosMaster.resources: cpu, memory and ephemeral-storage must be quantities such as 500m, 2 or 256Mi"},
     {"rule": "self.managed || has(self.uri)", "message": "rosMaster.uri is required when rosMaster.managed is false"},
     {"rule": "!(self.managed && has(self.uri))", "message": "rosMaster.uri names an external master: set rosMaster.managed to false to use it"}
 ]))]
@@ -192,7 +198,9 @@ impl Default for RosMasterSpec {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
 #[serde(rename_all = "camelCase", default)]
 #[schemars(extend("x-kubernetes-validations" = [
-    {"rule": "duration(self.staleStateAfter) > duration('0s')", "message": "controller.staleStateAfter must be a positive duration such as 100ms"}
+    {"rule": "duration(self.staleStateAfter) > duration('0s')", "message": "controller.staleStateAfter must be a positive duration such as 100ms"},
+    {"rule": "!has(self.resources) || ((!has(self.resources.limits) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.limits) || isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.requests) || isQuantity(string(self.resources.requests[k])))))",
+     "message": "controller.resources: cpu, memory and ephemeral-storage must be quantities such as 500m, 2 or 256Mi"}
 ]))]
 pub struct ControllerPodSpec {
     /// Image of the MPC controller.
@@ -849,4 +857,73 @@ pub struct LatencySummary {
     /// Window of these numbers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window: Option<String>,
+}
+
+/// The longest MpcController name: it is the value of the `edgempc.io/mpccontroller`
+/// label on every child, and a label value has at most 63 characters.
+pub const MAX_NAME_LENGTH: usize = 63;
+
+/// The CustomResourceDefinition, as `crds/mpccontroller.yaml` holds it: the derived one
+/// with the rules the derive cannot place.
+///
+/// - The root refuses a name longer than [`MAX_NAME_LENGTH`].
+/// - Every number with a fractional `minimum` gets the CEL rule `self >= minimum` too: the
+///   API server checks an integer value against the minimum truncated to an integer, so
+///   without it `tau: [0, 0]` passes a minimum of 0.001.
+pub fn definition() -> k8s_openapi::apiextensions_apiserver::pkg::apis::apiextensions::v1::CustomResourceDefinition {
+    use kube::CustomResourceExt;
+    let mut crd = MpcController::crd();
+    for version in &mut crd.spec.versions {
+        let Some(schema) = version.schema.as_mut().and_then(|s| s.open_api_v3_schema.as_mut()) else {
+            continue;
+        };
+        let mut value = serde_json::to_value(&*schema).unwrap_or_default();
+        fractional_minimums(&mut value);
+        let rules = value.as_object_mut().map(|o| {
+            o.entry("x-kubernetes-validations")
+                .or_insert_with(|| serde_json::json!([]))
+        });
+        if let Some(serde_json::Value::Array(rules)) = rules {
+            rules.push(serde_json::json!({
+                "rule": format!("self.metadata.name.size() <= {MAX_NAME_LENGTH}"),
+                "message": format!("metadata.name must be at most {MAX_NAME_LENGTH} characters: it is the value of the edgempc.io/mpccontroller label on every pod, ConfigMap and ControllerRevision the operator makes"),
+            }));
+        }
+        if let Ok(patched) = serde_json::from_value(value) {
+            *schema = patched;
+        }
+    }
+    crd
+}
+
+/// Adds `self >= minimum` to every number schema whose minimum is not an integer.
+fn fractional_minimums(schema: &mut serde_json::Value) {
+    use serde_json::Value;
+    match schema {
+        Value::Object(o) => {
+            let number = o.get("type").and_then(Value::as_str) == Some("number");
+            if let (true, Some(min)) = (number, o.get("minimum").and_then(Value::as_f64))
+                && min.fract() != 0.0
+            {
+                let rule = serde_json::json!({
+                    "rule": format!("self >= {min}"),
+                    "message": format!("must be at least {min}"),
+                });
+                match o
+                    .entry("x-kubernetes-validations")
+                    .or_insert_with(|| serde_json::json!([]))
+                {
+                    Value::Array(rules) => rules.push(rule),
+                    other => *other = serde_json::json!([rule]),
+                }
+            }
+            for (key, v) in o.iter_mut() {
+                if key != "default" && key != "x-kubernetes-validations" {
+                    fractional_minimums(v);
+                }
+            }
+        }
+        Value::Array(items) => items.iter_mut().for_each(fractional_minimums),
+        _ => {}
+    }
 }

@@ -21,3 +21,4 @@ pub mod rollout;
 pub mod slo;
 pub mod standby;
 pub mod status;
+pub mod validation;

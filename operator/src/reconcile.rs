@@ -122,6 +122,18 @@ impl Context {
     }
 }
 
+/// What the API server said when it refused an object for its content (invalid, too
+/// long, forbidden): said in the status, instead of a reconcile failing over and over
+/// with nothing in the status. `None` for errors that may pass on a retry.
+fn refusal(e: &kube::Error) -> Option<String> {
+    match e {
+        kube::Error::Api(s) if (400..500).contains(&s.code) && ![404, 409, 429].contains(&s.code) => {
+            Some(s.message.clone())
+        }
+        _ => None,
+    }
+}
+
 fn apply_params() -> PatchParams {
     PatchParams::apply(FIELD_MANAGER).force()
 }
@@ -151,6 +163,18 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         return Ok(Action::await_change());
     }
     let mpc = &mpc;
+    // A spec that got past an older or missing CRD: said, and nothing is made of it (the
+    // pods that run stay as they are).
+    if let Err(e) = crate::validation::validate(mpc) {
+        let message = format!("the spec is invalid: {e}; the operator makes nothing of it until it is fixed");
+        warn!(mpccontroller = %mpc.name_any(), %message, "invalid spec");
+        let observed = Observed {
+            invalid_spec: Some(message),
+            ..Observed::default()
+        };
+        write_status(mpc, ctx, &api, &observed).await?;
+        return Ok(Action::await_change());
+    }
     let pods: Api<Pod> = Api::namespaced(ctx.client.clone(), &ns);
     let config_maps: Api<ConfigMap> = Api::namespaced(ctx.client.clone(), &ns);
     let history_api: Api<ControllerRevision> = Api::namespaced(ctx.client.clone(), &ns);
@@ -172,7 +196,20 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             }
             live
         }
-        Some(want) => Some(ensure_rosmaster(mpc, ctx, &pods, want).await?),
+        Some(want) => match ensure_rosmaster(mpc, ctx, &pods, want.clone()).await {
+            Ok(p) => Some(p),
+            Err(Error::Kube(e)) if let Some(why) = refusal(&e) => {
+                let note = format!(
+                    "the API server refused ROS master pod {}: {why}; fix spec.rosMaster or spec.controller (placement)",
+                    want.name_any()
+                );
+                ctx.event(mpc, EventType::Warning, "CreateRefused", "Create", note.clone())
+                    .await;
+                observed_error = Some(note);
+                pods.get_opt(&want.name_any()).await?
+            }
+            Err(e) => return Err(e),
+        },
         None => {
             let name = desired::rosmaster_pod_name(mpc);
             if let Some(stale) = pods.get_opt(&name).await?
@@ -276,6 +313,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                 latency: latency.clone(),
                 paused,
                 withheld: withheld.clone(),
+                invalid_spec: None,
             };
             write_status(mpc, ctx, &api, &observed).await?;
             if planned.takeover.is_some() {
@@ -308,6 +346,19 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
 
         delete_pods(mpc, ctx, &pods, &planned.delete).await?;
 
+        // Nothing commands and the pod that should cannot run: say why (the scheduler's
+        // or the kubelet's reason), not only that none commands yet.
+        if planned.commander.is_none()
+            && let Some(p) = observed.iter().find(|p| !p.terminating && p.failure.is_some())
+        {
+            observed_error = observed_error.or_else(|| {
+                Some(format!(
+                    "MPC pod {}: {}",
+                    p.name,
+                    p.failure.as_deref().unwrap_or_default()
+                ))
+            });
+        }
         let (commander, shadow) = named_pods(&live_pods, &planned);
         commander_pod = commander.cloned();
         shadow_pod = shadow.cloned();
@@ -345,6 +396,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         latency,
         paused,
         withheld,
+        invalid_spec: None,
     };
     let new_status = write_status(mpc, ctx, &api, &observed).await?;
 
@@ -600,18 +652,37 @@ async fn create_pods(
             continue;
         };
         let cm = desired::config_map(mpc, &rev);
-        config_maps
-            .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
-            .await?;
         let place = desired::Placement {
             slot: new.slot,
             master_uri,
             standby: new.standby,
         };
         let want = desired::controller_pod(mpc, &rev, &place);
-        let created = pods
-            .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
-            .await?;
+        let applied = match config_maps
+            .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
+            .await
+        {
+            Ok(_) => {
+                pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+                    .await
+            }
+            Err(e) => Err(e),
+        };
+        let created = match applied {
+            Ok(p) => p,
+            Err(e) if let Some(why) = refusal(&e) => {
+                let note = format!(
+                    "the API server refused MPC pod {} of revision {}: {why}; fix spec.controller",
+                    want.name_any(),
+                    rev.hash
+                );
+                ctx.event(mpc, EventType::Warning, "CreateRefused", "Create", note.clone())
+                    .await;
+                made.error = Some(note);
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
         made.revisions.push(rev.hash.clone());
         ctx.event_about(
             mpc,

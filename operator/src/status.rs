@@ -42,6 +42,8 @@ pub struct Observed<'a> {
     /// The pause annotation is set, and what it withheld this pass.
     pub paused: bool,
     pub withheld: Vec<String>,
+    /// The spec breaks a rule of [`crate::validation`]: nothing is made of it.
+    pub invalid_spec: Option<String>,
 }
 
 /// A summary of a pod for the status.
@@ -94,6 +96,18 @@ pub fn compute(
     now: Time,
 ) -> MpcControllerStatus {
     let generation = mpc.metadata.generation;
+    if let Some(message) = &observed.invalid_spec {
+        // Nothing was observed: the rest of the status stays as it was.
+        let mut status = previous.cloned().unwrap_or_default();
+        status.observed_generation = generation;
+        let new = [READY, PROGRESSING, DEGRADED]
+            .into_iter()
+            .map(|t| condition(t, t == DEGRADED, "InvalidSpec", message.clone(), generation, &now))
+            .collect();
+        status.conditions = merge_conditions(&status.conditions, new);
+        status.phase = Some("Degraded".into());
+        return status;
+    }
     let managed = mpc.spec.ros_master.managed;
     let master = observed.master.map(summarize);
     let controller = observed.controller.map(summarize);
@@ -131,7 +145,15 @@ pub fn compute(
         .error
         .clone()
         .or_else(|| master.as_ref().and_then(failing))
-        .or_else(|| controller.as_ref().and_then(failing));
+        .or_else(|| controller.as_ref().and_then(failing))
+        .or_else(|| {
+            observed.master.and_then(crate::pods::failure).map(|why| {
+                format!(
+                    "ROS master pod {}: {why}",
+                    observed.master.map(|p| p.name_any()).unwrap_or_default()
+                )
+            })
+        });
 
     let (ready_reason, ready_message) = if controller_ready && master_ready && !at_target {
         (
@@ -167,7 +189,14 @@ pub fn compute(
             )
         }
     } else if !master_ready {
-        ("WaitingForRosMaster", "the ROS master pod is not ready yet".to_owned())
+        (
+            "WaitingForRosMaster",
+            match observed.master.and_then(crate::pods::failure) {
+                Some(why) => format!("the ROS master pod is not ready: {why}"),
+                None if observed.master.is_none() => "the ROS master pod does not exist yet".to_owned(),
+                None => "the ROS master pod is not ready yet".to_owned(),
+            },
+        )
     } else if controller.is_none() {
         (
             "NoCommander",

@@ -12,7 +12,6 @@ use k8s_openapi::api::core::v1::{
 };
 use k8s_openapi::apimachinery::pkg::api::resource::Quantity;
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
-use kube::CustomResourceExt;
 
 fn mk_mpc(spec: MpcControllerSpec) -> MpcController {
     let mut mpc = MpcController::new("hb", spec);
@@ -474,7 +473,7 @@ fn the_invalid_example_is_invalid() {
 fn crd_in_the_repo_matches_the_rust_types() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../crds/mpccontroller.yaml");
     let checked_in = std::fs::read_to_string(&path).unwrap_or_default();
-    let generated = serde_yaml_ng::to_string(&MpcController::crd()).expect("crd yaml");
+    let generated = serde_yaml_ng::to_string(&edge_mpc_operator::crd::definition()).expect("crd yaml");
     assert!(
         checked_in == generated,
         "crds/mpccontroller.yaml is out of date with operator/src/crd.rs: run `make crds` and commit the result"
@@ -483,7 +482,7 @@ fn crd_in_the_repo_matches_the_rust_types() {
 
 #[test]
 fn crd_names_and_columns() {
-    let crd = MpcController::crd();
+    let crd = edge_mpc_operator::crd::definition();
     assert_eq!(crd.spec.group, "edgempc.io");
     assert_eq!(crd.spec.names.short_names, Some(vec!["mpc".to_owned()]));
     assert_eq!(crd.spec.scope, "Namespaced");
@@ -756,4 +755,44 @@ fn a_paused_controller_says_so_and_what_waits() {
     assert!(p.message.contains("waiting: start the pre-flight"), "{}", p.message);
     // Ready is about the pods, not the pause.
     assert_eq!(cond(&paused, "Ready").status, "True");
+}
+
+#[test]
+fn an_invalid_spec_is_said_and_the_rest_of_the_status_stays() {
+    let mpc = default_mpc();
+    let master = mk_pod("hb-rosmaster", "Running", true, None, None);
+    let ctl = mk_pod("hb-mpc", "Running", true, Some("abc"), None);
+    let running = status::compute(
+        &mpc,
+        &Observed {
+            master: Some(&master),
+            controller: Some(&ctl),
+            master_uri: Some(MASTER.into()),
+            update_revision: Some("abc".into()),
+            ..Observed::default()
+        },
+        None,
+        now(100),
+    );
+    let message = "the spec is invalid: spec.mpc.model.tau[0]: must be a number from 0.001 to 10, got 0".to_owned();
+    let s = status::compute(
+        &mpc,
+        &Observed {
+            invalid_spec: Some(message.clone()),
+            ..Observed::default()
+        },
+        Some(&running),
+        now(110),
+    );
+    for t in ["Ready", "Progressing"] {
+        assert_eq!(
+            (cond(&s, t).status.as_str(), cond(&s, t).reason.as_str()),
+            ("False", "InvalidSpec")
+        );
+    }
+    assert_eq!(cond(&s, "Degraded").status, "True");
+    assert_eq!(cond(&s, "Degraded").message, message);
+    assert_eq!(s.current_revision.as_deref(), Some("abc"), "what runs is still said");
+    assert_eq!(s.controller, running.controller);
+    assert_eq!(s.phase.as_deref(), Some("Degraded"));
 }

@@ -32,20 +32,20 @@ pub struct UavSpec {
     #[schemars(regex(pattern = r"^/([A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*)?$"))]
     pub ros_namespace: String,
     /// Topic of the UAV's state, `nav_msgs/Odometry` with the twist in the body frame (as RotorS publishes it).
-    #[schemars(length(min = 1))]
+    #[schemars(length(min = 1), regex(pattern = r"^\S+$"))]
     pub odometry_topic: String,
     /// Topic the controller publishes its command on, `mav_msgs/RollPitchYawrateThrust` (thrust.z in newtons).
-    #[schemars(length(min = 1))]
+    #[schemars(length(min = 1), regex(pattern = r"^\S+$"))]
     pub command_topic: String,
     /// Topic of the reference trajectory, `trajectory_msgs/MultiDOFJointTrajectory`.
-    #[schemars(length(min = 1))]
+    #[schemars(length(min = 1), regex(pattern = r"^\S+$"))]
     pub reference_topic: String,
     /// Topic of a single position setpoint, `geometry_msgs/PoseStamped`.
-    #[schemars(length(min = 1))]
+    #[schemars(length(min = 1), regex(pattern = r"^\S+$"))]
     pub setpoint_topic: String,
     /// Topic on which the UAV side reports when each command arrived (the downlink delay, d3).
     /// Optional: a UAV that does not publish it leaves d3 unmeasured.
-    #[schemars(length(min = 1))]
+    #[schemars(length(min = 1), regex(pattern = r"^\S+$"))]
     pub latency_feedback_topic: String,
     /// Mass of the UAV in kilograms, used to turn mass-normalised thrust into newtons.
     #[schemars(range(min = 0.01, max = 100.0))]
@@ -404,13 +404,22 @@ fn check_all(field: &str, values: &[f64], min: f64, max: f64) -> Result<(), Inva
 impl UavSpec {
     /// Checks the rules of the CRD's schema on a value read from a file.
     pub fn validate(&self, path: &str) -> Result<(), InvalidField> {
-        if self.name.is_empty() {
-            return Err(invalid(format!("{path}.name"), "must not be empty"));
+        if self.name.is_empty() || self.name.chars().count() > 63 {
+            return Err(invalid(format!("{path}.name"), "must be 1 to 63 characters"));
         }
-        if !self.ros_namespace.starts_with('/') {
+        // The schema's pattern: ^/([A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*)?$
+        let ros_name = |n: &str| {
+            n.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
+                && n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+        };
+        let absolute = self
+            .ros_namespace
+            .strip_prefix('/')
+            .is_some_and(|rest| rest.is_empty() || rest.split('/').all(ros_name));
+        if !absolute {
             return Err(invalid(
                 format!("{path}.rosNamespace"),
-                "must be an absolute ROS namespace such as /hummingbird",
+                "must be an absolute ROS namespace such as /hummingbird (names start with a letter)",
             ));
         }
         for (name, topic) in [

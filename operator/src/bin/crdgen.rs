@@ -1,9 +1,6 @@
 //! Prints the MpcController CustomResourceDefinition as YAML (`make crds` writes it to crds/).
 
-use edge_mpc_operator::crd::MpcController;
-use kube::CustomResourceExt;
-
 fn main() -> anyhow::Result<()> {
-    print!("{}", serde_yaml_ng::to_string(&MpcController::crd())?);
+    print!("{}", serde_yaml_ng::to_string(&edge_mpc_operator::crd::definition())?);
     Ok(())
 }
