@@ -159,8 +159,8 @@ pub enum AntiAffinity {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq, JsonSchema)]
 #[serde(rename_all = "camelCase", default)]
 #[schemars(extend("x-kubernetes-validations" = [
-    {"rule": "!has(self.resources) || ((!has(self.resources.limits) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.limits) || isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.requests) || isQuantity(string(self.resources.requests[k])))))",
-     "message": "rosMaster.resources: cpu, memory and ephemeral-storage must be quantities such as 500m, 2 or 256Mi"},
+    {"rule": "!has(self.resources) || ((!has(self.resources.limits) || self.resources.limits.all(k, isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || self.resources.requests.all(k, isQuantity(string(self.resources.requests[k])))))",
+     "message": "rosMaster.resources: every limit and request must be a quantity such as 500m, 2 or 256Mi"},
     {"rule": "self.managed || has(self.uri)", "message": "rosMaster.uri is required when rosMaster.managed is false"},
     {"rule": "!(self.managed && has(self.uri))", "message": "rosMaster.uri names an external master: set rosMaster.managed to false to use it"}
 ]))]
@@ -199,8 +199,8 @@ impl Default for RosMasterSpec {
 #[serde(rename_all = "camelCase", default)]
 #[schemars(extend("x-kubernetes-validations" = [
     {"rule": "duration(self.staleStateAfter) > duration('0s')", "message": "controller.staleStateAfter must be a positive duration such as 100ms"},
-    {"rule": "!has(self.resources) || ((!has(self.resources.limits) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.limits) || isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || ['cpu', 'memory', 'ephemeral-storage'].all(k, !(k in self.resources.requests) || isQuantity(string(self.resources.requests[k])))))",
-     "message": "controller.resources: cpu, memory and ephemeral-storage must be quantities such as 500m, 2 or 256Mi"}
+    {"rule": "!has(self.resources) || ((!has(self.resources.limits) || self.resources.limits.all(k, isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || self.resources.requests.all(k, isQuantity(string(self.resources.requests[k])))))",
+     "message": "controller.resources: every limit and request must be a quantity such as 500m, 2 or 256Mi"}
 ]))]
 pub struct ControllerPodSpec {
     /// Image of the MPC controller.
@@ -862,6 +862,9 @@ pub struct LatencySummary {
 /// The longest MpcController name: it is the value of the `edgempc.io/mpccontroller`
 /// label on every child, and a label value has at most 63 characters.
 pub const MAX_NAME_LENGTH: usize = 63;
+/// The most resources a pod's limits or requests may name, and the longest quantity.
+pub const MAX_RESOURCES: usize = 16;
+pub const MAX_QUANTITY_LENGTH: usize = 64;
 
 /// The CustomResourceDefinition, as `crds/mpccontroller.yaml` holds it: the derived one
 /// with the rules the derive cannot place.
@@ -879,6 +882,20 @@ pub fn definition() -> k8s_openapi::apiextensions_apiserver::pkg::apis::apiexten
         };
         let mut value = serde_json::to_value(&*schema).unwrap_or_default();
         fractional_minimums(&mut value);
+        // Bounds that let the API server price the quantity rules of the two pods'
+        // resources (a rule over a map of unknown size is refused as too costly).
+        for pod in ["controller", "rosMaster"] {
+            for part in ["limits", "requests"] {
+                let map =
+                    &mut value["properties"]["spec"]["properties"][pod]["properties"]["resources"]["properties"][part];
+                if let Some(o) = map.as_object_mut() {
+                    o.insert("maxProperties".into(), serde_json::json!(MAX_RESOURCES));
+                    if let Some(item) = o.get_mut("additionalProperties").and_then(|v| v.as_object_mut()) {
+                        item.insert("maxLength".into(), serde_json::json!(MAX_QUANTITY_LENGTH));
+                    }
+                }
+            }
+        }
         let rules = value.as_object_mut().map(|o| {
             o.entry("x-kubernetes-validations")
                 .or_insert_with(|| serde_json::json!([]))

@@ -130,6 +130,11 @@ fn refusal(e: &kube::Error) -> Option<String> {
         kube::Error::Api(s) if (400..500).contains(&s.code) && ![404, 409, 429].contains(&s.code) => {
             Some(s.message.clone())
         }
+        // A request body the API server cannot even convert (a quantity it cannot parse,
+        // say) comes back as a 500, every time.
+        kube::Error::Api(s) if s.code == 500 && s.message.starts_with("failed to convert new object") => {
+            Some(s.message.clone())
+        }
         _ => None,
     }
 }

@@ -193,14 +193,20 @@ pub fn compute(
             "WaitingForRosMaster",
             match observed.master.and_then(crate::pods::failure) {
                 Some(why) => format!("the ROS master pod is not ready: {why}"),
-                None if observed.master.is_none() => "the ROS master pod does not exist yet".to_owned(),
+                None if observed.master.is_none() => match &failure {
+                    Some(why) => format!("the ROS master pod cannot be made: {why}"),
+                    None => "the ROS master pod does not exist yet".to_owned(),
+                },
                 None => "the ROS master pod is not ready yet".to_owned(),
             },
         )
     } else if controller.is_none() {
         (
             "NoCommander",
-            "no MPC pod commands the UAV yet: one is being started or handed command".to_owned(),
+            match &failure {
+                Some(why) => format!("no MPC pod commands the UAV: {why}"),
+                None => "no MPC pod commands the UAV yet: one is being started or handed command".to_owned(),
+            },
         )
     } else {
         ("ControllerNotReady", "the MPC pod is not ready yet".to_owned())

@@ -51,10 +51,15 @@ fn quantities(
         return Ok(());
     };
     for (part, map) in [("limits", &r.limits), ("requests", &r.requests)] {
-        for key in ["cpu", "memory", "ephemeral-storage"] {
-            if let Some(q) = map.as_ref().and_then(|m| m.get(key))
-                && !is_quantity(&q.0)
-            {
+        let map = map.as_ref();
+        if map.is_some_and(|m| m.len() > crate::crd::MAX_RESOURCES) {
+            return Err(invalid(
+                format!("{field}.resources.{part}"),
+                format!("must name at most {} resources", crate::crd::MAX_RESOURCES),
+            ));
+        }
+        for (key, q) in map.into_iter().flatten() {
+            if !is_quantity(&q.0) || q.0.len() > crate::crd::MAX_QUANTITY_LENGTH {
                 return Err(invalid(
                     format!("{field}.resources.{part}.{key}"),
                     format!("must be a quantity such as 500m, 2 or 256Mi, got {:?}", q.0),
