@@ -1,6 +1,6 @@
 # Least privilege: the operator reads its MpcControllers, writes their status, and owns
 # the pods, ConfigMaps and ControllerRevisions it creates for them; it reads whether the
-# nodes are Ready (a pod on a lost node is no standby); it records Events and holds one
+# nodes are Ready (a pod on a lost node is no standby) and which namespaces opted in; it records Events and holds one
 # Lease in its own namespace for leader election.
 apiVersion: v1
 kind: ServiceAccount
@@ -25,6 +25,10 @@ rules:
   - apiGroups: [""]
     resources: [nodes]
     verbs: [get, list]
+  # Which namespaces opted in (edgempc.io/controllers=enabled) and their Pod Security level.
+  - apiGroups: [""]
+    resources: [namespaces]
+    verbs: [get, list, watch]
   - apiGroups: [apps]
     resources: [controllerrevisions]
     verbs: [get, list, watch, create, patch, delete]

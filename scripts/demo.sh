@@ -132,6 +132,11 @@ build -p edge-mpc-uav-sim --bin edge-mpc-uav-sim
 log "installing the CRD and the operator (kubectl apply -k deploy/)"
 kubectl apply -k "$ROOT/deploy" >/dev/null
 kubectl -n edge-mpc-system rollout status deployment/edge-mpc-operator --timeout=180s
+# The operator makes host-network pods only in namespaces that opted in.
+namespace="$(kubectl config view --minify -o jsonpath='{..namespace}')"
+namespace="${namespace:-default}"
+log "opting namespace $namespace in (edgempc.io/controllers=enabled)"
+kubectl label namespace "$namespace" edgempc.io/controllers=enabled --overwrite >/dev/null
 
 EXAMPLE="$TRAJECTORY"
 [[ "$TRAJECTORY" == figure8 ]] && EXAMPLE=circle

@@ -135,7 +135,7 @@ impl TestNamespace {
         let ns: Namespace = serde_json::from_value(serde_json::json!({
             "apiVersion": "v1",
             "kind": "Namespace",
-            "metadata": {"name": name, "labels": {E2E_LABEL: "true"}},
+            "metadata": {"name": name, "labels": {E2E_LABEL: "true", "edgempc.io/controllers": "enabled"}},
         }))?;
         Api::<Namespace>::all(client.clone())
             .create(&PostParams::default(), &ns)

@@ -629,12 +629,13 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
     });
 
     // c. Revisions whose pod never runs fail on rollout.progressDeadline with the reason,
-    // and the stable revision's pod commands throughout: a controller that refuses its
-    // config (crash loop), an image the node does not have, a pod no node can take.
-    let mut crashing = good.clone();
-    crashing.spec.mpc.model.tau = [0.0, 0.0];
+    // and the stable revision's pod commands throughout: a controller that cannot start
+    // (its HTTP port is held by another process of the node: crash loop; a config it
+    // would refuse is refused at admission now), an image the node does not have, a pod
+    // no node can take.
+    let crashing = with_horizon(&good, 90);
     let mut no_image = good.clone();
-    no_image.spec.controller.image = "edge-mpc/controller:not-built".into();
+    no_image.spec.controller.image = "localhost/edge-mpc/controller:not-built".into();
     no_image.spec.controller.image_pull_policy = PullPolicy::Never;
     // (More CPU than the node has: a nodeSelector no node matches would leave the ROS
     // master pod, which takes the controller's placement when it is made, as it is.)
@@ -645,7 +646,7 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
         ..Default::default()
     });
     for (what, mut broken, expected) in [
-        ("that crash-loops", crashing, &["exit code 2", "tau"][..]),
+        ("that crash-loops", crashing, &["exit code 2", "cannot listen"][..]),
         (
             "whose image is missing",
             no_image,
@@ -658,6 +659,14 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
         ),
     ] {
         broken.spec.rollout.progress_deadline = GoDuration::from_secs(15);
+        // The crash loop: every slot but the commander's held by this process.
+        let _held: Vec<std::net::TcpListener> = if what == "that crash-loops" {
+            (1..edge_mpc_operator::desired::SLOTS)
+                .filter_map(|slot| std::net::TcpListener::bind(("0.0.0.0", s.metrics_port + slot)).ok())
+                .collect()
+        } else {
+            Vec::new()
+        };
         let window = never_runs(s, &name, &broken, &good_rev, what, expected).await?;
         windows.push(window);
     }
@@ -1636,6 +1645,10 @@ async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow
     let _operator = OperatorProcess::start(&s.ns.name, "restarts")?;
     let (mut good, rev, flight) = fly_stable_for_faults(&s, "node-restarts").await?;
     let name = good.name_any();
+    // What this flight claims is that the restarts stop no container; the VM's own
+    // scheduling stalls (25-69 ms seen with nothing going on) would fail the standby over
+    // at the default 3 periods, a failover it is right to make and not this test's point.
+    good.spec.standby.failover_after = Some(GoDuration::from_millis(150));
     let mut windows = Vec::new();
     // Without a standby, then with one.
     for standby in [false, true] {
@@ -1673,7 +1686,11 @@ async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow
                 s.ns.status(&name).await?
             };
             exactly_one_commander(&s, &name, &rev).await?;
-            assert_eq!(st.failovers, 0, "{component}: nobody failed over");
+            assert_eq!(
+                st.failovers, 0,
+                "{component}: nobody failed over: {:?}",
+                st.last_failover
+            );
             println!(
                 "NODE: {component} restarted in {:.1} s mid-flight (standby {standby})",
                 done - at

@@ -14,6 +14,7 @@ pub mod metrics;
 pub mod names;
 pub mod plan;
 pub mod pods;
+pub mod policy;
 pub mod probe;
 pub mod reconcile;
 pub mod revisions;

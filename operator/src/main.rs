@@ -38,6 +38,25 @@ struct Args {
     /// Reconcile MpcControllers of this namespace only (default: all namespaces).
     #[arg(long, env = "WATCH_NAMESPACE")]
     watch_namespace: Option<String>,
+    /// The label (KEY=VALUE) a namespace must carry for the operator to make pods in it;
+    /// empty: every namespace.
+    #[arg(
+        long,
+        env = "EDGE_MPC_NAMESPACE_LABEL",
+        default_value = "edgempc.io/controllers=enabled"
+    )]
+    namespace_label: String,
+    /// Repositories the MPC and ROS master images may come from, comma-separated; one
+    /// ending in / allows every repository below it.
+    #[arg(
+        long,
+        env = "EDGE_MPC_ALLOWED_IMAGES",
+        default_value = "localhost/edge-mpc/controller,localhost/edge-mpc/rosmaster"
+    )]
+    allowed_images: String,
+    /// Let MpcControllers tolerate and select control-plane nodes.
+    #[arg(long, env = "EDGE_MPC_ALLOW_CONTROL_PLANE", default_value_t = false, action = clap::ArgAction::Set)]
+    allow_control_plane: bool,
     /// Log format: text or json. The filter is RUST_LOG (default info).
     #[arg(long, env = "EDGE_MPC_LOG_FORMAT", default_value = "text")]
     log_format: String,
@@ -119,12 +138,20 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
         format!("{}-{}", host.trim(), std::process::id())
     });
-    let ctx = Arc::new(Context::new(
+    let mut ctx = Context::new(
         client.clone(),
         metrics.clone(),
         identity.clone(),
         args.watch_namespace.clone(),
-    ));
+    );
+    ctx.policy = edge_mpc_operator::policy::Policy {
+        namespace_label: edge_mpc_operator::policy::Policy::parse_namespace_label(&args.namespace_label)
+            .map_err(anyhow::Error::msg)?,
+        allowed_images: edge_mpc_operator::policy::Policy::parse_images(&args.allowed_images),
+        allow_control_plane: args.allow_control_plane,
+    };
+    info!(policy = ?ctx.policy, "serving");
+    let ctx = Arc::new(ctx);
 
     if !args.leader_election {
         health.ready.store(true, Ordering::Relaxed);

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 use k8s_openapi::api::apps::v1::ControllerRevision;
-use k8s_openapi::api::core::v1::{ConfigMap, ObjectReference, Pod};
+use k8s_openapi::api::core::v1::{ConfigMap, Namespace, ObjectReference, Pod};
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
 use kube::runtime::controller::{Action, Controller};
@@ -60,6 +60,8 @@ pub struct Context {
     pub namespace: Option<String>,
     /// Reads the controllers' status endpoints.
     pub probe: StatusProbe,
+    /// Who may get a host-network pod: the namespaces served, the images allowed.
+    pub policy: crate::policy::Policy,
 }
 
 impl std::fmt::Debug for Context {
@@ -80,6 +82,7 @@ impl Context {
             metrics,
             namespace,
             probe: StatusProbe::default(),
+            policy: crate::policy::Policy::default(),
         }
     }
 
@@ -170,14 +173,25 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     let mpc = &mpc;
     // A spec that got past an older or missing CRD: said, and nothing is made of it (the
     // pods that run stay as they are).
-    if let Err(e) = crate::validation::validate(mpc) {
-        let message = format!("the spec is invalid: {e}; the operator makes nothing of it until it is fixed");
-        warn!(mpccontroller = %mpc.name_any(), %message, "invalid spec");
+    let namespace = Api::<Namespace>::all(ctx.client.clone()).get_opt(&ns).await?;
+    let labels = namespace
+        .map(|n| n.metadata.labels.unwrap_or_default())
+        .unwrap_or_default();
+    let refused = crate::validation::validate(mpc)
+        .map_err(|e| crate::policy::Refusal {
+            reason: "InvalidSpec",
+            message: format!("the spec is invalid: {e}; the operator makes nothing of it until it is fixed"),
+        })
+        .and_then(|()| crate::policy::namespace_served(&ctx.policy, &labels))
+        .and_then(|()| crate::policy::check(&ctx.policy, mpc));
+    if let Err(refusal) = refused {
+        warn!(mpccontroller = %mpc.name_any(), reason = refusal.reason, message = %refusal.message, "refused");
         let observed = Observed {
-            invalid_spec: Some(message),
+            refused: Some(refusal),
             ..Observed::default()
         };
         write_status(mpc, ctx, &api, &observed).await?;
+        // A namespace labelled later is seen by the namespace watch.
         return Ok(Action::await_change());
     }
     let pods: Api<Pod> = Api::namespaced(ctx.client.clone(), &ns);
@@ -318,7 +332,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
                 latency: latency.clone(),
                 paused,
                 withheld: withheld.clone(),
-                invalid_spec: None,
+                refused: None,
             };
             write_status(mpc, ctx, &api, &observed).await?;
             if planned.takeover.is_some() {
@@ -401,7 +415,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         latency,
         paused,
         withheld,
-        invalid_spec: None,
+        refused: None,
     };
     let new_status = write_status(mpc, ctx, &api, &observed).await?;
 
@@ -1341,9 +1355,29 @@ pub fn error_policy(mpc: Arc<MpcController>, error: &Error, ctx: Arc<Context>) -
 /// Runs the controller until `shutdown` resolves.
 pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = ()> + Send + Sync + 'static) {
     let owned = watcher::Config::default().labels(desired::LABEL_CONTROLLER);
-    Controller::new(ctx.api::<MpcController>(), watcher::Config::default())
+    let controller = Controller::new(ctx.api::<MpcController>(), watcher::Config::default());
+    // A namespace labelled (or unlabelled) later: its MpcControllers are reconciled again.
+    let store = controller.store();
+    let namespaces = match &ctx.namespace {
+        Some(ns) => watcher::Config::default().fields(&format!("metadata.name={ns}")),
+        None => watcher::Config::default(),
+    };
+    controller
         .owns(ctx.api::<Pod>(), owned.clone())
         .owns(ctx.api::<ConfigMap>(), owned)
+        .watches(
+            Api::<Namespace>::all(ctx.client.clone()),
+            namespaces,
+            move |ns: Namespace| {
+                let name = ns.name_any();
+                store
+                    .state()
+                    .into_iter()
+                    .filter(|m| m.namespace().as_deref() == Some(name.as_str()))
+                    .map(|m| kube::runtime::reflector::ObjectRef::from_obj(&*m))
+                    .collect::<Vec<_>>()
+            },
+        )
         .graceful_shutdown_on(shutdown)
         .run(reconcile, error_policy, ctx)
         .for_each(|result| async move {

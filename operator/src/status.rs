@@ -42,8 +42,9 @@ pub struct Observed<'a> {
     /// The pause annotation is set, and what it withheld this pass.
     pub paused: bool,
     pub withheld: Vec<String>,
-    /// The spec breaks a rule of [`crate::validation`]: nothing is made of it.
-    pub invalid_spec: Option<String>,
+    /// Why nothing is made of this MpcController: a rule of [`crate::validation`] it
+    /// breaks (InvalidSpec), or one of [`crate::policy`] (its namespace, an image...).
+    pub refused: Option<crate::policy::Refusal>,
 }
 
 /// A summary of a pod for the status.
@@ -96,13 +97,13 @@ pub fn compute(
     now: Time,
 ) -> MpcControllerStatus {
     let generation = mpc.metadata.generation;
-    if let Some(message) = &observed.invalid_spec {
+    if let Some(crate::policy::Refusal { reason, message }) = &observed.refused {
         // Nothing was observed: the rest of the status stays as it was.
         let mut status = previous.cloned().unwrap_or_default();
         status.observed_generation = generation;
         let new = [READY, PROGRESSING, DEGRADED]
             .into_iter()
-            .map(|t| condition(t, t == DEGRADED, "InvalidSpec", message.clone(), generation, &now))
+            .map(|t| condition(t, t == DEGRADED, reason, message.clone(), generation, &now))
             .collect();
         status.conditions = merge_conditions(&status.conditions, new);
         status.phase = Some("Degraded".into());

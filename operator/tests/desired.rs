@@ -778,7 +778,10 @@ fn an_invalid_spec_is_said_and_the_rest_of_the_status_stays() {
     let s = status::compute(
         &mpc,
         &Observed {
-            invalid_spec: Some(message.clone()),
+            refused: Some(edge_mpc_operator::policy::Refusal {
+                reason: "InvalidSpec",
+                message: message.clone(),
+            }),
             ..Observed::default()
         },
         Some(&running),
