@@ -5,47 +5,17 @@
 
 use edge_mpc_e2e::*;
 use edge_mpc_operator::crd::MpcController;
+use edge_mpc_operator::validation::table;
 use kube::Resource;
 use kube::api::{Api, DynamicObject, PostParams};
 use kube::core::ApiResource;
-use serde::Deserialize;
-
-#[derive(Debug, Deserialize)]
-struct Case {
-    name: String,
-    patch: serde_json::Value,
-    valid: bool,
-    #[serde(default)]
-    says: Option<String>,
-}
-
-fn merge(base: &mut serde_json::Value, patch: &serde_json::Value) {
-    match (base, patch) {
-        (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
-            for (k, v) in p {
-                match b.get_mut(k) {
-                    Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
-                    _ => {
-                        b.insert(k.clone(), v.clone());
-                    }
-                }
-            }
-        }
-        (b, p) => *b = p.clone(),
-    }
-}
-
 #[tokio::test]
 async fn the_api_server_gives_every_case_the_tables_verdict() -> anyhow::Result<()> {
     let client = client().await?;
     install_crd(&client).await?;
     let ns = TestNamespace::new(&client, "admission").await?;
     let root = repo_root();
-    let cases: Vec<Case> = serde_yaml_ng::from_str(&std::fs::read_to_string(
-        root.join("operator/tests/fixtures/spec-cases.yaml"),
-    )?)?;
-    let base: serde_json::Value =
-        serde_yaml_ng::from_str(&std::fs::read_to_string(root.join("examples/circle.yaml"))?)?;
+    let cases = table::cases(&root).map_err(anyhow::Error::msg)?;
     let resource = ApiResource::erase::<MpcController>(&());
     let api: Api<DynamicObject> = Api::namespaced_with(client.clone(), &ns.name, &resource);
     let dry_run = PostParams {
@@ -54,8 +24,7 @@ async fn the_api_server_gives_every_case_the_tables_verdict() -> anyhow::Result<
     };
     let mut wrong = Vec::new();
     for case in &cases {
-        let mut doc = base.clone();
-        merge(&mut doc, &case.patch);
+        let mut doc = table::object(&root, case).map_err(anyhow::Error::msg)?;
         doc["metadata"]["namespace"] = ns.name.clone().into();
         let obj: DynamicObject = serde_json::from_value(doc)?;
         let got = api.create(&dry_run, &obj).await;

@@ -228,6 +228,58 @@ pub fn validate(mpc: &MpcController) -> Result<(), InvalidField> {
     Ok(())
 }
 
+/// The table of cases both the operator's rules and the API server are held to
+/// (`operator/tests/fixtures/spec-cases.yaml`): each a JSON merge patch on
+/// `examples/circle.yaml`, its verdict, and a piece of the API server's message.
+pub mod table {
+    use std::path::Path;
+
+    use serde::Deserialize;
+
+    /// One case.
+    #[derive(Clone, Debug, Deserialize)]
+    pub struct Case {
+        pub name: String,
+        pub patch: serde_json::Value,
+        pub valid: bool,
+        #[serde(default)]
+        pub says: Option<String>,
+    }
+
+    /// The cases, read from the repository at `root`.
+    pub fn cases(root: &Path) -> Result<Vec<Case>, String> {
+        let path = root.join("operator/tests/fixtures/spec-cases.yaml");
+        let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_yaml_ng::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// `examples/circle.yaml` with the case's patch applied, as JSON.
+    pub fn object(root: &Path, case: &Case) -> Result<serde_json::Value, String> {
+        let path = root.join("examples/circle.yaml");
+        let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut doc: serde_json::Value = serde_yaml_ng::from_str(&text).map_err(|e| e.to_string())?;
+        merge(&mut doc, &case.patch);
+        Ok(doc)
+    }
+
+    /// A JSON merge patch (RFC 7386, without deletions).
+    fn merge(base: &mut serde_json::Value, patch: &serde_json::Value) {
+        match (base, patch) {
+            (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
+                for (k, v) in p {
+                    match b.get_mut(k) {
+                        Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
+                        _ => {
+                            b.insert(k.clone(), v.clone());
+                        }
+                    }
+                }
+            }
+            (b, p) => *b = p.clone(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::is_quantity;

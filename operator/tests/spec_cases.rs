@@ -5,54 +5,24 @@
 use std::path::Path;
 
 use edge_mpc_operator::crd::MpcController;
-use edge_mpc_operator::validation;
-use serde::Deserialize;
-
-#[derive(Debug, Deserialize)]
-struct Case {
-    name: String,
-    patch: serde_json::Value,
-    valid: bool,
-    #[serde(default)]
-    says: Option<String>,
-}
-
-fn merge(base: &mut serde_json::Value, patch: &serde_json::Value) {
-    match (base, patch) {
-        (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
-            for (k, v) in p {
-                match b.get_mut(k) {
-                    Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
-                    _ => {
-                        b.insert(k.clone(), v.clone());
-                    }
-                }
-            }
-        }
-        (b, p) => *b = p.clone(),
-    }
-}
+use edge_mpc_operator::validation::{self, table};
 
 /// What the operator says of a case: Ok, or why not (a spec the typed struct cannot hold
 /// counts as refused).
-fn verdict(case: &Case) -> Result<(), String> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let text = std::fs::read_to_string(root.join("examples/circle.yaml")).expect("examples/circle.yaml");
-    let mut doc: serde_json::Value = serde_yaml_ng::from_str(&text).expect("yaml");
-    merge(&mut doc, &case.patch);
+fn verdict(root: &Path, case: &table::Case) -> Result<(), String> {
+    let doc = table::object(root, case)?;
     let mpc: MpcController = serde_json::from_value(doc).map_err(|e| format!("does not parse: {e}"))?;
     validation::validate(&mpc).map_err(|e| e.to_string())
 }
 
 #[test]
 fn the_operator_gives_every_case_the_tables_verdict() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/spec-cases.yaml");
-    let cases: Vec<Case> =
-        serde_yaml_ng::from_str(&std::fs::read_to_string(path).expect("cases")).expect("cases parse");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let cases = table::cases(&root).expect("the table");
     assert!(cases.len() > 40 && cases.iter().any(|c| c.valid) && cases.iter().any(|c| !c.valid));
     let mut wrong = Vec::new();
     for case in &cases {
-        let got = verdict(case);
+        let got = verdict(&root, case);
         println!(
             "{:50} {}",
             case.name,
