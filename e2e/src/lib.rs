@@ -439,8 +439,14 @@ pub async fn local_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
     if std::env::var_os("CI").is_some() {
         bail!("{why}: CI is set, so this is a failure");
     }
-    eprintln!("SKIPPED: {why}");
+    skipped(&why);
     Ok(None)
+}
+
+/// Says SKIPPED where a person sees it: on the terminal's stderr itself, which the test
+/// harness does not capture (it captures `println!` and `eprintln!` of passing tests).
+pub fn skipped(why: &str) {
+    let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
 }
 
 /// The local cluster's script when the suite runs on the cluster `e2e/cluster/cluster.sh`
@@ -468,7 +474,7 @@ pub fn local_cluster() -> anyhow::Result<Option<PathBuf>> {
     if std::env::var_os("CI").is_some() {
         bail!("{why}: CI is set, so this is a failure");
     }
-    eprintln!("SKIPPED: {why}");
+    skipped(&why);
     Ok(None)
 }
 

@@ -1399,7 +1399,7 @@ fn promtool() -> Option<PathBuf> {
                 std::env::var_os("CI").is_none(),
                 "{why}: CI is set, so this is a failure"
             );
-            eprintln!("SKIPPED: {why}");
+            let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
             None
         }
     }

@@ -600,7 +600,12 @@ mod tests {
     #[test]
     fn report_files_are_written_and_are_pngs() {
         if init_font().is_err() {
-            eprintln!("SKIPPED: no TrueType font (install fonts-dejavu-core)");
+            let why = "no TrueType font (install fonts-dejavu-core)";
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "{why}: CI is set, so this is a failure"
+            );
+            let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
             return;
         }
         let samples: Vec<Sample> = (0..500)

@@ -26,7 +26,12 @@ fn rosmaster() -> Option<PathBuf> {
         .map(PathBuf::from)
         .find(|p| p.exists());
     if found.is_none() {
-        println!("SKIPPED: rosmaster is not installed (apt-get install python3-rosmaster); test not run");
+        let why = "rosmaster is not installed (apt-get install python3-rosmaster)";
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "{why}: CI is set, so this is a failure"
+        );
+        let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}; test not run\n"));
     }
     found
 }

@@ -28,7 +28,7 @@ pub fn rosmaster() -> Option<PathBuf> {
             std::env::var_os("CI").is_none(),
             "{why}: CI is set, so this is a failure"
         );
-        println!("SKIPPED: {why}; test not run");
+        let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}; test not run\n"));
     }
     found
 }
