@@ -201,6 +201,22 @@ impl Target {
         Ok(self.api.patch(name, &params(), &Patch::Merge(&patch)).await?)
     }
 
+    /// Waits until the operator has acted on a change (`done` holds), prints the condition
+    /// that shows its effect, and how to follow it.
+    async fn show_effect(
+        &self,
+        name: &str,
+        wait: Wait,
+        done: impl Fn(&MpcController) -> bool,
+        condition: &str,
+    ) -> anyhow::Result<()> {
+        if let Some(mpc) = self.wait_for(name, wait, done).await? {
+            println!("{}", condition_message(&mpc, condition));
+        }
+        println!("see: kubectl mpc status {name} -n {}", self.namespace);
+        Ok(())
+    }
+
     /// Waits until `done` holds of the MpcController, up to `wait.timeout`.
     async fn wait_for(
         &self,
@@ -283,7 +299,6 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         events: Api::namespaced(client, &namespace),
         namespace: namespace.clone(),
     };
-    let see = |name: &str| format!("kubectl mpc status {name} -n {namespace}");
     match cli.command {
         Command::Status {
             name,
@@ -345,16 +360,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     "the operator rolls it out (pre-flight, then handover)"
                 }
             );
-            if let Some(mpc) = t
-                .wait_for(&name, wait, |m| {
-                    m.status.as_ref().and_then(|s| s.update_revision.as_deref()) == Some(hash.as_str())
-                })
-                .await?
-            {
-                println!("{}", condition_message(&mpc, "Progressing"));
-            }
-            println!("see: {}", see(&name));
-            Ok(())
+            let done =
+                |m: &MpcController| m.status.as_ref().and_then(|s| s.update_revision.as_deref()) == Some(hash.as_str());
+            t.show_effect(&name, wait, done, "Progressing").await
         }
         Command::Retry { name, wait } => {
             let mpc = t.get(&name).await?;
@@ -366,16 +374,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             println!(
                 "retry: {RETRY_ANNOTATION}={value}: revision {failed} is to fly again (pre-flight, then handover)"
             );
-            if let Some(mpc) = t
-                .wait_for(&name, wait, |m| {
-                    m.status.as_ref().and_then(|s| s.observed_retry.as_deref()) == Some(value.as_str())
-                })
-                .await?
-            {
-                println!("{}", condition_message(&mpc, "Progressing"));
-            }
-            println!("see: {}", see(&name));
-            Ok(())
+            let done =
+                |m: &MpcController| m.status.as_ref().and_then(|s| s.observed_retry.as_deref()) == Some(value.as_str());
+            t.show_effect(&name, wait, done, "Progressing").await
         }
         Command::Promote { name, wait } => {
             let mpc = t.get(&name).await?;
@@ -391,9 +392,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     println!("promote: {PROMOTE_ANNOTATION}={value}: revision {revision} becomes stable now")
                 }
             }
-            acknowledged(&t, &name, wait, &value, |s| s.observed_promote.as_deref()).await?;
-            println!("see: {}", see(&name));
-            Ok(())
+            let done = |m: &MpcController| {
+                m.status.as_ref().and_then(|s| s.observed_promote.as_deref()) == Some(value.as_str())
+            };
+            t.show_effect(&name, wait, done, "Progressing").await
         }
         Command::Abort { name, wait } => {
             let mpc = t.get(&name).await?;
@@ -411,29 +413,23 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     "abort: {ABORT_ANNOTATION}={value}: revision {revision} is rolled back to stable revision {stable}. The spec still asks for {revision}: change it, undo (kubectl mpc undo {name}) or retry"
                 ),
             }
-            acknowledged(&t, &name, wait, &value, |s| s.observed_abort.as_deref()).await?;
-            println!("see: {}", see(&name));
-            Ok(())
+            let done =
+                |m: &MpcController| m.status.as_ref().and_then(|s| s.observed_abort.as_deref()) == Some(value.as_str());
+            t.show_effect(&name, wait, done, "Progressing").await
         }
         Command::Pause { name, wait } => {
             t.annotate(&name, PAUSED_ANNOTATION, Some("true")).await?;
             println!(
                 "pause: {PAUSED_ANNOTATION}=true: the operator creates, deletes and replaces no pod of {name} until `kubectl mpc resume {name}`"
             );
-            if let Some(mpc) = t.wait_for(&name, wait, |m| paused_condition(m) == Some(true)).await? {
-                println!("{}", condition_message(&mpc, PAUSED));
-            }
-            println!("see: {}", see(&name));
-            Ok(())
+            t.show_effect(&name, wait, |m| paused_condition(m) == Some(true), PAUSED)
+                .await
         }
         Command::Resume { name, wait } => {
             t.annotate(&name, PAUSED_ANNOTATION, None).await?;
             println!("resume: {PAUSED_ANNOTATION} removed: the operator manages the pods of {name} again");
-            if let Some(mpc) = t.wait_for(&name, wait, |m| paused_condition(m) == Some(false)).await? {
-                println!("{}", condition_message(&mpc, "Progressing"));
-            }
-            println!("see: {}", see(&name));
-            Ok(())
+            t.show_effect(&name, wait, |m| paused_condition(m) == Some(false), "Progressing")
+                .await
         }
     }
 }
@@ -445,22 +441,4 @@ fn paused_condition(mpc: &MpcController) -> Option<bool> {
         .iter()
         .find(|c| c.type_ == PAUSED)
         .map(|c| c.status == "True")
-}
-
-/// Waits for the operator to record the token, then prints the Events it published for it.
-async fn acknowledged(
-    t: &Target,
-    name: &str,
-    wait: Wait,
-    value: &str,
-    observed: impl Fn(&edge_mpc_operator::crd::MpcControllerStatus) -> Option<&str>,
-) -> anyhow::Result<()> {
-    let Some(mpc) = t
-        .wait_for(name, wait, |m| m.status.as_ref().and_then(&observed) == Some(value))
-        .await?
-    else {
-        return Ok(());
-    };
-    println!("{}", condition_message(&mpc, "Progressing"));
-    Ok(())
 }

@@ -142,18 +142,18 @@ pub fn compute(
     let last_eval = analysis.and_then(|a| a.last_evaluation.as_ref());
     let rev = |r: &Option<String>| r.clone().unwrap_or_else(|| "?".into());
 
+    // Why the ROS master pod does not run (the scheduler's or the kubelet's words).
+    let master_failure = observed.master.and_then(crate::pods::failure);
     let failure = observed
         .error
         .clone()
         .or_else(|| master.as_ref().and_then(failing))
         .or_else(|| controller.as_ref().and_then(failing))
         .or_else(|| {
-            observed.master.and_then(crate::pods::failure).map(|why| {
-                format!(
-                    "ROS master pod {}: {why}",
-                    observed.master.map(|p| p.name_any()).unwrap_or_default()
-                )
-            })
+            let name = observed.master.map(|p| p.name_any()).unwrap_or_default();
+            master_failure
+                .as_ref()
+                .map(|why| format!("ROS master pod {name}: {why}"))
         });
 
     let (ready_reason, ready_message) = if controller_ready && master_ready && !at_target {
@@ -192,7 +192,7 @@ pub fn compute(
     } else if !master_ready {
         (
             "WaitingForRosMaster",
-            match observed.master.and_then(crate::pods::failure) {
+            match &master_failure {
                 Some(why) => format!("the ROS master pod is not ready: {why}"),
                 None if observed.master.is_none() => match &failure {
                     Some(why) => format!("the ROS master pod cannot be made: {why}"),
