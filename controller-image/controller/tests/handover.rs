@@ -629,7 +629,11 @@ fn a_commander_paused_for_two_seconds_never_commands_again_after_the_failover() 
         after.len()
     );
     assert_increasing(&arrivals);
-    assert_eq!(sa.counters.stalls_total, 1, "{sa:?}");
+    // Two ways to be fenced, both before any publish: its own step notices the stall and
+    // reads the topic, or the standby's later commands queued on its subscription are read
+    // first. Which one the resumed process runs first is the scheduler's choice.
+    assert!(sa.counters.stalls_total <= 1, "{sa:?}");
+    assert_eq!(sa.counters.fenced_total, 1, "{sa:?}");
     assert_eq!(side(&sa).map(|s| s.0), Some("fenced"), "{sa:?}");
     assert_eq!(
         sa2.counters.commands_total, sa.counters.commands_total,
