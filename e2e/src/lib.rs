@@ -757,7 +757,7 @@ fn uav_sim_command(
         // log, so a flight whose links do not come up says which step failed.
         .env(
             "RUST_LOG",
-            std::env::var("RUST_LOG").unwrap_or_else(|_| "warn,edge_mpc_controller::ros=debug".into()),
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "warn,edge_mpc_ros=debug".into()),
         )
         .stdout(file.try_clone()?)
         .stderr(file);

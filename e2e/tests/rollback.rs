@@ -103,7 +103,7 @@ fn stable_config(s: &Setup, analysis: u64, preflight: u64, keep_previous: u64) -
     slo.consecutive_breaches = 3;
     slo.no_data = NoDataPolicy::Inconclusive;
     // The ROS client's connection log, for the failure output.
-    mpc.spec.controller.log_level = "info,edge_mpc_controller::ros=debug".into();
+    mpc.spec.controller.log_level = "info,edge_mpc_ros=debug".into();
     let rollout = &mut mpc.spec.rollout;
     rollout.auto_rollback = true;
     rollout.analysis = GoDuration::from_secs(analysis);

@@ -137,7 +137,7 @@ fn spec(master_port: u16, metrics_port: u16) -> anyhow::Result<MpcController> {
     mpc.spec.rollout.analysis = GoDuration::from_secs(3);
     mpc.spec.rollout.preflight = Some(GoDuration::from_secs(3));
     mpc.spec.rollout.keep_previous = Some(GoDuration::from_secs(3));
-    mpc.spec.controller.log_level = "info,edge_mpc_controller::ros=debug".into();
+    mpc.spec.controller.log_level = "info,edge_mpc_ros=debug".into();
     mpc.spec.standby.enabled = true;
     mpc.spec.standby.anti_affinity = AntiAffinity::Required;
     mpc.spec.standby.failover_after = Some(GoDuration::from_millis(FAILOVER_AFTER_MS));

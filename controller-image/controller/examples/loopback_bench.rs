@@ -18,8 +18,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use edge_mpc_controller::peer::{self, PeerOptions};
-use edge_mpc_controller::ros::xmlrpc;
 use edge_mpc_controller::status::{DelaySummary, StatusReport};
+use edge_mpc_ros::xmlrpc;
 
 struct Kill(Child);
 impl Drop for Kill {

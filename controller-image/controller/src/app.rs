@@ -18,13 +18,15 @@ use crate::command::{self, Change, FirstCommand, Handover, How, LastCommand, Now
 use crate::control::{Controller, Reference, StateSample, StepKind, StepSettings, input_of, odometry_to_state};
 use crate::handover::{Refusal, Role, TakeoverRequest, TakeoverResponse, YieldRequest, YieldResponse};
 use crate::law::{self, LawKind};
-use crate::msgs::{CommandLatency, MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust, RosMessage};
-use crate::ros::wire::Time;
-use crate::ros::{NodeOptions, Publisher, RosNode, net, xmlrpc};
 use crate::standby::Arm;
 use crate::status::{RosConnection, RosLink, StatusReport, UavLink};
 use crate::telemetry::{StepMarks, Telemetry};
 use edge_mpc_api::standby::{ArmRequest, HOLD_PATH, HoldRequest, STANDBY_PATH};
+use edge_mpc_ros::msgs::{
+    CommandLatency, MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust, RosMessage,
+};
+use edge_mpc_ros::wire::Time;
+use edge_mpc_ros::{NodeOptions, Publisher, RosNode, net, xmlrpc};
 
 /// Command-line arguments.
 #[derive(Debug, Clone, clap::Parser)]
@@ -365,7 +367,7 @@ impl Shared {
 
     /// Takes a command seen on the command topic: its own are ignored, another
     /// controller's go to the role machine (the applied input, fencing, the handover).
-    pub fn on_command(&self, topic: &str, msg: Result<RollPitchYawrateThrust, crate::ros::wire::DecodeError>) {
+    pub fn on_command(&self, topic: &str, msg: Result<RollPitchYawrateThrust, edge_mpc_ros::wire::DecodeError>) {
         let arrived = now();
         let cmd = match msg {
             Ok(m) => m,
@@ -394,7 +396,7 @@ impl Shared {
     }
 
     /// Takes an odometry message.
-    pub fn on_odometry(&self, topic: &str, msg: Result<Odometry, crate::ros::wire::DecodeError>, received: Time) {
+    pub fn on_odometry(&self, topic: &str, msg: Result<Odometry, edge_mpc_ros::wire::DecodeError>, received: Time) {
         let arrived = Instant::now();
         let odom = match msg {
             Ok(m) if m.is_finite() => m,
@@ -455,7 +457,7 @@ impl Shared {
     }
 
     /// Takes a latency feedback message: d3 of a command this controller sent.
-    pub fn on_latency(&self, topic: &str, msg: Result<CommandLatency, crate::ros::wire::DecodeError>) {
+    pub fn on_latency(&self, topic: &str, msg: Result<CommandLatency, edge_mpc_ros::wire::DecodeError>) {
         let Ok(m) = msg else {
             return self.telemetry.malformed(topic);
         };
@@ -1454,7 +1456,7 @@ mod tests {
     ) -> (Vec<RollPitchYawrateThrust>, StatusReport) {
         if with_state {
             let odom = Odometry {
-                header: crate::msgs::Header {
+                header: edge_mpc_ros::msgs::Header {
                     stamp: Time::now(),
                     ..Default::default()
                 },
@@ -1530,7 +1532,7 @@ mod tests {
         );
         // Another controller's command arrives; one of its own would be ignored.
         let foreign = RollPitchYawrateThrust {
-            header: crate::msgs::Header {
+            header: edge_mpc_ros::msgs::Header {
                 seq: 41,
                 stamp: Time::now(),
                 ..Default::default()
@@ -1541,7 +1543,7 @@ mod tests {
         shared.on_command("/cmd", Ok(foreign.clone()));
         shared.record_sent(5, Time { sec: 1, nsec: 0 });
         let own = RollPitchYawrateThrust {
-            header: crate::msgs::Header {
+            header: edge_mpc_ros::msgs::Header {
                 seq: 5,
                 stamp: Time { sec: 1, nsec: 0 },
                 ..Default::default()
@@ -1594,7 +1596,7 @@ mod tests {
             })),
         );
         let odom = Odometry {
-            header: crate::msgs::Header {
+            header: edge_mpc_ros::msgs::Header {
                 stamp: Time::now(),
                 ..Default::default()
             },
@@ -1626,7 +1628,7 @@ mod tests {
         };
         shared.on_latency("/fb", Ok(fb(7)));
         shared.on_latency("/fb", Ok(fb(8)));
-        shared.on_latency("/fb", Err(crate::ros::wire::DecodeError::Truncated(0)));
+        shared.on_latency("/fb", Err(edge_mpc_ros::wire::DecodeError::Truncated(0)));
         let r = shared.telemetry.report(Instant::now());
         assert_eq!(r.downlink.samples, 1);
         assert_eq!(r.downlink.max_ms, Some(0.4));
@@ -1645,12 +1647,12 @@ mod tests {
         let mut odom = Odometry::default();
         odom.position[0] = f64::INFINITY;
         shared.on_odometry("/odom", Ok(odom), Time::now());
-        shared.on_odometry("/odom", Err(crate::ros::wire::DecodeError::Utf8), Time::now());
+        shared.on_odometry("/odom", Err(edge_mpc_ros::wire::DecodeError::Utf8), Time::now());
         assert!(lock(&shared.latest).1.is_none());
         shared.on_odometry(
             "/odom",
             Ok(Odometry {
-                header: crate::msgs::Header {
+                header: edge_mpc_ros::msgs::Header {
                     stamp: Time::now(),
                     ..Default::default()
                 },
@@ -1675,7 +1677,7 @@ mod tests {
     fn simulation_time_stamps_give_no_uplink_sample() {
         let shared = Shared::new(Telemetry::new(Duration::from_secs(10)), Duration::from_millis(100));
         let sim = Odometry {
-            header: crate::msgs::Header {
+            header: edge_mpc_ros::msgs::Header {
                 stamp: Time { sec: 42, nsec: 0 },
                 ..Default::default()
             },

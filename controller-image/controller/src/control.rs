@@ -5,8 +5,8 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use crate::law::{ControlLaw, Input, State};
-use crate::msgs::{MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust};
-use crate::ros::wire::Time;
+use edge_mpc_ros::msgs::{MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust};
+use edge_mpc_ros::wire::Time;
 
 /// Gain of the yaw-holding command: yaw rate per radian of yaw error, 1/s.
 pub const YAW_GAIN: f64 = 1.5;

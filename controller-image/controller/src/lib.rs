@@ -19,13 +19,9 @@ pub mod control;
 #[cfg(feature = "node")]
 pub mod law;
 #[cfg(feature = "node")]
-pub mod msgs;
-#[cfg(feature = "node")]
 pub mod peer;
 #[cfg(feature = "node")]
 pub mod resume;
-#[cfg(feature = "node")]
-pub mod ros;
 pub mod standby;
 #[cfg(feature = "node")]
 pub mod telemetry;

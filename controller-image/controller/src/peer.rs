@@ -9,9 +9,9 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use crate::msgs::{CommandLatency, Header, Odometry, RollPitchYawrateThrust};
-use crate::ros::wire::Time;
-use crate::ros::{NodeOptions, RosNode};
+use edge_mpc_ros::msgs::{CommandLatency, Header, Odometry, RollPitchYawrateThrust};
+use edge_mpc_ros::wire::Time;
+use edge_mpc_ros::{NodeOptions, RosNode};
 
 /// What the peer does.
 #[derive(Debug, Clone)]

@@ -14,10 +14,10 @@ use std::time::{Duration, Instant};
 
 use common::{Controller, Master, free_port, rosmaster, wait_for, wait_for_status};
 use edge_mpc_controller::handover::{Refusal, Role, TakeoverResponse};
-use edge_mpc_controller::msgs::{Odometry, RollPitchYawrateThrust};
-use edge_mpc_controller::ros::wire::Time;
-use edge_mpc_controller::ros::{NodeOptions, RosNode};
 use edge_mpc_controller::status::StatusReport;
+use edge_mpc_ros::msgs::{Odometry, RollPitchYawrateThrust};
+use edge_mpc_ros::wire::Time;
+use edge_mpc_ros::{NodeOptions, RosNode};
 use serde_json::json;
 
 const ODOM: &str = "/hummingbird/odometry_sensor1/odometry";

@@ -13,12 +13,12 @@ use std::time::Duration;
 
 use common::{Controller, Master, PY, Proc, free_port, rosmaster, runtime, wait_for, wait_for_status};
 
-use edge_mpc_controller::msgs::{Header, Odometry, RollPitchYawrateThrust, RosMessage};
 use edge_mpc_controller::peer::{self, PeerOptions};
-use edge_mpc_controller::ros::wire::Time;
-use edge_mpc_controller::ros::xmlrpc::{self, Value};
-use edge_mpc_controller::ros::{NodeOptions, RosNode};
 use edge_mpc_controller::status::nearest_rank;
+use edge_mpc_ros::msgs::{Header, Odometry, RollPitchYawrateThrust, RosMessage};
+use edge_mpc_ros::wire::Time;
+use edge_mpc_ros::xmlrpc::{self, Value};
+use edge_mpc_ros::{NodeOptions, RosNode};
 
 const ODOM: &str = "/hummingbird/odometry_sensor1/odometry";
 const CMD: &str = "/hummingbird/command/roll_pitch_yawrate_thrust";
@@ -29,7 +29,7 @@ fn python_bindings() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let out = std::env::temp_dir().join(format!("edge-mpc-genpy-{}", std::process::id()));
-        let msg = Path::new(env!("CARGO_MANIFEST_DIR")).join("msg");
+        let msg = Path::new(env!("CARGO_MANIFEST_DIR")).join("../ros/msg");
         for pkg in ["mav_msgs", "edge_mpc_msgs"] {
             let dir = out.join(pkg).join("msg");
             std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
@@ -300,8 +300,8 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
         let mut raw = tokio::net::TcpStream::connect(("127.0.0.1", port as u16))
             .await
             .unwrap_or_else(|e| panic!("{e}"));
-        let md5 = &edge_mpc_controller::ros::msgdef::info(RollPitchYawrateThrust::TYPE).md5;
-        let header = edge_mpc_controller::ros::tcpros::encode_header(&[
+        let md5 = &edge_mpc_ros::msgdef::info(RollPitchYawrateThrust::TYPE).md5;
+        let header = edge_mpc_ros::tcpros::encode_header(&[
             ("callerid", "/raw"),
             ("topic", "/nodelay_topic"),
             ("md5sum", md5),
@@ -310,7 +310,7 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
         tokio::io::AsyncWriteExt::write_all(&mut raw, &header)
             .await
             .unwrap_or_else(|e| panic!("{e}"));
-        let reply = edge_mpc_controller::ros::tcpros::read_header(&mut raw)
+        let reply = edge_mpc_ros::tcpros::read_header(&mut raw)
             .await
             .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(reply.get("md5sum"), Some(md5));

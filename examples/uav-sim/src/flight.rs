@@ -20,10 +20,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context as _;
-use edge_mpc_controller::msgs::{CommandLatency, Header, MultiDofTrajectory, Odometry, RollPitchYawrateThrust};
-use edge_mpc_controller::ros::wire::Time;
-use edge_mpc_controller::ros::{NodeOptions, RosNode};
 use edge_mpc_controller::status::StatusReport;
+use edge_mpc_ros::msgs::{CommandLatency, Header, MultiDofTrajectory, Odometry, RollPitchYawrateThrust};
+use edge_mpc_ros::wire::Time;
+use edge_mpc_ros::{NodeOptions, RosNode};
 use mpc::sim::Rng;
 
 use crate::commands::CommandArrival;

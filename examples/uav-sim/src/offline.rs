@@ -10,7 +10,7 @@
 
 use edge_mpc_controller::control::{command, odometry_to_state};
 use edge_mpc_controller::law::ControlLaw;
-use edge_mpc_controller::msgs::{Header, Odometry};
+use edge_mpc_ros::msgs::{Header, Odometry};
 use mpc::sim::Rng;
 use mpc::trajectory::{Trajectory, horizon_reference};
 

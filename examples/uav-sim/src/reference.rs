@@ -9,8 +9,8 @@
 use std::f64::consts::TAU;
 use std::str::FromStr;
 
-use edge_mpc_controller::msgs::{Header, MultiDofTrajectory, TrajectoryPoint};
-use edge_mpc_controller::ros::wire::Time;
+use edge_mpc_ros::msgs::{Header, MultiDofTrajectory, TrajectoryPoint};
+use edge_mpc_ros::wire::Time;
 use mpc::State;
 use mpc::model::UavModel;
 use mpc::trajectory::{Circle, Helix, Hover, Spiral, Trajectory, ramped_phase, reference_state};

@@ -645,7 +645,7 @@ pub fn rotors_odometry(
 mod tests {
     use super::*;
     use edge_mpc_controller::control::{odometry_to_state, rotate};
-    use edge_mpc_controller::msgs::Odometry;
+    use edge_mpc_ros::msgs::Odometry;
 
     fn fly(plant: &mut RotorsPlant, seconds: f64, dt: f64) {
         for _ in 0..(seconds / dt).round() as usize {

@@ -10,10 +10,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use edge_mpc_controller::msgs::{CommandLatency, Header, Odometry, RollPitchYawrateThrust};
-use edge_mpc_controller::ros::wire::Time;
-use edge_mpc_controller::ros::xmlrpc;
-use edge_mpc_controller::ros::{NodeOptions, Publisher, RosNode};
+use edge_mpc_ros::msgs::{CommandLatency, Header, Odometry, RollPitchYawrateThrust};
+use edge_mpc_ros::wire::Time;
+use edge_mpc_ros::xmlrpc;
+use edge_mpc_ros::{NodeOptions, Publisher, RosNode};
 use uav_sim::flight::{FlightOptions, fly};
 
 const CMD: &str = "/hummingbird/command/roll_pitch_yawrate_thrust";

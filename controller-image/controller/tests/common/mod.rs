@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use edge_mpc_controller::ros::xmlrpc::{self, Value};
 use edge_mpc_controller::status::StatusReport;
+use edge_mpc_ros::xmlrpc::{self, Value};
 
 pub const PY: &str = "/usr/bin/python3";
 

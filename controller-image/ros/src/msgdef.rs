@@ -11,7 +11,7 @@ macro_rules! msg {
     ($pkg:literal, $name:literal) => {
         (
             concat!($pkg, "/", $name),
-            include_str!(concat!("../../msg/", $pkg, "/", $name, ".msg")),
+            include_str!(concat!("../msg/", $pkg, "/", $name, ".msg")),
         )
     };
 }

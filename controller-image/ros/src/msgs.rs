@@ -4,7 +4,7 @@
 //! `edge_mpc_msgs/CommandLatency`); MD5 sums are computed from them by
 //! [`crate::ros::msgdef`].
 
-use crate::ros::wire::{DecodeError, Reader, Time, Writer};
+use crate::wire::{DecodeError, Reader, Time, Writer};
 
 /// A message type that can go over TCPROS.
 pub trait RosMessage: Sized + Send + 'static {
