@@ -300,7 +300,7 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
         let mut raw = tokio::net::TcpStream::connect(("127.0.0.1", port as u16))
             .await
             .unwrap_or_else(|e| panic!("{e}"));
-        let md5 = &edge_mpc_ros::msgdef::info(RollPitchYawrateThrust::TYPE).md5;
+        let md5 = RollPitchYawrateThrust::MD5;
         let header = edge_mpc_ros::tcpros::encode_header(&[
             ("callerid", "/raw"),
             ("topic", "/nodelay_topic"),
@@ -313,7 +313,7 @@ fn tcp_nodelay_is_requested_and_set_on_the_sockets() {
         let reply = edge_mpc_ros::tcpros::read_header(&mut raw)
             .await
             .unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(reply.get("md5sum"), Some(md5));
+        assert_eq!(reply.get("md5sum").map(String::as_str), Some(md5));
         let raw_link = loop {
             if let Some(l) = p.links().into_iter().find(|l| l.peer == "/raw") {
                 break l;

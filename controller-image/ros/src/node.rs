@@ -19,7 +19,6 @@ use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 use tracing::{debug, info, warn};
 
-use super::msgdef;
 use super::net;
 use super::tcpros;
 use super::wire::{DecodeError, Time};
@@ -309,12 +308,11 @@ impl RosNode {
     /// Advertises a topic. With `force_nodelay`, TCP_NODELAY is set on every connection,
     /// otherwise only where the subscriber asks for it.
     pub async fn advertise<M: RosMessage>(&self, topic: &str, force_nodelay: bool) -> Publisher<M> {
-        let info = msgdef::info(M::TYPE);
         let t = Arc::new(PubTopic {
             topic: topic.into(),
             msg_type: M::TYPE,
-            md5: &info.md5,
-            definition: &info.full_definition,
+            md5: M::MD5,
+            definition: M::DEFINITION,
             force_nodelay,
             links: Mutex::default(),
             next_seq: AtomicU64::new(0),
@@ -342,16 +340,20 @@ impl RosNode {
         handler: impl Fn(Result<M, DecodeError>, Time) + Send + Sync + 'static,
     ) {
         let raw: Handler = Arc::new(move |bytes: &[u8], t: Time| handler(M::from_bytes(bytes), t));
-        self.subscribe_raw(topic, M::TYPE, raw).await;
+        self.subscribe_raw(topic, (M::TYPE, M::MD5, M::DEFINITION), raw).await;
     }
 
-    async fn subscribe_raw(&self, topic: &str, msg_type: &'static str, handler: Handler) {
-        let info = msgdef::info(msg_type);
+    async fn subscribe_raw(
+        &self,
+        topic: &str,
+        (msg_type, md5, definition): (&'static str, &'static str, &'static str),
+        handler: Handler,
+    ) {
         let t = Arc::new(SubTopic {
             topic: topic.into(),
             msg_type,
-            md5: &info.md5,
-            definition: &info.full_definition,
+            md5,
+            definition,
             handler,
             wanted: Mutex::default(),
             connections: Mutex::default(),

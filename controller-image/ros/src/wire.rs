@@ -64,6 +64,30 @@ impl Time {
     }
 }
 
+/// A ROS `duration`: seconds and nanoseconds, either may be negative.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Hash)]
+pub struct RosDuration {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds.
+    pub nsec: i32,
+}
+
+impl RosDuration {
+    /// The duration in nanoseconds.
+    pub fn as_nanos(self) -> i64 {
+        i64::from(self.sec) * 1_000_000_000 + i64::from(self.nsec)
+    }
+
+    /// The duration of `ns` nanoseconds, `nsec` in `[0, 1e9)` as roscpp normalises it.
+    pub fn from_nanos(ns: i64) -> Self {
+        Self {
+            sec: ns.div_euclid(1_000_000_000) as i32,
+            nsec: ns.rem_euclid(1_000_000_000) as i32,
+        }
+    }
+}
+
 /// Builds a serialised message.
 #[derive(Debug, Default)]
 pub struct Writer {
@@ -71,29 +95,53 @@ pub struct Writer {
     pub buf: Vec<u8>,
 }
 
+macro_rules! scalars {
+    ($($name:ident: $ty:ty),*) => {
+        impl Writer {
+            $(
+                #[doc = concat!("Writes a `", stringify!($ty), "`, little-endian.")]
+                pub fn $name(&mut self, v: $ty) {
+                    self.buf.extend_from_slice(&v.to_le_bytes());
+                }
+            )*
+        }
+        impl Reader<'_> {
+            $(
+                #[doc = concat!("Reads a `", stringify!($ty), "`, little-endian.")]
+                pub fn $name(&mut self) -> Result<$ty, DecodeError> {
+                    Ok(<$ty>::from_le_bytes(self.array()?))
+                }
+            )*
+        }
+    };
+}
+
+scalars!(u8: u8, i8: i8, u16: u16, i16: i16, u32: u32, i32: i32, u64: u64, i64: i64, f32: f32, f64: f64);
+
 impl Writer {
-    pub fn u8(&mut self, v: u8) {
-        self.buf.push(v);
-    }
-    pub fn u32(&mut self, v: u32) {
-        self.buf.extend_from_slice(&v.to_le_bytes());
-    }
-    pub fn i32(&mut self, v: i32) {
-        self.buf.extend_from_slice(&v.to_le_bytes());
-    }
-    pub fn f64(&mut self, v: f64) {
-        self.buf.extend_from_slice(&v.to_le_bytes());
+    /// Writes a `bool` as one byte, 0 or 1.
+    pub fn bool(&mut self, v: bool) {
+        self.buf.push(u8::from(v));
     }
     pub fn f64s(&mut self, v: &[f64]) {
         v.iter().for_each(|x| self.f64(*x));
     }
     pub fn string(&mut self, v: &str) {
-        self.u32(v.len() as u32);
+        self.len(v.len());
         self.buf.extend_from_slice(v.as_bytes());
+    }
+    /// Writes a `uint8[]`: its length, then the bytes.
+    pub fn bytes(&mut self, v: &[u8]) {
+        self.len(v.len());
+        self.buf.extend_from_slice(v);
     }
     pub fn time(&mut self, t: Time) {
         self.u32(t.sec);
         self.u32(t.nsec);
+    }
+    pub fn duration(&mut self, d: RosDuration) {
+        self.i32(d.sec);
+        self.i32(d.nsec);
     }
     /// Writes an array length.
     pub fn len(&mut self, n: usize) {
@@ -130,18 +178,6 @@ impl<'a> Reader<'a> {
         Ok(a)
     }
 
-    pub fn u8(&mut self) -> Result<u8, DecodeError> {
-        Ok(self.take(1)?[0])
-    }
-    pub fn u32(&mut self) -> Result<u32, DecodeError> {
-        Ok(u32::from_le_bytes(self.array()?))
-    }
-    pub fn i32(&mut self) -> Result<i32, DecodeError> {
-        Ok(i32::from_le_bytes(self.array()?))
-    }
-    pub fn f64(&mut self) -> Result<f64, DecodeError> {
-        Ok(f64::from_le_bytes(self.array()?))
-    }
     pub fn f64s<const N: usize>(&mut self) -> Result<[f64; N], DecodeError> {
         let mut a = [0.0; N];
         for v in &mut a {
@@ -156,10 +192,25 @@ impl<'a> Reader<'a> {
             .map(str::to_owned)
             .map_err(|_| DecodeError::Utf8)
     }
+    /// Reads a `bool`; any byte but 0 is true, as roscpp reads it.
+    pub fn bool(&mut self) -> Result<bool, DecodeError> {
+        Ok(self.u8()? != 0)
+    }
+    /// Reads a `uint8[]`.
+    pub fn bytes(&mut self) -> Result<Vec<u8>, DecodeError> {
+        let n = self.len(1)?;
+        Ok(self.take(n)?.to_vec())
+    }
     pub fn time(&mut self) -> Result<Time, DecodeError> {
         Ok(Time {
             sec: self.u32()?,
             nsec: self.u32()?,
+        })
+    }
+    pub fn duration(&mut self) -> Result<RosDuration, DecodeError> {
+        Ok(RosDuration {
+            sec: self.i32()?,
+            nsec: self.i32()?,
         })
     }
     /// Reads an array length, refusing one that the rest of the message cannot hold

@@ -1,0 +1,2 @@
+float32[] values
+duration[2] spans
