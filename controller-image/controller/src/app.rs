@@ -10,7 +10,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use edge_mpc_config::{ControlTrigger, ControllerConfig};
-use tokio::io::AsyncWriteExt as _;
 use tokio::sync::oneshot;
 use tracing::{debug, info, warn};
 
@@ -26,7 +25,7 @@ use edge_mpc_ros::msgs::{
     CommandLatency, MultiDofTrajectory, Odometry, PoseStamped, RollPitchYawrateThrust, RosMessage,
 };
 use edge_mpc_ros::wire::Time;
-use edge_mpc_ros::{NodeOptions, Publisher, RosNode, net, xmlrpc};
+use edge_mpc_ros::{NodeOptions, Publisher, RosNode, http, net};
 
 /// Command-line arguments.
 #[derive(Debug, Clone, clap::Parser)]
@@ -114,13 +113,13 @@ pub fn load_config(
 }
 
 /// The host other nodes reach this one by: `ROS_IP`, else `ROS_HOSTNAME`, else the local
-/// address of the route to the master (found without sending anything, and without DNS).
-pub fn advertise_host(master_uri: &str, env: impl Fn(&str) -> Option<String>) -> anyhow::Result<String> {
+/// address of the route to the master (found without sending anything).
+pub async fn advertise_host(master_uri: &str, env: impl Fn(&str) -> Option<String>) -> anyhow::Result<String> {
     if let Some(h) = env("ROS_IP").or_else(|| env("ROS_HOSTNAME")).filter(|h| !h.is_empty()) {
         return Ok(h);
     }
-    let (host, port) = xmlrpc::host_port(master_uri)?;
-    let master = net::resolve(&host, port)?;
+    let master = http::Endpoint::parse(master_uri)?;
+    let master = net::resolve(&master.host, master.port).await?;
     if master.ip().is_loopback() {
         return Ok(master.ip().to_string());
     }
@@ -835,30 +834,16 @@ pub async fn post_json(
     body: &impl serde::Serialize,
     timeout: Duration,
 ) -> anyhow::Result<(u16, Vec<u8>)> {
-    let (host, port) = xmlrpc::host_port(base)?;
     let body = serde_json::to_vec(body)?;
-    let exchange = async {
-        let addr = net::resolve(&host, port)?;
-        let mut stream = tokio::net::TcpStream::connect(addr).await?;
-        stream.set_nodelay(true)?;
-        let mut request = format!(
-            "POST {path} HTTP/1.1\r\nHost: {host}:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-            body.len()
-        )
-        .into_bytes();
-        request.extend_from_slice(&body);
-        stream.write_all(&request).await?;
-        let (start, body) = xmlrpc::read_http(&mut stream).await?;
-        let code = start
-            .split_whitespace()
-            .nth(1)
-            .and_then(|c| c.parse().ok())
-            .ok_or_else(|| anyhow::anyhow!("not an HTTP answer: {start}"))?;
-        anyhow::Ok((code, body))
-    };
-    tokio::time::timeout(timeout, exchange)
-        .await
-        .map_err(|_| anyhow::anyhow!("no answer from {base}{path} within {timeout:?}"))?
+    let answer = http::post(
+        &format!("{base}{path}"),
+        "application/json",
+        body,
+        timeout,
+        http::MAX_RESPONSE,
+    )
+    .await?;
+    Ok((answer.status, answer.body.to_vec()))
 }
 
 /// `POST /v1/takeover`: take command at the request's term, from the outgoing
@@ -1231,7 +1216,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         warn!(failpoint = ?f, "failpoint armed: the process aborts there");
     }
 
-    let host = advertise_host(&rt.ros_master_uri, env).context("cannot tell which address to advertise: set ROS_IP")?;
+    let host = advertise_host(&rt.ros_master_uri, env)
+        .await
+        .context("cannot tell which address to advertise: set ROS_IP")?;
     let name = uav.resolve(&args.node_name);
     let opts = NodeOptions {
         name,
@@ -1395,23 +1382,23 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
-    #[test]
-    fn advertised_host_follows_ros_ip_then_hostname_then_route() {
+    #[tokio::test]
+    async fn advertised_host_follows_ros_ip_then_hostname_then_route() {
         let env = |k: &str| match k {
             "ROS_HOSTNAME" => Some("uav-edge".to_owned()),
             _ => None,
         };
         assert_eq!(
-            advertise_host("http://127.0.0.1:11311", env).ok().as_deref(),
+            advertise_host("http://127.0.0.1:11311", env).await.ok().as_deref(),
             Some("uav-edge")
         );
         let env = |k: &str| (k == "ROS_IP").then(|| "10.0.0.3".to_owned());
         assert_eq!(
-            advertise_host("http://127.0.0.1:11311", env).ok().as_deref(),
+            advertise_host("http://127.0.0.1:11311", env).await.ok().as_deref(),
             Some("10.0.0.3")
         );
         assert_eq!(
-            advertise_host("http://127.0.0.1:11311", no_env).ok().as_deref(),
+            advertise_host("http://127.0.0.1:11311", no_env).await.ok().as_deref(),
             Some("127.0.0.1")
         );
     }

@@ -6,6 +6,7 @@
 //! the peers it is connected to, which roscpp and rospy nodes never do), and resolves
 //! host names without glibc's NSS, so the binary can be static.
 
+pub mod http;
 pub mod msgdef;
 pub mod msgs;
 pub mod net;

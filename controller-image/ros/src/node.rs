@@ -19,6 +19,7 @@ use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 use tracing::{debug, info, warn};
 
+use super::http;
 use super::net;
 use super::tcpros;
 use super::wire::{DecodeError, Time};
@@ -676,7 +677,7 @@ impl RosNode {
         ) else {
             anyhow::bail!("publisher offered no TCPROS: {answer:?}");
         };
-        let addr = net::resolve(host, u16::try_from(port)?)?;
+        let addr = net::resolve(host, u16::try_from(port)?).await?;
         // A connect that never completes (a dropped SYN) would hold this publisher's task
         // forever, and the task is what retries: bound it like every other call.
         let mut stream = tokio::time::timeout(self.inner.opts.call_timeout, TcpStream::connect(addr))
@@ -714,7 +715,7 @@ impl RosNode {
         let mut shutdown = self.inner.shutdown_tx.subscribe();
         loop {
             tokio::select! {
-                r = tcpros::read_frame(&mut reader, &mut buf) => match r {
+                r = tcpros::read_frame(&mut reader, &mut buf, tcpros::MAX_MESSAGE) => match r {
                     Ok(()) => (t.handler)(&buf, Time::now()),
                     Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
                     Err(e) => return Err(e.into()),
@@ -832,39 +833,37 @@ impl RosNode {
         result
     }
 
+    /// The slave API: XML-RPC over HTTP on any path (roscpp's and rospy's clients post
+    /// to `/` or `/RPC2`), requests up to [`http::MAX_REQUEST`] bytes.
     async fn serve_slave_api(self, listener: TcpListener) {
-        let mut shutdown = self.inner.shutdown_tx.subscribe();
-        loop {
-            let (mut stream, _) = tokio::select! {
-                r = listener.accept() => match r {
-                    Ok(s) => s,
-                    Err(e) => { warn!(error = %e, "slave API accept failed"); continue; }
-                },
-                _ = shutdown.changed() => return,
+        use axum::extract::{DefaultBodyLimit, State};
+        use axum::http::{Method, StatusCode, header};
+        use axum::response::IntoResponse;
+
+        async fn handle(
+            State(node): State<RosNode>,
+            method: Method,
+            body: axum::body::Bytes,
+        ) -> axum::response::Response {
+            if method != Method::POST {
+                return (StatusCode::METHOD_NOT_ALLOWED, "XML-RPC takes POST\n").into_response();
+            }
+            let response = match xmlrpc::parse_call(&String::from_utf8_lossy(&body)) {
+                Ok((name, params)) => xmlrpc::method_response(&node.slave_method(&name, &params)),
+                Err(e) => xmlrpc::fault_response(&e.to_string()),
             };
-            let node = self.clone();
-            tokio::spawn(async move {
-                let exchange = async {
-                    let (_, body) = xmlrpc::read_http(&mut stream).await?;
-                    let response = match xmlrpc::parse_call(&String::from_utf8_lossy(&body)) {
-                        Ok((method, params)) => xmlrpc::method_response(&node.slave_method(&method, &params)),
-                        Err(e) => xmlrpc::fault_response(&e.to_string()),
-                    };
-                    let http = format!(
-                        "HTTP/1.1 200 OK\r\nContent-Type: text/xml\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{response}",
-                        response.len()
-                    );
-                    stream.write_all(http.as_bytes()).await?;
-                    stream.shutdown().await
-                };
-                if let Err(e) = tokio::time::timeout(Duration::from_secs(5), exchange)
-                    .await
-                    .unwrap_or_else(|_| Err(std::io::ErrorKind::TimedOut.into()))
-                {
-                    debug!(error = %e, "slave API request failed");
-                }
-            });
+            ([(header::CONTENT_TYPE, "text/xml")], response).into_response()
         }
+
+        let mut shutdown = self.inner.shutdown_tx.subscribe();
+        let router = axum::Router::new()
+            .fallback(handle)
+            .layer(DefaultBodyLimit::max(http::MAX_REQUEST))
+            .with_state(self.clone());
+        http::serve(listener, router, async move {
+            let _ = shutdown.changed().await;
+        })
+        .await;
     }
 
     fn topic_list<T>(map: &Mutex<HashMap<String, Arc<T>>>, ty: impl Fn(&T) -> &'static str) -> Value {

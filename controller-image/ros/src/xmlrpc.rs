@@ -3,10 +3,7 @@
 use std::fmt::Write as _;
 use std::time::Duration;
 
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
-
-use super::net;
+use crate::http::{self, HttpError};
 
 /// An XML-RPC value.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,10 +56,10 @@ impl From<i32> for Value {
 /// What went wrong in an XML-RPC exchange.
 #[derive(Debug, thiserror::Error)]
 pub enum RpcError {
-    #[error("cannot reach {uri}: {source}")]
-    Io { uri: String, source: std::io::Error },
-    #[error("{uri} did not answer within {0:?}", .timeout)]
-    Timeout { uri: String, timeout: Duration },
+    #[error(transparent)]
+    Http(#[from] HttpError),
+    #[error("{uri} answered HTTP {status}: {body}")]
+    Status { uri: String, status: u16, body: String },
     #[error("malformed XML-RPC: {0}")]
     Malformed(String),
     #[error("XML-RPC fault: {0}")]
@@ -193,9 +190,14 @@ pub fn fault_response(message: &str) -> String {
     out
 }
 
+/// How deep arrays and structs may nest: ROS' answers go three levels deep
+/// (`getSystemState`); a deeper one is garbage, and must not exhaust the stack.
+pub const MAX_DEPTH: usize = 32;
+
 struct Parser<'a> {
     s: &'a str,
     pos: usize,
+    depth: usize,
 }
 
 #[derive(Debug, PartialEq)]
@@ -265,6 +267,16 @@ impl<'a> Parser<'a> {
 
     /// Parses what follows an opening `<value>`, including the closing tag.
     fn value_body(&mut self) -> Result<Value, RpcError> {
+        if self.depth >= MAX_DEPTH {
+            return self.err(&format!("values nested deeper than {MAX_DEPTH}"));
+        }
+        self.depth += 1;
+        let v = self.value_inner();
+        self.depth -= 1;
+        v
+    }
+
+    fn value_inner(&mut self) -> Result<Value, RpcError> {
         let start = self.pos;
         self.skip_ws();
         if !self.s[self.pos..].starts_with('<') || self.s[self.pos..].starts_with("</value>") {
@@ -359,7 +371,11 @@ impl<'a> Parser<'a> {
 
 /// Parses a method call into its name and parameters.
 pub fn parse_call(xml: &str) -> Result<(String, Vec<Value>), RpcError> {
-    let mut p = Parser { s: xml, pos: 0 };
+    let mut p = Parser {
+        s: xml,
+        pos: 0,
+        depth: 0,
+    };
     p.expect(Tag::Open("methodCall"))?;
     p.expect(Tag::Open("methodName"))?;
     let name = p.text().trim().to_owned();
@@ -370,7 +386,11 @@ pub fn parse_call(xml: &str) -> Result<(String, Vec<Value>), RpcError> {
 
 /// Parses a method response into its value, or the fault's message.
 pub fn parse_response(xml: &str) -> Result<Value, RpcError> {
-    let mut p = Parser { s: xml, pos: 0 };
+    let mut p = Parser {
+        s: xml,
+        pos: 0,
+        depth: 0,
+    };
     p.expect(Tag::Open("methodResponse"))?;
     let start = p.pos;
     if p.tag()? == Tag::Open("fault") {
@@ -393,49 +413,20 @@ pub fn parse_response(xml: &str) -> Result<Value, RpcError> {
         .ok_or_else(|| RpcError::Malformed("response without a value".into()))
 }
 
-/// Splits `http://host:port/path` into host and port.
-pub fn host_port(uri: &str) -> Result<(String, u16), RpcError> {
-    let rest = uri
-        .strip_prefix("http://")
-        .ok_or_else(|| RpcError::BadUri(uri.into()))?;
-    let authority = rest.split('/').next().unwrap_or("");
-    let (host, port) = match authority.rsplit_once(':') {
-        Some((h, p)) => (h, p.parse().map_err(|_| RpcError::BadUri(uri.into()))?),
-        None => (authority, 80),
-    };
-    if host.is_empty() {
-        return Err(RpcError::BadUri(uri.into()));
-    }
-    Ok((host.trim_start_matches('[').trim_end_matches(']').to_owned(), port))
-}
-
-/// Calls `method` on the XML-RPC server at `uri` (one connection per call).
+/// Calls `method` on the XML-RPC server at `uri` (its own path; one connection per call).
+/// An HTTP status other than 200 is an error with the start of the body.
 pub async fn call(uri: &str, method: &str, params: &[Value], timeout: Duration) -> Result<Value, RpcError> {
-    let io = |source| RpcError::Io {
-        uri: uri.into(),
-        source,
-    };
-    let exchange = async {
-        let (host, port) = host_port(uri)?;
-        let addr = net::resolve(&host, port).map_err(io)?;
-        let mut stream = TcpStream::connect(addr).await.map_err(io)?;
-        stream.set_nodelay(true).map_err(io)?;
-        let body = method_call(method, params);
-        let request = format!(
-            "POST /RPC2 HTTP/1.1\r\nHost: {host}:{port}\r\nUser-Agent: edge-mpc\r\nContent-Type: text/xml\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-            body.len()
-        );
-        stream.write_all(request.as_bytes()).await.map_err(io)?;
-        let (_, body) = read_http(&mut stream).await.map_err(io)?;
-        let text = String::from_utf8(body).map_err(|_| RpcError::Malformed("response is not UTF-8".into()))?;
-        parse_response(&text)
-    };
-    tokio::time::timeout(timeout, exchange)
-        .await
-        .map_err(|_| RpcError::Timeout {
+    let body = method_call(method, params).into_bytes();
+    let answer = http::post(uri, "text/xml", body, timeout, http::MAX_RESPONSE).await?;
+    let text = String::from_utf8_lossy(&answer.body);
+    if answer.status != 200 {
+        return Err(RpcError::Status {
             uri: uri.into(),
-            timeout,
-        })?
+            status: answer.status,
+            body: text.chars().take(200).collect(),
+        });
+    }
+    parse_response(&text)
 }
 
 /// Calls a ROS API method and unpacks its `[code, statusMessage, value]` answer.
@@ -459,64 +450,6 @@ pub async fn ros_call(uri: &str, method: &str, params: &[Value], timeout: Durati
             message,
         }),
     }
-}
-
-const MAX_HTTP_BODY: usize = 16 << 20;
-
-/// Reads one HTTP message (request or response): the start line and the body.
-pub async fn read_http(stream: &mut TcpStream) -> std::io::Result<(String, Vec<u8>)> {
-    let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_owned());
-    let mut buf = Vec::with_capacity(1024);
-    let mut chunk = [0u8; 4096];
-    let header_end = loop {
-        if let Some(i) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
-            break i + 4;
-        }
-        if buf.len() > 64 * 1024 {
-            return Err(bad("HTTP header too long"));
-        }
-        let n = stream.read(&mut chunk).await?;
-        if n == 0 {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::UnexpectedEof,
-                "connection closed in HTTP header",
-            ));
-        }
-        buf.extend_from_slice(&chunk[..n]);
-    };
-    let head = String::from_utf8_lossy(&buf[..header_end]).into_owned();
-    let mut lines = head.split("\r\n");
-    let start = lines.next().unwrap_or("").to_owned();
-    let mut length = None;
-    for line in lines {
-        if let Some((k, v)) = line.split_once(':')
-            && k.trim().eq_ignore_ascii_case("content-length")
-        {
-            length = v.trim().parse::<usize>().ok();
-        }
-    }
-    let mut body = buf[header_end..].to_vec();
-    match length {
-        Some(n) if n > MAX_HTTP_BODY => return Err(bad("HTTP body too long")),
-        Some(n) => {
-            while body.len() < n {
-                let k = stream.read(&mut chunk).await?;
-                if k == 0 {
-                    return Err(std::io::Error::new(
-                        std::io::ErrorKind::UnexpectedEof,
-                        "connection closed in HTTP body",
-                    ));
-                }
-                body.extend_from_slice(&chunk[..k]);
-            }
-            body.truncate(n);
-        }
-        None => {
-            // No length: the body runs to the end of the connection.
-            stream.read_to_end(&mut body).await?;
-        }
-    }
-    Ok((start, body))
 }
 
 #[cfg(test)]
@@ -557,13 +490,17 @@ mod tests {
     }
 
     #[test]
-    fn uris_split() {
-        assert_eq!(
-            host_port("http://10.0.0.5:11311/").ok(),
-            Some(("10.0.0.5".to_owned(), 11311))
-        );
-        assert_eq!(host_port("http://localhost:1").ok(), Some(("localhost".to_owned(), 1)));
-        assert!(host_port("localhost:1").is_err());
+    fn deep_nesting_is_refused_without_recursing_further() {
+        let deep = |n: usize| {
+            format!(
+                "<methodResponse><params><param><value>{}<int>1</int>{}</value></param></params></methodResponse>",
+                "<array><data><value>".repeat(n),
+                "</value></data></array>".repeat(n)
+            )
+        };
+        assert!(parse_response(&deep(MAX_DEPTH - 1)).is_ok());
+        let err = parse_response(&deep(100_000)).map(|_| ()).unwrap_err().to_string();
+        assert!(err.contains("nested deeper than 32"), "{err}");
     }
 
     #[test]

@@ -194,6 +194,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<FlightLog> {
     let env = |k: &str| std::env::var(k).ok();
     let host = edge_mpc_controller::app::advertise_host(&opts.master_uri, env)
+        .await
         .context("cannot tell which address to advertise: set ROS_IP")?;
     let name = opts.resolve(&format!("uav_sim_{}", std::process::id()));
     let node = RosNode::start(NodeOptions {
