@@ -1,0 +1,1 @@
+<?xml version="1.0"?><methodResponse><fault><value><struct><member><name>faultCode</name><value><i4>1</i4></value></member><member><name>faultString</name><value><string>no such topic</string></value></member></struct></value></fault></methodResponse>

@@ -1,0 +1,1 @@
+<?xml version="1.0"?><methodCall><methodName>publisherUpdate</methodName><params><param><value><string>/master</string></value></param><param><value><string>/a</string></value></param><param><value><array><data><value><string>http://10.0.0.2:4000/</string></value></data></array></value></param></params></methodCall>
