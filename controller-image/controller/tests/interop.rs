@@ -740,3 +740,168 @@ fn status_and_metrics_report_what_the_peer_measured() {
     let steps = ctl.metric("edge_mpc_steps_total").unwrap_or(0.0);
     assert!(steps >= s.steps as f64 && s.steps > 0);
 }
+
+/// Pseudo-random bytes from a fixed seed (xorshift), so a failure reproduces.
+fn garbage(state: &mut u64, len: usize) -> Vec<u8> {
+    (0..len)
+        .map(|_| {
+            *state ^= *state << 13;
+            *state ^= *state >> 7;
+            *state ^= *state << 17;
+            *state as u8
+        })
+        .collect()
+}
+
+#[test]
+fn hostile_peers_do_not_stop_the_commands() {
+    use std::io::Write as _;
+    use std::sync::{Arc, Mutex};
+    use std::time::Instant;
+
+    let Some(bin) = rosmaster() else { return };
+    let master = Master::start(&bin, free_port());
+    let ctl = Controller::start(&master, "runtime: {staleStateAfter: 500ms}\n");
+    let node_name = "/hummingbird/edge_mpc_controller";
+    let slave = match master.call("lookupNode", vec!["/test".into(), node_name.into()]) {
+        Ok(Value::Str(uri)) => uri,
+        other => panic!("lookupNode: {other:?}"),
+    };
+    let rt = runtime();
+    let (arrivals, attack) = rt.block_on(async {
+        let tcpros = xmlrpc::ros_call(
+            &slave,
+            "requestTopic",
+            &["/test".into(), CMD.into(), Value::Array(vec![Value::Array(vec!["TCPROS".into()])])],
+            Duration::from_secs(2),
+        )
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+        let tcpros_port = tcpros.as_array().and_then(|a| a.get(2)).and_then(Value::as_int).unwrap_or(0);
+        let slave_addr = slave.trim_start_matches("http://").trim_end_matches('/').to_owned();
+
+        // The UAV: odometry at 100 Hz, and every command's arrival.
+        let uav = RosNode::start(NodeOptions::loopback("/uav", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let arrivals = Arc::new(Mutex::new(Vec::<Instant>::new()));
+        let seen = arrivals.clone();
+        uav.subscribe::<RollPitchYawrateThrust>(CMD, move |m, _| {
+            if m.is_ok() {
+                seen.lock().unwrap_or_else(|p| p.into_inner()).push(Instant::now());
+            }
+        })
+        .await;
+        let odom = uav.advertise::<Odometry>(ODOM, true).await;
+        let flying = tokio::spawn(async move {
+            for seq in 0..600u32 {
+                odom.publish(&Odometry {
+                    header: Header {
+                        seq,
+                        stamp: Time::now(),
+                        frame_id: "world".into(),
+                    },
+                    position: [0.0, 0.0, 1.0],
+                    ..Odometry::default()
+                });
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        });
+        let before = wait_for_status("commands from good states", &ctl, |s| s.counters.commands_total > 20);
+
+        // The attacker: another publisher of the odometry topic sending garbage, raw TCP
+        // peers with absurd lengths or that stall mid-header, and hostile XML-RPC.
+        let start = Instant::now();
+        let bad = RosNode::start(NodeOptions::loopback("/attacker", &master.uri()))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let bad_odom = bad.advertise::<Odometry>(ODOM, true).await;
+        // Blocking peers on a thread of their own: the UAV's runtime must not wait on them.
+        let hostile = std::thread::spawn(move || {
+            let mut raw = vec![];
+            for hello in [
+                (1u32 << 31).to_le_bytes().to_vec(),
+                [&(1u32 << 20).to_le_bytes()[..], b"topic=/x"].concat(),
+                [&200u32.to_le_bytes()[..], b"\x20\x00\x00\x00callerid=/slow"].concat(),
+            ] {
+                let mut s = std::net::TcpStream::connect(("127.0.0.1", tcpros_port as u16))
+                    .unwrap_or_else(|e| panic!("{e}"));
+                let _ = s.write_all(&hello);
+                raw.push(s);
+            }
+            let deep = format!(
+                "<methodCall><methodName>getPid</methodName><params><param><value>{}</value></param></params></methodCall>",
+                "<array><data><value>".repeat(40_000)
+            );
+            let mut xml_refusals = vec![];
+            // One byte over the slave API's limit: read whole by the server, so it answers
+            // before closing instead of resetting the connection.
+            let over = edge_mpc_ros::http::MAX_REQUEST + 1;
+            for body in [deep, "x".repeat(over)] {
+                let mut s = std::net::TcpStream::connect(slave_addr.as_str()).unwrap_or_else(|e| panic!("{e}"));
+                let _ = write!(s, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: {}\r\n\r\n", body.len());
+                let mut w = s.try_clone().unwrap_or_else(|e| panic!("{e}"));
+                let writer = std::thread::spawn(move || {
+                    let _ = w.write_all(body.as_bytes());
+                });
+                let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+                let mut answer = vec![0u8; 512];
+                let n = std::io::Read::read(&mut s, &mut answer).unwrap_or(0);
+                xml_refusals.push(String::from_utf8_lossy(&answer[..n]).lines().next().unwrap_or("").to_owned());
+                let _ = writer.join();
+            }
+            let mut slow = std::net::TcpStream::connect(slave_addr.as_str()).unwrap_or_else(|e| panic!("{e}"));
+            let _ = slow.write_all(b"POST / HTTP/1.1\r\nHost: x\r\n");
+            (raw, slow, xml_refusals)
+        });
+        while bad_odom.links().is_empty() {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut sent = 0;
+        while start.elapsed() < Duration::from_secs(3) {
+            let len = usize::from(garbage(&mut seed, 2)[0]) * 8;
+            bad_odom.publish_bytes(&garbage(&mut seed, len));
+            sent += 1;
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+        let end = Instant::now();
+        let (raw, slow, xml_refusals) = hostile.join().unwrap_or_else(|_| panic!("the hostile peers panicked"));
+        let attack = (start, end, sent, xml_refusals, before);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        flying.abort();
+        drop((raw, slow));
+        bad.shutdown().await;
+        uav.shutdown().await;
+        let arrivals = arrivals.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        (arrivals, attack)
+    });
+    let (from, to, sent, xml_refusals, before) = attack;
+    let during: Vec<Instant> = arrivals.iter().copied().filter(|a| *a >= from && *a <= to).collect();
+    let largest_gap = during.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(Duration::MAX);
+    let s = ctl.status();
+    println!(
+        "HOSTILE: {sent} garbage odometry messages, 3 raw TCPROS peers, 3 hostile HTTP peers over {:.1} s: \
+         {} commands at the UAV, largest gap {:.1} ms; malformed {}, states {}; slave API answered {:?}",
+        (to - from).as_secs_f64(),
+        during.len(),
+        largest_gap.as_secs_f64() * 1e3,
+        s.counters.malformed_messages_total,
+        s.counters.states_total,
+        xml_refusals
+    );
+    assert!(s.counters.malformed_messages_total > 100, "{s:?}");
+    assert!(
+        xml_refusals[0].starts_with("HTTP/1.1 200") && xml_refusals[1].starts_with("HTTP/1.1 413"),
+        "the deep call is answered (with a fault), the one over 1 MiB refused: {xml_refusals:?}"
+    );
+    // Commands kept coming through the attack: at least half of the 100 Hz, and never a
+    // silence the autopilot would act on (its failsafe is 1 s; half of it here).
+    assert!(during.len() > 150, "{} commands in 3 s", during.len());
+    assert!(largest_gap < Duration::from_millis(500), "gap {largest_gap:?}");
+    assert_eq!(ctl.get("/healthz").0, 200);
+    assert_eq!(
+        s.counters.hover_commands_total, before.counters.hover_commands_total,
+        "the good states were never held up into staleness: {s:?}"
+    );
+}
