@@ -447,26 +447,14 @@ mod tests {
         assert_eq!(Everything::NEGATIVE, -7i32);
         assert_eq!(Everything::GAIN, 0.5f64);
         assert_eq!(Everything::NAME, "edge mpc # kept");
+        // Every field's wire form is checked against genpy in tests/genpy.rs; here the
+        // round trip, the finiteness check through nesting, and the sizes.
         let m = Everything {
             b: true,
-            i8: -8,
-            u8: 8,
-            i16: -16,
-            u16: 16,
-            i32: -32,
-            u32: 32,
             i64: -64,
-            u64: 64,
-            f32: 3.5,
-            f64: -0.25,
             s: "ü".into(),
-            t: Time { sec: 1, nsec: 2 },
             d: RosDuration { sec: -1, nsec: 5 },
-            c: 200,
-            y: -3,
             blob: vec![1, 2, 3],
-            fixed_blob: [9; 4],
-            names: vec!["a".into(), String::new()],
             pair: ["x".into(), "y".into()],
             vectors: vec![test_msgs::geometry_msgs::Vector3 { x: 1.0, y: 2.0, z: 3.0 }],
             nested: vec![Nested {
