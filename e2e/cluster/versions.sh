@@ -5,6 +5,14 @@ K8S_VERSION="${K8S_VERSION:-v1.34.4}"
 ETCD_VERSION="${ETCD_VERSION:-v3.6.17}"
 CRICTL_VERSION="${CRICTL_VERSION:-v1.34.0}"
 PAUSE_VERSION="${PAUSE_VERSION:-0.1.0}"
+# Cluster DNS (the kube-dns Service); needs Go >= 1.26 (CoreDNS supports the last two Go releases).
+COREDNS_VERSION="${COREDNS_VERSION:-v1.15.0}"
+# The plugins build.sh compiles in (directive names of CoreDNS's plugin.cfg): those of the
+# cluster's Corefile (cluster.sh) and the usual ones for changing or debugging it.
+COREDNS_PLUGINS=(root metadata cancel timeouts reload nsid bufsize bind debug ready health
+                 prometheus errors log local any chaos loadbalance rewrite autopath acl cache
+                 header minimal template hosts k8s_external kubernetes file loop forward whoami
+                 dnstap transfer)
 
 EDGE_MPC_CACHE="${EDGE_MPC_CACHE:-/var/cache/edge-mpc}"
 EDGE_MPC_CLUSTER_STATE="${EDGE_MPC_CLUSTER_STATE:-/var/lib/edge-mpc/cluster}"
