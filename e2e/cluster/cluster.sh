@@ -6,7 +6,7 @@
 #   cluster.sh down               stop everything it started, remove its state
 #   cluster.sh status             component pids and node status (exit 0 if all up)
 #   cluster.sh verify-clean       exit 0 only if nothing of the cluster is left
-#   cluster.sh restart COMPONENT  stop one component (containerd, kubelet, ...) and start
+#   cluster.sh restart COMPONENT  stop one component (containerd, kubelet, coredns...) and start
 #                                 it again as up does; the pods keep running
 #   cluster.sh up --nodes 2       also a second node (add-node)
 #   cluster.sh add-node           a second node: its own kubelet and containerd in their
@@ -25,7 +25,8 @@
 # EDGE_MPC_CLUSTER_STATE (default /var/lib/edge-mpc/cluster) for everything the
 # running cluster owns, EDGE_MPC_UP_TIMEOUT (seconds, default 300),
 # EDGE_MPC_NODE_MONITOR_GRACE (default 20s: how long a silent node stays Ready; upstream's
-# 50s would make the lost-node test wait longer for nothing).
+# 50s would make the lost-node test wait longer for nothing), EDGE_MPC_DNS_PORT (default
+# 53: where CoreDNS listens on the node's address; the kube-dns Service stays on 53).
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -54,6 +55,15 @@ KCM_PORT="${EDGE_MPC_KCM_PORT:-10257}"
 SCHED_PORT="${EDGE_MPC_SCHEDULER_PORT:-10259}"
 KUBE_PROXY_METRICS_PORT="${EDGE_MPC_KUBE_PROXY_METRICS_PORT:-10249}"
 KUBE_PROXY_HEALTHZ_PORT="${EDGE_MPC_KUBE_PROXY_HEALTHZ_PORT:-10256}"
+# Cluster DNS: CoreDNS as a host process behind the kube-dns Service at the conventional
+# tenth address of the service range (10.96.0.10 in a kubeadm cluster's 10.96.0.0/12).
+DNS_SERVICE_IP="${EDGE_MPC_DNS_SERVICE_IP:-${SERVICE_CIDR%.*}.10}"
+DNS_DOMAIN="cluster.local"
+DNS_PORT="${EDGE_MPC_DNS_PORT:-53}"
+COREDNS_METRICS_PORT="${EDGE_MPC_COREDNS_METRICS_PORT:-9153}"
+COREDNS_HEALTH_PORT="${EDGE_MPC_COREDNS_HEALTH_PORT:-18080}"
+COREDNS_READY_PORT="${EDGE_MPC_COREDNS_READY_PORT:-18181}"
+COREDNS_DIR="$S/coredns"
 UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
 PAUSE_IMAGE="localhost/edge-mpc/pause:$PAUSE_VERSION"
 BUILDAH_ROOT="$EDGE_MPC_CACHE/buildah"
@@ -76,7 +86,7 @@ N2_CTRD_SOCK="$N2_DIR/containerd/containerd.sock"
 N2_POD_CIDR="${EDGE_MPC_N2_POD_CIDR:-10.244.78.0/24}"
 
 # Order matters: started left to right, stopped right to left.
-COMPONENTS=(containerd etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy)
+COMPONENTS=(containerd etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy coredns)
 
 log() { printf '[cluster %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 die() { log "ERROR: $*"; exit 1; }
@@ -90,6 +100,7 @@ comp_bin() { # COMPONENT -> binary path
     etcd|etcdctl) bin_path "$1" "$ETCD_VERSION" ;;
     crictl) bin_path crictl "$CRICTL_VERSION" ;;
     pause) bin_path pause "$PAUSE_VERSION" ;;
+    coredns) bin_path coredns "$COREDNS_VERSION" ;;
     *) bin_path "$1" "$K8S_VERSION" ;;
   esac
 }
@@ -201,7 +212,7 @@ ensure_packages() {
 
 ensure_binaries() {
   local c absent=0
-  for c in "${K8S_COMPONENTS[@]}" etcd crictl pause; do
+  for c in "${K8S_COMPONENTS[@]}" etcd crictl coredns pause; do
     [[ -x "$(comp_bin "$c")" ]] || absent=1
   done
   if (( absent )); then
@@ -324,6 +335,7 @@ ensure_pki() {
   gen_cert controller-manager system:kube-controller-manager - - client
   gen_cert scheduler system:kube-scheduler - - client
   gen_cert kube-proxy system:kube-proxy - - client
+  gen_cert coredns system:coredns - - client
   gen_cert kubelet "system:node:$NODE_NAME" system:nodes - client
   local ksans="DNS:$NODE_NAME,DNS:localhost,IP:127.0.0.1"
   for ip in $(host_ips); do ksans+=",IP:$ip"; done
@@ -335,6 +347,7 @@ ensure_pki() {
   write_kubeconfig "$S/controller-manager.kubeconfig" system:kube-controller-manager controller-manager
   write_kubeconfig "$S/scheduler.kubeconfig" system:kube-scheduler scheduler
   write_kubeconfig "$S/kube-proxy.kubeconfig" system:kube-proxy kube-proxy
+  write_kubeconfig "$S/coredns.kubeconfig" system:coredns coredns
   write_kubeconfig "$S/kubelet.kubeconfig" "system:node:$NODE_NAME" kubelet
   write_kubeconfig "$KUBECONFIG_PATH.tmp" edge-mpc-admin admin
 }
@@ -445,6 +458,161 @@ import_image() { # FILE
     log "importing $f into the second node's containerd"
     CTR2 images import "$f" | sed 's/^/  /' >&2
   fi
+}
+
+# ------------------------------------------------------------------- coredns
+# Cluster DNS as a host process, as the control plane here is: CoreDNS listens on the
+# node's address only (a resolver of the host on 127.0.0.53:53 or elsewhere is left
+# alone), in the host's network namespace (so it forwards to the host's own resolvers,
+# which the pod network, without masquerading, could not reach), and the kube-dns Service
+# (selectorless) has an EndpointSlice naming that address. kube-proxy routes the Service
+# IP to it from the host, from hostNetwork pods and from pods on the bridge.
+
+node_internal_ip() { # the first node's InternalIP, as the kubelet registered it
+  local ip
+  ip="$(KUBECTL get node "$NODE_NAME" -o 'jsonpath={.status.addresses[?(@.type=="InternalIP")].address}' 2>/dev/null)" || return 1
+  [[ "$ip" =~ ^[0-9]+\.[0-9]+\.[0-9]+\.[0-9]+$ ]] || return 1
+  printf '%s\n' "$ip"
+}
+
+# Node names for pods, as k3s's NodeHosts does: the host's own /etc/hosts names the node
+# 127.0.0.1, which would mean the pod itself. The second node's line while it exists.
+write_node_hosts() { # NODE_IP
+  mkdir -p "$COREDNS_DIR"
+  {
+    printf '# Written by cluster.sh: the nodes of the e2e cluster.\n'
+    printf '%s %s\n' "$1" "$NODE_NAME"
+    if [[ -d "$N2_DIR" ]]; then printf '%s %s\n' "$N2_IP" "$N2_NAME"; fi
+  } >"$COREDNS_DIR/node-hosts.tmp"
+  mv -f "$COREDNS_DIR/node-hosts.tmp" "$COREDNS_DIR/node-hosts"
+}
+
+# The Corefile of kubeadm's CoreDNS (its plugins, in its order), with the node names
+# served from node-hosts before the rest is forwarded to the host's resolvers.
+write_corefile() { # NODE_IP
+  local ip="$1"
+  mkdir -p "$COREDNS_DIR"
+  cat >"$COREDNS_DIR/Corefile.new" <<EOF
+# CoreDNS of the edge-mpc e2e cluster (written by cluster.sh up).
+.:$DNS_PORT {
+    bind $ip
+    errors
+    health 127.0.0.1:$COREDNS_HEALTH_PORT
+    ready 127.0.0.1:$COREDNS_READY_PORT
+    kubernetes $DNS_DOMAIN in-addr.arpa ip6.arpa {
+        kubeconfig $S/coredns.kubeconfig edge-mpc
+        pods insecure
+        fallthrough in-addr.arpa ip6.arpa
+        ttl 30
+    }
+    hosts $COREDNS_DIR/node-hosts {
+        ttl 30
+        reload 5s
+        fallthrough
+    }
+    prometheus $ip:$COREDNS_METRICS_PORT
+    forward . /etc/resolv.conf {
+        max_concurrent 1000
+    }
+    cache 30
+    loop
+    reload
+    loadbalance
+}
+EOF
+  # CoreDNS's reload plugin rereads a changed Corefile: rewrite it only when it changes.
+  if cmp -s "$COREDNS_DIR/Corefile.new" "$COREDNS_DIR/Corefile"; then
+    rm -f "$COREDNS_DIR/Corefile.new"
+  else
+    mv -f "$COREDNS_DIR/Corefile.new" "$COREDNS_DIR/Corefile"
+  fi
+}
+
+# Upstream's system:coredns ClusterRole (what the kubernetes plugin reads), bound to the
+# user of CoreDNS's client certificate; kubeadm's kube-dns Service, without a selector,
+# and its EndpointSlice: the node's address.
+apply_dns_objects() { # NODE_IP
+  local ip="$1"
+  KUBECTL apply -f - >/dev/null <<EOF
+apiVersion: rbac.authorization.k8s.io/v1
+kind: ClusterRole
+metadata:
+  name: system:coredns
+  labels:
+    kubernetes.io/bootstrapping: rbac-defaults
+rules:
+- apiGroups: [""]
+  resources: [services, pods, namespaces]
+  verbs: [list, watch]
+- apiGroups: [discovery.k8s.io]
+  resources: [endpointslices]
+  verbs: [list, watch]
+---
+apiVersion: rbac.authorization.k8s.io/v1
+kind: ClusterRoleBinding
+metadata:
+  name: system:coredns
+  labels:
+    kubernetes.io/bootstrapping: rbac-defaults
+roleRef:
+  apiGroup: rbac.authorization.k8s.io
+  kind: ClusterRole
+  name: system:coredns
+subjects:
+- apiGroup: rbac.authorization.k8s.io
+  kind: User
+  name: system:coredns
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: kube-dns
+  namespace: kube-system
+  labels:
+    k8s-app: kube-dns
+    kubernetes.io/cluster-service: "true"
+    kubernetes.io/name: CoreDNS
+  annotations:
+    prometheus.io/port: "9153"
+    prometheus.io/scrape: "true"
+spec:
+  clusterIP: $DNS_SERVICE_IP
+  ports:
+  - {name: dns, port: 53, protocol: UDP, targetPort: $DNS_PORT}
+  - {name: dns-tcp, port: 53, protocol: TCP, targetPort: $DNS_PORT}
+  - {name: metrics, port: 9153, protocol: TCP, targetPort: $COREDNS_METRICS_PORT}
+---
+apiVersion: discovery.k8s.io/v1
+kind: EndpointSlice
+metadata:
+  name: kube-dns-$NODE_NAME
+  namespace: kube-system
+  labels:
+    k8s-app: kube-dns
+    kubernetes.io/service-name: kube-dns
+    endpointslice.kubernetes.io/managed-by: cluster.sh.edgempc.io
+addressType: IPv4
+endpoints:
+- addresses: [$ip]
+  nodeName: $NODE_NAME
+  conditions: {ready: true}
+ports:
+- {name: dns, port: $DNS_PORT, protocol: UDP}
+- {name: dns-tcp, port: $DNS_PORT, protocol: TCP}
+- {name: metrics, port: $COREDNS_METRICS_PORT, protocol: TCP}
+EOF
+}
+
+coredns_ready() { curl -fsS "http://127.0.0.1:$COREDNS_READY_PORT/ready" >/dev/null; }
+
+start_coredns() {
+  local ip
+  wait_for kubelet "node $NODE_NAME registered with an InternalIP" 120 node_internal_ip
+  ip="$(node_internal_ip)"
+  write_node_hosts "$ip"
+  write_corefile "$ip"
+  apply_dns_objects "$ip"
+  start_comp coredns -conf "$COREDNS_DIR/Corefile"
 }
 
 # ------------------------------------------------------------------------ up
@@ -571,7 +739,11 @@ authentication:
     clientCAFile: $PKI/ca.crt
 authorization:
   mode: Webhook
-clusterDomain: cluster.local
+# Pods get the kube-dns Service as their nameserver (ClusterFirst, ClusterFirstWithHostNet)
+# and the node's resolv.conf otherwise (Default); CoreDNS forwards to the same resolvers.
+clusterDNS:
+- $DNS_SERVICE_IP
+clusterDomain: $DNS_DOMAIN
 resolvConf: /etc/resolv.conf
 podLogsDir: $S/pod-logs
 # Imported images can never be pulled again: never garbage-collect them.
@@ -619,8 +791,10 @@ EOF
   fi
   start_comp kube-proxy --config "$S/kube-proxy-config.yaml" --v 1
 
+  start_coredns
   wait_node_ready
   wait_for kube-proxy "kube-proxy /healthz" 60 kube_proxy_healthy
+  wait_for coredns "CoreDNS /ready (its kubernetes plugin has synced)" 60 coredns_ready
   wait_for kube-controller-manager "default ServiceAccount in namespace default" 120 default_sa
   log "cluster up in $(( SECONDS - t0 ))s: Kubernetes $K8S_VERSION, etcd $ETCD_VERSION, node $NODE_NAME"
   log "kubeconfig: $KUBECONFIG_PATH"
@@ -707,6 +881,8 @@ cmd_add_node() {
     --node-ip "$N2_IP" \
     --v 1
   wait_for n2-kubelet "node $N2_NAME Ready" "$UP_TIMEOUT" n2_ready
+  # Its kubelet has the first one's clusterDNS (the config above); pods resolve its name.
+  write_node_hosts "$(node_internal_ip)"
   log "second node $N2_NAME up in $(( SECONDS - t0 ))s at $N2_IP (network namespace $N2_NS)"
 }
 
@@ -760,6 +936,9 @@ cmd_remove_node() {
   n2_net_down
   rm -rf "$N2_DIR"
   rm -f "$PKI"/kubelet-n2*
+  if [[ -f "$COREDNS_DIR/node-hosts" ]]; then
+    local ip; if ip="$(node_internal_ip)"; then write_node_hosts "$ip"; fi
+  fi
   log "second node removed"
 }
 
@@ -770,7 +949,7 @@ cmd_remove_node() {
 # cluster's pod cgroups. Never matched by a bare program name.
 stray_pids() {
   local p pid cmd exe bins=() c
-  for c in etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy containerd; do
+  for c in etcd kube-apiserver kube-controller-manager kube-scheduler kubelet kube-proxy coredns containerd; do
     bins+=("$(readlink -m "$(comp_bin "$c")")")
   done
   for p in /proc/[0-9]*; do
@@ -823,6 +1002,7 @@ cmd_down() {
   fi
   log "stopping the cluster (state: $S)"
   if [[ -d "$N2_DIR" || -e "/run/netns/$N2_NS" ]]; then cmd_remove_node; fi
+  stop_comp coredns
   stop_comp kube-proxy
   stop_comp kubelet
   # Remove pods while containerd still runs, so containers stop cleanly.
@@ -918,7 +1098,7 @@ cmd_status() {
   (( ok ))
 }
 
-usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; }
 
 # up and down of the same cluster never interleave (two callers on one machine).
 lock() {
