@@ -831,6 +831,10 @@ n2_net_up() {
     ip -n "$N2_NS" route add default via "$NODES_NET.1"
   fi
   ip link set "$N2_VETH" up
+  # Its pods' replies from the host (kube-dns, kubernetes.default, the first node's pods)
+  # go back through it, as kind's kindnet routes each node's pod range; the route goes
+  # with the bridge.
+  ip route replace "$N2_POD_CIDR" via "$N2_IP" dev "$NODES_BRIDGE"
 }
 
 n2_net_down() {
