@@ -975,20 +975,35 @@ our_mounts() { # mount points under the state dir, deepest first
   findmnt -rn -o TARGET | grep -F "$S/" | sort -r || true
 }
 
+# KUBE-* chains in the host's iptables and ip6tables (kube-proxy runs dual-stack when the
+# host has IPv6), one "family: chain" a line. Read whole: with pipefail, "| grep -q" would
+# let iptables-save die of SIGPIPE once the rules outgrow one write, and count as none.
+kube_chains() {
+  local save out
+  for save in iptables-save ip6tables-save; do
+    command -v "$save" >/dev/null || continue
+    out="$("$save" 2>/dev/null)" || continue
+    grep '^:KUBE-' <<<"$out" | sed "s/^:\([^ ]*\).*/${save%-save}: \1/" || true
+  done
+}
+
 # kube-proxy leaves its KUBE-* rules in the host's iptables; --cleanup removes them.
 remove_kube_proxy_rules() {
-  iptables-save 2>/dev/null | grep -q '^:KUBE-' || return 0
-  local kp t; kp="$(comp_bin kube-proxy)"
+  [[ -n "$(kube_chains)" ]] || return 0
+  local kp t ipt; kp="$(comp_bin kube-proxy)"
   if [[ -x "$kp" ]]; then
     "$kp" --cleanup >/dev/null 2>&1 || true
   fi
   # --cleanup leaves KUBE-FIREWALL (it counts it as the kubelet's, which here does not make it).
-  for t in filter nat; do
-    iptables -t "$t" -S KUBE-FIREWALL >/dev/null 2>&1 || continue
-    while iptables -t "$t" -D INPUT -j KUBE-FIREWALL 2>/dev/null; do :; done
-    while iptables -t "$t" -D OUTPUT -j KUBE-FIREWALL 2>/dev/null; do :; done
-    iptables -t "$t" -F KUBE-FIREWALL 2>/dev/null || true
-    iptables -t "$t" -X KUBE-FIREWALL 2>/dev/null || true
+  for ipt in iptables ip6tables; do
+    command -v "$ipt" >/dev/null || continue
+    for t in filter nat; do
+      "$ipt" -t "$t" -S KUBE-FIREWALL >/dev/null 2>&1 || continue
+      while "$ipt" -t "$t" -D INPUT -j KUBE-FIREWALL 2>/dev/null; do :; done
+      while "$ipt" -t "$t" -D OUTPUT -j KUBE-FIREWALL 2>/dev/null; do :; done
+      "$ipt" -t "$t" -F KUBE-FIREWALL 2>/dev/null || true
+      "$ipt" -t "$t" -X KUBE-FIREWALL 2>/dev/null || true
+    done
   done
   log "removed kube-proxy's iptables rules"
 }
@@ -1082,8 +1097,9 @@ cmd_verify_clean() {
   if [[ -f "$HUGETLB_MARK" ]]; then log "LEFT: hugetlb cgroup mounted by the cluster"; problems=1; fi
   if [[ -f "$SYSCTL_SAVE" ]]; then log "LEFT: sysctls not restored ($SYSCTL_SAVE)"; problems=1; fi
   if compgen -G '/var/lib/cni/results/edge-mpc-*' >/dev/null; then log "LEFT: CNI results in /var/lib/cni/results"; problems=1; fi
-  if iptables-save 2>/dev/null | grep -q '^:KUBE-'; then
-    log "LEFT: KUBE-* iptables chains ($(iptables-save | grep -c '^:KUBE-') of them)"; problems=1
+  local chains; chains="$(kube_chains)"
+  if [[ -n "$chains" ]]; then
+    log "LEFT: KUBE-* iptables chains: $(tr '\n' ' ' <<<"$chains")"; problems=1
   fi
   if (( problems )); then log "verify-clean: FAILED"; return 1; fi
   log "verify-clean: ok (no process, mount, bridge, cgroup or state of the cluster left)"
