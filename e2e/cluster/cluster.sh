@@ -852,6 +852,9 @@ cmd_add_node() {
   mkdir -p "$N2_DIR/containerd/root" "$N2_DIR/containerd/state" "$N2_DIR/containerd/runc" \
     "$N2_DIR/containerd/opt" "$N2_DIR/cni/net.d" "$N2_DIR/cni/ipam" "$N2_DIR/kubelet" "$N2_DIR/pod-logs"
   n2_net_up
+  # Its name for pods, before anything asks: CoreDNS rereads node-hosts every 5 s, and a
+  # name asked before would be NXDOMAIN from upstream, cached for 30 s.
+  write_node_hosts "$(node_internal_ip)"
   while IFS= read -r d; do mkdir -p "$d/$CGROUP_PARENT/n2"; done < <(cgroup_v1_dirs)
   # Its containerd: the first one's config with every path its own.
   sed -e "s|$CTRD/|$N2_DIR/containerd/|g" -e "s|\"$CTRD\"|\"$N2_DIR/containerd\"|g" \
@@ -874,6 +877,7 @@ cmd_add_node() {
   # The API server's certificate names localhost, not the bridge address.
   sed -i -e "s|server: https://127.0.0.1:$API_PORT|server: https://$NODES_NET.1:$API_PORT\n    tls-server-name: localhost|" \
     "$N2_DIR/kubelet.kubeconfig"
+  # The first kubelet's config, clusterDNS and clusterDomain included.
   sed -e "s|$CTRD_SOCK|$N2_CTRD_SOCK|g" -e "s|cgroupRoot: /$CGROUP_PARENT|cgroupRoot: /$CGROUP_PARENT/n2|" \
     -e "s|$PKI/kubelet-serving|$PKI/kubelet-n2-serving|g" -e "s|podLogsDir: $S/pod-logs|podLogsDir: $N2_DIR/pod-logs|" \
     "$S/kubelet-config.yaml" >"$N2_DIR/kubelet-config.yaml"
@@ -885,8 +889,6 @@ cmd_add_node() {
     --node-ip "$N2_IP" \
     --v 1
   wait_for n2-kubelet "node $N2_NAME Ready" "$UP_TIMEOUT" n2_ready
-  # Its kubelet has the first one's clusterDNS (the config above); pods resolve its name.
-  write_node_hosts "$(node_internal_ip)"
   log "second node $N2_NAME up in $(( SECONDS - t0 ))s at $N2_IP (network namespace $N2_NS)"
 }
 

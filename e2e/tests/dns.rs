@@ -300,15 +300,19 @@ async fn resolve_from_both_pods(
         } else {
             None
         };
-        // A Service's records come with CoreDNS's next watch event; the headless one once
-        // its EndpointSlice has the pod: poll until every Service name is answered.
+        // A Service's records come with CoreDNS's next watch event, the headless one once
+        // its EndpointSlice has the pod, a node's name once CoreDNS has reread its hosts
+        // file: poll until every one is answered.
         let got = wait_for(
             Duration::from_secs(60),
             || async {
                 let got = resolve_in(&ns.name, pod, &names)?;
                 let all = expected
                     .iter()
-                    .all(|(n, want)| got[n.as_str()] == serde_json::json!(want));
+                    .all(|(n, want)| got[n.as_str()] == serde_json::json!(want))
+                    && node_ip
+                        .as_ref()
+                        .is_none_or(|ip| got[node_name.as_str()] == serde_json::json!([ip]));
                 Ok(all.then_some(got))
             },
             || async {
