@@ -160,5 +160,5 @@ fi
 "$CLUSTER" down
 "$CLUSTER" verify-clean
 if (exec 3<>/dev/tcp/127.0.0.1/11311) 2>/dev/null; then die "port 11311 still open after down"; fi
-if ss -lnpH 'sport = :53' | grep -q '"coredns"'; then die "CoreDNS still listens on port 53 after down"; fi
+if ss -ltunpH 'sport = :53' | grep -q '"coredns"'; then die "CoreDNS still listens on port 53 after down"; fi
 log "all checks passed in $(( SECONDS - t0 ))s"
