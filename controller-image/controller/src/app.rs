@@ -63,6 +63,20 @@ pub struct Args {
     /// says it commanded a moment ago and nobody commands now (README, the restart path).
     #[arg(long, env = "EDGE_MPC_COMMAND_RECORD")]
     pub command_record: Option<PathBuf>,
+    /// How often to ask the ROS master again for the subscriptions' publishers and who
+    /// uses the node's topics (it is asked for a restart every 500 ms either way), e.g.
+    /// 5s or 500ms.
+    #[arg(long, env = "EDGE_MPC_ROS_REFRESH_INTERVAL", default_value = "5s", value_parser = parse_interval)]
+    pub ros_refresh_interval: Duration,
+}
+
+fn parse_interval(s: &str) -> Result<Duration, String> {
+    let d: edge_mpc_config::Duration = s.parse().map_err(|e| format!("{e}"))?;
+    let d = d.std();
+    if d < Duration::from_millis(100) {
+        return Err(format!("{s} is too short: 100ms at least"));
+    }
+    Ok(d)
 }
 
 fn parse_role(s: &str) -> Result<Role, String> {
@@ -1227,6 +1241,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         bind_ip: IpAddr::V4(Ipv4Addr::UNSPECIFIED),
         call_timeout: Duration::from_secs(2),
         master_check_interval: Duration::from_millis(500),
+        refresh_interval: args.ros_refresh_interval,
         register_again: true,
         restore_peers: true,
     };

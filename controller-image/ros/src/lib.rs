@@ -16,4 +16,4 @@ pub mod tcpros;
 pub mod wire;
 pub mod xmlrpc;
 
-pub use node::{LinkInfo, NodeOptions, Publisher, RosNode};
+pub use node::{DEFAULT_REFRESH_INTERVAL, LinkInfo, NodeOptions, Publisher, RosNode};

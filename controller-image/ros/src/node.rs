@@ -10,7 +10,7 @@ use std::marker::PhantomData;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::tcp::OwnedWriteHalf;
@@ -39,8 +39,15 @@ pub struct NodeOptions {
     pub bind_ip: IpAddr,
     /// Timeout of one XML-RPC call.
     pub call_timeout: Duration,
-    /// How often the master is checked for a restart.
+    /// How often the master is checked for a restart (`getPid`).
     pub master_check_interval: Duration,
+    /// How often the node asks the master again for its subscriptions' publishers (a
+    /// `publisherUpdate` the master sent and this node never got would otherwise leave it
+    /// unconnected) and, with `restore_peers`, who uses its topics. Every call costs the
+    /// master (a Python process each) CPU: at 0.5 s, a controller's were most of its
+    /// master's work at rest. A new TCPROS link makes the next check read who uses its
+    /// topics anyway.
+    pub refresh_interval: Duration,
     /// Register again when the master restarts. roscpp and rospy nodes do not; `false`
     /// behaves like them (a stand-in for a real UAV's nodes in tests).
     pub register_again: bool,
@@ -48,6 +55,9 @@ pub struct NodeOptions {
     /// link with, as the master had them (see [`super::peers`]).
     pub restore_peers: bool,
 }
+
+/// How often a node refreshes its publishers and peers by default.
+pub const DEFAULT_REFRESH_INTERVAL: Duration = Duration::from_secs(5);
 
 impl NodeOptions {
     /// Options for a node on loopback.
@@ -59,6 +69,7 @@ impl NodeOptions {
             bind_ip: IpAddr::V4(std::net::Ipv4Addr::LOCALHOST),
             call_timeout: Duration::from_secs(2),
             master_check_interval: Duration::from_millis(500),
+            refresh_interval: DEFAULT_REFRESH_INTERVAL,
             register_again: true,
             restore_peers: true,
         }
@@ -191,6 +202,8 @@ struct Inner {
     /// registration of everything that saw it change registers again (see
     /// [`RosNode::register_settled`]).
     topics_added: AtomicU64,
+    /// A TCPROS link came up since the peer book was last read.
+    links_changed: AtomicBool,
     reregistrations: AtomicU64,
     /// Who uses this node's topics, while the master lives.
     peers: Mutex<super::peers::PeerBook>,
@@ -253,6 +266,7 @@ impl RosNode {
                 subs: Mutex::default(),
                 registered: AtomicBool::new(false),
                 topics_added: AtomicU64::new(0),
+                links_changed: AtomicBool::new(false),
                 reregistrations: AtomicU64::new(0),
                 peers: Mutex::default(),
                 peers_restored: AtomicU64::new(0),
@@ -472,6 +486,7 @@ impl RosNode {
         let mut shutdown = self.inner.shutdown_tx.subscribe();
         let mut last_pid: Option<i32> = None;
         let mut first = true;
+        let mut last_refresh = Instant::now();
         loop {
             let me = self.inner.opts.name.clone();
             match self.master_call("getPid", &[me.into()]).await {
@@ -498,6 +513,7 @@ impl RosNode {
                                 }
                                 first = false;
                                 last_pid = pid;
+                                last_refresh = Instant::now();
                             }
                             Err(e) => warn!(error = %e, "registering with the master failed"),
                         }
@@ -505,12 +521,17 @@ impl RosNode {
                         // The master tells subscribers about new publishers by calling
                         // publisherUpdate on them; a lost call would leave a subscriber
                         // unconnected for good. Asking again (registerSubscriber is
-                        // idempotent) heals that within one check interval.
-                        if self.inner.opts.register_again {
+                        // idempotent) heals that within one refresh interval.
+                        let due = last_refresh.elapsed() >= self.inner.opts.refresh_interval;
+                        let linked = self.inner.links_changed.swap(false, Ordering::AcqRel);
+                        if due && self.inner.opts.register_again {
                             self.refresh_publishers().await;
                         }
-                        if self.inner.opts.restore_peers {
+                        if (due || linked) && self.inner.opts.restore_peers {
                             self.refresh_peer_book().await;
+                        }
+                        if due {
+                            last_refresh = Instant::now();
                         }
                     }
                 }
@@ -709,6 +730,7 @@ impl RosNode {
             nodelay_on_socket: stream.nodelay()?,
         };
         lock(&t.links).insert(uri.into(), info);
+        self.inner.links_changed.store(true, Ordering::Release);
         debug!(topic = %t.topic, publisher = %uri, "connected to publisher");
         let mut reader = BufReader::with_capacity(1 << 16, stream);
         let mut buf = Vec::with_capacity(1024);
@@ -804,6 +826,7 @@ impl RosNode {
             info,
             out: out.clone(),
         });
+        self.inner.links_changed.store(true, Ordering::Release);
         let mut shutdown = self.inner.shutdown_tx.subscribe();
         let mut scratch = [0u8; 256];
         let result = loop {
