@@ -485,22 +485,20 @@ impl Telemetry {
                 n as f64 / with_state as f64
             }
         };
+        // Copied under the lock the control thread takes for every step; sorted for the
+        // quantiles after it is released.
+        let tracking = w.tracking.values();
+        let delays = [&w.uplink, &w.execution, &w.downlink, &w.solve].map(Window::values);
+        drop(guard);
         let quality = Quality {
             steps_with_state: with_state,
-            tracking_error: DistanceSummary::from_metres(&w.tracking.values()),
+            tracking_error: DistanceSummary::from_metres(&tracking),
             fallbacks,
             fallback_ratio: quality_ratio(fallbacks),
             solver_failures,
             solver_failure_ratio: quality_ratio(solver_failures),
         };
-        let summary = |win: &Window| DelaySummary::from_seconds(&win.values());
-        let (uplink, execution, downlink, solve) = (
-            summary(&w.uplink),
-            summary(&w.execution),
-            summary(&w.downlink),
-            summary(&w.solve),
-        );
-        drop(guard);
+        let [uplink, execution, downlink, solve] = delays.map(|v| DelaySummary::from_seconds(&v));
         let c = &self.counters;
         let (last_status, last_iterations) = lock(&self.last).clone();
         StatusReport {
