@@ -105,6 +105,24 @@ async fn check_crd(client: &Client) -> anyhow::Result<()> {
     }
 }
 
+/// A client that counts every request it sends to the API server
+/// (`edge_mpc_operator_api_requests_total{verb, resource}`).
+fn counting_client(config: kube::Config, metrics: &Metrics) -> anyhow::Result<Client> {
+    let requests = metrics.api_requests.clone();
+    let count = tower::util::MapRequestLayer::new(move |req: http::Request<kube::client::Body>| {
+        let labels = edge_mpc_operator::metrics::ApiRequestLabels::of(
+            req.method().as_str(),
+            req.uri().path(),
+            req.uri().query(),
+        );
+        requests.get_or_create(&labels).inc();
+        req
+    });
+    Ok(kube::client::ClientBuilder::try_from(config)?
+        .with_layer(&count)
+        .build())
+}
+
 #[tokio::main]
 async fn main() -> ExitCode {
     let args = Args::parse();
@@ -120,10 +138,10 @@ async fn main() -> ExitCode {
 }
 
 async fn run(args: Args) -> anyhow::Result<()> {
-    let client = Client::try_default().await?;
+    let metrics = Arc::new(Metrics::default());
+    let client = counting_client(kube::Config::infer().await?, &metrics)?;
     check_crd(&client).await?;
 
-    let metrics = Arc::new(Metrics::default());
     let health = Arc::new(Health::default());
     let listener = tokio::net::TcpListener::bind(args.http_addr).await?;
     info!(addr = %args.http_addr, "serving /metrics, /healthz, /readyz");

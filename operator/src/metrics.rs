@@ -33,6 +33,60 @@ pub struct ReasonLabel {
     pub reason: String,
 }
 
+/// One request of the operator to the API server.
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ApiRequestLabels {
+    /// get, list, watch, create, update, patch, delete or the HTTP method otherwise.
+    pub verb: String,
+    /// The resource (`pods`, `mpccontrollers`, `mpccontrollers/status`, `leases` ...).
+    pub resource: String,
+}
+
+impl ApiRequestLabels {
+    /// The verb and resource of a request to the API server, from its method and URI
+    /// (`/api/v1/namespaces/NS/pods/NAME`, `/apis/GROUP/VERSION/RESOURCE?watch=true`).
+    pub fn of(method: &str, path: &str, query: Option<&str>) -> Self {
+        let segments: Vec<&str> = path.split('/').filter(|s| !s.is_empty()).collect();
+        // after /api/VERSION or /apis/GROUP/VERSION
+        let rest: &[&str] = match segments.first() {
+            Some(&"api") => segments.get(2..).unwrap_or(&[]),
+            Some(&"apis") => segments.get(3..).unwrap_or(&[]),
+            _ => &[],
+        };
+        // namespaces/NS/RESOURCE... is namespaced; namespaces or namespaces/NAME itself is not
+        let rest = match rest {
+            ["namespaces", _, _, ..] => &rest[2..],
+            r => r,
+        };
+        let (resource, named) = match rest {
+            [] => (segments.last().copied().unwrap_or("").to_owned(), false),
+            [r] => ((*r).to_owned(), false),
+            [r, _] => ((*r).to_owned(), true),
+            [r, _, sub, ..] => (format!("{r}/{sub}"), true),
+        };
+        let watch = query.is_some_and(|q| q.split('&').any(|kv| kv == "watch=true" || kv == "watch=1"));
+        let verb = match (method, named, watch) {
+            (_, _, true) => "watch",
+            ("GET", true, _) => "get",
+            ("GET", false, _) => "list",
+            ("POST", _, _) => "create",
+            ("PUT", _, _) => "update",
+            ("PATCH", _, _) => "patch",
+            ("DELETE", _, _) => "delete",
+            (m, _, _) => {
+                return Self {
+                    verb: m.to_ascii_lowercase(),
+                    resource,
+                };
+            }
+        };
+        Self {
+            verb: verb.into(),
+            resource,
+        }
+    }
+}
+
 /// One condition of one MpcController, as its last written status has it.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct ConditionLabels {
@@ -76,6 +130,8 @@ pub struct Metrics {
     pub resumes: Counter,
     pub failover_gap: Histogram,
     pub standby_calls_failed: Counter,
+    /// Requests to the API server, by verb and resource.
+    pub api_requests: Family<ApiRequestLabels, Counter>,
     /// 1 for each condition of each MpcController, labelled with its status and reason.
     pub conditions: Family<ConditionLabels, Gauge>,
     condition_series: Mutex<ConditionSeries>,
@@ -184,7 +240,14 @@ impl Default for Metrics {
             "Conditions of each MpcController as its last status has them: 1 for each, with its status and reason",
             conditions.clone(),
         );
+        let api_requests = Family::<ApiRequestLabels, Counter>::default();
+        registry.register(
+            "api_requests",
+            "Requests to the Kubernetes API server, by verb and resource",
+            api_requests.clone(),
+        );
         Self {
+            api_requests,
             conditions,
             condition_series: Mutex::default(),
             failovers,
@@ -292,6 +355,51 @@ impl Metrics {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn api_requests_are_labelled_by_verb_and_resource() {
+        let l = |m: &str, p: &str, q: Option<&str>| {
+            let a = ApiRequestLabels::of(m, p, q);
+            (a.verb, a.resource)
+        };
+        let s = |a: &str, b: &str| (a.to_owned(), b.to_owned());
+        assert_eq!(l("GET", "/api/v1/namespaces/ns/pods/p", None), s("get", "pods"));
+        assert_eq!(
+            l("GET", "/api/v1/namespaces/ns/pods", Some("labelSelector=a%3Db")),
+            s("list", "pods")
+        );
+        assert_eq!(
+            l(
+                "GET",
+                "/apis/edgempc.io/v1alpha1/mpccontrollers",
+                Some("watch=true&timeoutSeconds=290")
+            ),
+            s("watch", "mpccontrollers")
+        );
+        assert_eq!(
+            l(
+                "PATCH",
+                "/apis/edgempc.io/v1alpha1/namespaces/ns/mpccontrollers/m/status",
+                None
+            ),
+            s("patch", "mpccontrollers/status")
+        );
+        assert_eq!(l("GET", "/api/v1/namespaces/ns", None), s("get", "namespaces"));
+        assert_eq!(l("GET", "/api/v1/namespaces", None), s("list", "namespaces"));
+        assert_eq!(l("GET", "/api/v1/nodes", None), s("list", "nodes"));
+        assert_eq!(l("POST", "/api/v1/namespaces/ns/events", None), s("create", "events"));
+        assert_eq!(
+            l(
+                "PUT",
+                "/apis/coordination.k8s.io/v1/namespaces/ns/leases/edge-mpc-operator",
+                None
+            ),
+            s("update", "leases")
+        );
+        assert_eq!(l("DELETE", "/api/v1/namespaces/ns/pods/p", None), s("delete", "pods"));
+        assert_eq!(l("GET", "/version", None), s("list", "version"));
+        assert_eq!(l("OPTIONS", "/api/v1/pods", None), s("options", "pods"));
+    }
+
     use super::*;
 
     #[test]
