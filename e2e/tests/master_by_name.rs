@@ -41,7 +41,7 @@ async fn a_controller_registers_with_a_master_named_by_a_service() -> anyhow::Re
     let mut spoke = example("circle", master_port, spoke_metrics)?;
     spoke.metadata.name = Some("spoke".into());
     spoke.spec.uav.name = "spoke".into();
-    spoke.spec.uav.ros_namespace = "spoke".into();
+    spoke.spec.uav.ros_namespace = "/spoke".into();
     spoke.spec.ros_master.managed = false;
     let uri = format!("http://hub-master.{}.svc:{master_port}", ns.name);
     spoke.spec.ros_master.uri = Some(uri.clone());
