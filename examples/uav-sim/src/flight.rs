@@ -23,7 +23,7 @@ use anyhow::Context as _;
 use edge_mpc_controller::status::StatusReport;
 use edge_mpc_ros::msgs::{CommandLatency, Header, MultiDofTrajectory, Odometry, RollPitchYawrateThrust};
 use edge_mpc_ros::wire::Time;
-use edge_mpc_ros::{NodeOptions, RosNode};
+use edge_mpc_ros::{NodeOptions, Publisher, RosNode};
 use mpc::sim::Rng;
 
 use crate::commands::CommandArrival;
@@ -179,7 +179,6 @@ struct Shared {
     downlink: Vec<DownlinkSample>,
     commands: Vec<CommandArrival>,
     polls: Vec<StatusPoll>,
-    host: Vec<HostCpu>,
     odometry_sent: u64,
     commands_received: u64,
     failsafe_engagements: u64,
@@ -190,8 +189,22 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// Flies, and returns the log (empty of samples when the UAV is not simulated).
-pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<FlightLog> {
+type CommandIn = (RollPitchYawrateThrust, Instant, Time);
+
+/// One UAV's ROS side, connected to its controller: its node, its publishers and the
+/// commands arriving for it.
+struct Connected {
+    opts: FlightOptions,
+    node: RosNode,
+    odom_pub: Option<Publisher<Odometry>>,
+    feedback_pub: Option<Publisher<CommandLatency>>,
+    reference_pub: Option<Publisher<MultiDofTrajectory>>,
+    cmd_rx: mpsc::Receiver<CommandIn>,
+}
+
+/// Starts the UAV's node, advertises and subscribes its topics and waits until the
+/// controller is linked on every one of them.
+async fn connect(opts: FlightOptions, stop: &AtomicBool) -> anyhow::Result<Connected> {
     let env = |k: &str| std::env::var(k).ok();
     let host = edge_mpc_controller::app::advertise_host(&opts.master_uri, env)
         .await
@@ -204,13 +217,13 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         bind_ip: Ipv4Addr::UNSPECIFIED.into(),
         call_timeout: Duration::from_secs(2),
         master_check_interval: Duration::from_millis(500),
+        refresh_interval: edge_mpc_ros::DEFAULT_REFRESH_INTERVAL,
         register_again: !opts.register_once,
         restore_peers: false,
     })
     .await
     .with_context(|| format!("cannot register with the ROS master at {}", opts.master_uri))?;
-    let traj: Arc<dyn mpc::trajectory::Trajectory + Send + Sync> = Arc::from(opts.trajectory.build());
-    let (cmd_tx, cmd_rx) = mpsc::channel::<(RollPitchYawrateThrust, Instant, Time)>();
+    let (cmd_tx, cmd_rx) = mpsc::channel::<CommandIn>();
     let command_topic = opts.resolve(&opts.command_topic);
     let mut odom_pub = None;
     let mut feedback_pub = None;
@@ -283,23 +296,291 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         }
         if !said && waited.elapsed() > Duration::from_secs(2) {
             eprintln!(
-                "[uav-sim] waiting for the controller to connect through {}",
-                opts.master_uri
+                "[uav-sim] {}: waiting for the controller to connect through {}",
+                opts.namespace, opts.master_uri
             );
             said = true;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    // let the controller's hover commands flow a moment, so the first ones are not counted as the flight's
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    while cmd_rx.try_recv().is_ok() {}
+    Ok(Connected {
+        opts,
+        node,
+        odom_pub,
+        feedback_pub,
+        reference_pub,
+        cmd_rx,
+    })
+}
 
-    let metrics_before = opts
-        .controller_http
-        .as_deref()
-        .and_then(|a| http_get(a, "/metrics").ok())
-        .map(|t| parse_histograms(&t));
-    let shared = Arc::new(Mutex::new(Shared::default()));
+/// One simulated UAV in real time: the plant, its command-loss failsafe, wind and the
+/// injected delays of both links. [`UavLoop::advance`] catches the plant up with the
+/// clock; a thread advances every UAV of a flight in turn.
+struct UavLoop {
+    opts: FlightOptions,
+    traj: Arc<dyn mpc::trajectory::Trajectory + Send + Sync>,
+    shared: Arc<Mutex<Shared>>,
+    cmd_rx: mpsc::Receiver<CommandIn>,
+    odom_pub: Publisher<Odometry>,
+    feedback_pub: Publisher<CommandLatency>,
+    t0: Instant,
+    t0_wall: SystemTime,
+    plant: Uav,
+    input: CommandInput,
+    wind: Wind,
+    rng: Rng,
+    up: Link<(usize, Odometry)>,
+    down: Link<RollPitchYawrateThrust>,
+    sim_t: f64,
+    steps: u64,
+    next_odom: f64,
+}
+
+impl UavLoop {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        opts: FlightOptions,
+        traj: Arc<dyn mpc::trajectory::Trajectory + Send + Sync>,
+        shared: Arc<Mutex<Shared>>,
+        cmd_rx: mpsc::Receiver<CommandIn>,
+        odom_pub: Publisher<Odometry>,
+        feedback_pub: Publisher<CommandLatency>,
+        t0: Instant,
+        t0_wall: SystemTime,
+    ) -> anyhow::Result<Self> {
+        let first = traj.state_at(0.0);
+        let [x0, y0] = opts.start_xy.unwrap_or([first[0], first[1]]);
+        let plant = Uav::on_ground(&opts.plant, x0, y0)?;
+        let input = CommandInput::new(Failsafe::with_hover_thrust(
+            opts.command_timeout,
+            opts.plant.hover_thrust(),
+        ));
+        let wind = Wind::new(opts.wind_mean, opts.gust_sigma, opts.gust_tau);
+        let rng = Rng::new(opts.seed.wrapping_mul(3).wrapping_add(1));
+        let up = Link::new(opts.uplink.model(Direction::Uplink), opts.seed).delayed_from(opts.uplink_delay_after);
+        let down = Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17))
+            .delayed_from(opts.downlink_delay_after);
+        Ok(Self {
+            opts,
+            traj,
+            shared,
+            cmd_rx,
+            odom_pub,
+            feedback_pub,
+            t0,
+            t0_wall,
+            plant,
+            input,
+            wind,
+            rng,
+            up,
+            down,
+            sim_t: 0.0,
+            steps: 0,
+            next_odom: 0.0,
+        })
+    }
+
+    /// Takes the commands that arrived, steps the plant up to the clock, and sends the
+    /// odometry whose uplink delay has passed.
+    fn advance(&mut self) {
+        let (t0, dt) = (self.t0, self.opts.plant_step);
+        let odom_period = 1.0 / self.opts.odometry_rate;
+        let now = t0.elapsed().as_secs_f64();
+        while let Ok((cmd, arrived, _)) = self.cmd_rx.try_recv() {
+            let at = arrived.saturating_duration_since(t0).as_secs_f64();
+            self.down.send(at, cmd);
+        }
+        while self.sim_t + dt <= now {
+            let t_next = (self.steps + 1) as f64 * dt;
+            while let Some((_, _, cmd)) = self.down.due(t_next) {
+                let received = Time::now();
+                self.input.receive(
+                    t_next,
+                    Command {
+                        roll: cmd.roll,
+                        pitch: cmd.pitch,
+                        yaw_rate: cmd.yaw_rate,
+                        thrust_n: cmd.thrust[2],
+                    },
+                );
+                self.feedback_pub.publish(&CommandLatency {
+                    header: Header {
+                        seq: self.feedback_pub.next_seq(),
+                        stamp: received,
+                        frame_id: String::new(),
+                    },
+                    command_seq: cmd.header.seq,
+                    command_stamp: cmd.header.stamp,
+                    received,
+                });
+                let mut s = lock(&self.shared);
+                s.commands_received += 1;
+                s.downlink.push(DownlinkSample {
+                    t: t_next,
+                    delay: received.seconds_since(cmd.header.stamp),
+                });
+                s.commands.push(CommandArrival {
+                    t: t_next,
+                    seq: cmd.header.seq,
+                    stamp_s: cmd.header.stamp.as_secs_f64(),
+                });
+            }
+            let was_engaged = self.input.engaged();
+            let (command, engaged) = self.input.step(t_next, dt);
+            self.plant.set_command(self.input.received_any().then_some(command));
+            if engaged != was_engaged {
+                let ns = &self.opts.namespace;
+                if engaged {
+                    eprintln!(
+                        "[uav-sim] {ns} {t_next:.3} s: no command for {} s, failsafe engaged: level, hover thrust",
+                        self.opts.command_timeout
+                    );
+                } else {
+                    eprintln!(
+                        "[uav-sim] {ns} {t_next:.3} s: a command, failsafe released after {:.3} s in all",
+                        self.input.engaged_s()
+                    );
+                }
+            }
+            let w = self.wind.step(dt, &mut self.rng);
+            self.plant.step(dt, w);
+            self.steps += 1;
+            self.sim_t = t_next;
+            if self.sim_t + 1e-9 >= self.next_odom {
+                self.next_odom += odom_period;
+                self.measure();
+            }
+        }
+        let now = t0.elapsed().as_secs_f64();
+        while let Some((sent, _, (index, odom))) = self.up.due(now) {
+            self.odom_pub.publish(&odom);
+            let mut s = lock(&self.shared);
+            s.odometry_sent += 1;
+            if let Some(sample) = s.samples.get_mut(index) {
+                sample.uplink_hold = t0.elapsed().as_secs_f64() - sent;
+            }
+        }
+    }
+
+    /// Records the plant's truth and puts its odometry on the uplink.
+    fn measure(&mut self) {
+        let m = self.plant.odometry(&self.opts.plant, &mut self.rng);
+        let stamp = wall(self.t0_wall, self.sim_t);
+        let odom = Odometry {
+            header: Header {
+                seq: self.odom_pub.next_seq(),
+                stamp,
+                frame_id: "world".into(),
+            },
+            // as RotorS' odometry sensor names its frame
+            child_frame_id: "hummingbird/odometry_sensor1".into(),
+            position: m.position,
+            orientation: m.orientation,
+            linear: m.linear_body,
+            angular: m.angular_body,
+            ..Odometry::default()
+        };
+        let r = self.traj.state_at(self.sim_t);
+        let c = self.plant.command();
+        let truth = self.plant.truth();
+        let mut s = lock(&self.shared);
+        let index = s.samples.len();
+        s.samples.push(Sample {
+            t: self.sim_t,
+            reference: [r[0], r[1], r[2], r[3], r[4], r[5]],
+            position: truth.position,
+            velocity: truth.velocity,
+            rpy: truth.rpy,
+            command: [c.thrust_n, c.roll, c.pitch, c.yaw_rate],
+            uplink_hold: f64::NAN,
+            failsafe: self.input.engaged(),
+        });
+        drop(s);
+        self.up.send(self.sim_t, (index, odom));
+    }
+
+    /// Flight time at which this UAV next has something to do.
+    fn next_wake(&self) -> f64 {
+        (self.sim_t + self.opts.plant_step).min(self.up.next_release().unwrap_or(f64::INFINITY))
+    }
+
+    fn finish(self) {
+        let mut s = lock(&self.shared);
+        s.failsafe_engagements = self.input.engagements();
+        s.failsafe_s = self.input.engaged_s();
+    }
+}
+
+/// Advances every UAV in turn until `done`, sleeping until the earliest one has
+/// something to do: one thread for the whole fleet, one wake-up per plant step.
+fn run_uavs(mut uavs: Vec<UavLoop>, t0: Instant, done: &AtomicBool) {
+    while !done.load(Ordering::Relaxed) {
+        for u in &mut uavs {
+            u.advance();
+        }
+        let next = uavs.iter().map(UavLoop::next_wake).fold(f64::INFINITY, f64::min);
+        let wait = next - t0.elapsed().as_secs_f64();
+        if wait > 0.0 {
+            std::thread::sleep(Duration::from_secs_f64(wait.min(0.1)));
+        }
+    }
+    for u in uavs {
+        u.finish();
+    }
+}
+
+/// Flies, and returns the log (empty of samples when the UAV is not simulated).
+pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<FlightLog> {
+    let mut logs = fly_fleet(vec![opts], stop).await?;
+    logs.pop().context("a flight of one UAV returned no log")
+}
+
+/// Flies every UAV of `fleet` together (each its own ROS node, registered with its own
+/// master, linked to its own controller), all in one thread stepping their plants, from
+/// one start once every controller is connected; returns their logs in `fleet`'s order.
+pub async fn fly_fleet(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>) -> anyhow::Result<Vec<FlightLog>> {
+    anyhow::ensure!(!fleet.is_empty(), "a flight needs a UAV");
+    let connecting = fleet.into_iter().map(|opts| {
+        let stop = stop.clone();
+        async move {
+            let ns = opts.namespace.clone();
+            connect(opts, &stop).await.with_context(|| format!("UAV {ns}"))
+        }
+    });
+    let results = futures::future::join_all(connecting).await;
+    let mut connected = Vec::with_capacity(results.len());
+    let mut failed = None;
+    for r in results {
+        match r {
+            Ok(c) => connected.push(c),
+            Err(e) => {
+                failed.get_or_insert(e);
+            }
+        }
+    }
+    if let Some(e) = failed {
+        let nodes: Vec<RosNode> = connected.into_iter().map(|c| c.node).collect();
+        futures::future::join_all(nodes.iter().map(RosNode::shutdown)).await;
+        return Err(e);
+    }
+    let single = connected.len() == 1;
+    // let the controllers' hover commands flow a moment, so the first ones are not counted as the flight's
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    for c in &connected {
+        while c.cmd_rx.try_recv().is_ok() {}
+    }
+
+    let metrics_before: Vec<_> = connected
+        .iter()
+        .map(|c| {
+            c.opts
+                .controller_http
+                .as_deref()
+                .and_then(|a| http_get(a, "/metrics").ok())
+                .map(|t| parse_histograms(&t))
+        })
+        .collect();
     let t0 = Instant::now();
     let t0_wall = SystemTime::now();
     let done = Arc::new(AtomicBool::new(false));
@@ -308,238 +589,145 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
         .map(|d| d.as_secs_f64())
         .unwrap_or(0.0);
 
-    // the UAV
-    let uav = {
-        let first = traj.state_at(0.0);
-        let [x0, y0] = opts.start_xy.unwrap_or([first[0], first[1]]);
-        Uav::on_ground(&opts.plant, x0, y0)?
-    };
-    let sim = if let (Some(odom_pub), Some(feedback_pub)) = (odom_pub, feedback_pub) {
-        let (opts, shared, done, traj) = (opts.clone(), shared.clone(), done.clone(), traj.clone());
-        let rt = tokio::runtime::Handle::current();
+    struct Flying {
+        opts: FlightOptions,
+        node: RosNode,
+        shared: Arc<Mutex<Shared>>,
+    }
+    let mut flying = Vec::with_capacity(connected.len());
+    let mut uavs = Vec::new();
+    let mut reference_tasks = Vec::new();
+    for c in connected {
+        let traj: Arc<dyn mpc::trajectory::Trajectory + Send + Sync> = Arc::from(c.opts.trajectory.build());
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        if let (Some(odom_pub), Some(feedback_pub)) = (c.odom_pub, c.feedback_pub) {
+            uavs.push(UavLoop::new(
+                c.opts.clone(),
+                traj.clone(),
+                shared.clone(),
+                c.cmd_rx,
+                odom_pub,
+                feedback_pub,
+                t0,
+                t0_wall,
+            )?);
+        }
+        // the reference: a window of points ten times a second
+        if let Some(p) = c.reference_pub {
+            let (traj, done) = (traj.clone(), done.clone());
+            let stamp = Time::from_system(t0_wall);
+            reference_tasks.push(tokio::spawn(async move {
+                let mut tick = tokio::time::interval(Duration::from_millis(100));
+                let mut seq = 0;
+                while !done.load(Ordering::Relaxed) {
+                    tick.tick().await;
+                    let mut msg = window_message(traj.as_ref(), stamp, t0.elapsed().as_secs_f64(), 2.5, 0.02);
+                    msg.header.seq = seq;
+                    seq += 1;
+                    p.publish(&msg);
+                }
+            }));
+        }
+        flying.push(Flying {
+            opts: c.opts,
+            node: c.node,
+            shared,
+        });
+    }
+    let sim = if uavs.is_empty() {
+        None
+    } else {
+        let (done, rt) = (done.clone(), tokio::runtime::Handle::current());
         Some(std::thread::Builder::new().name("uav-sim".into()).spawn(move || {
             let _rt = rt.enter();
-            let dt = opts.plant_step;
-            let odom_period = 1.0 / opts.odometry_rate;
-            let mut plant = uav;
-            let mut input = CommandInput::new(Failsafe::with_hover_thrust(
-                opts.command_timeout,
-                opts.plant.hover_thrust(),
-            ));
-            let mut wind = Wind::new(opts.wind_mean, opts.gust_sigma, opts.gust_tau);
-            let mut rng = Rng::new(opts.seed.wrapping_mul(3).wrapping_add(1));
-            let mut up: Link<(usize, Odometry)> =
-                Link::new(opts.uplink.model(Direction::Uplink), opts.seed).delayed_from(opts.uplink_delay_after);
-            let mut down: Link<RollPitchYawrateThrust> =
-                Link::new(opts.downlink.model(Direction::Downlink), opts.seed.wrapping_add(17))
-                    .delayed_from(opts.downlink_delay_after);
-            let mut sim_t = 0.0f64;
-            let mut steps = 0u64;
-            let mut next_odom = 0.0f64;
-            let mut w = [0.0; 3];
-            while !done.load(Ordering::Relaxed) {
-                let now = t0.elapsed().as_secs_f64();
-                while let Ok((cmd, arrived, _)) = cmd_rx.try_recv() {
-                    let at = arrived.saturating_duration_since(t0).as_secs_f64();
-                    down.send(at, cmd);
-                }
-                while sim_t + dt <= now {
-                    let t_next = (steps + 1) as f64 * dt;
-                    while let Some((_, _, cmd)) = down.due(t_next) {
-                        let received = Time::now();
-                        input.receive(
-                            t_next,
-                            Command {
-                                roll: cmd.roll,
-                                pitch: cmd.pitch,
-                                yaw_rate: cmd.yaw_rate,
-                                thrust_n: cmd.thrust[2],
-                            },
-                        );
-                        feedback_pub.publish(&CommandLatency {
-                            header: Header {
-                                seq: feedback_pub.next_seq(),
-                                stamp: received,
-                                frame_id: String::new(),
-                            },
-                            command_seq: cmd.header.seq,
-                            command_stamp: cmd.header.stamp,
-                            received,
-                        });
-                        let mut s = lock(&shared);
-                        s.commands_received += 1;
-                        s.downlink.push(DownlinkSample {
-                            t: t_next,
-                            delay: received.seconds_since(cmd.header.stamp),
-                        });
-                        s.commands.push(CommandArrival {
-                            t: t_next,
-                            seq: cmd.header.seq,
-                            stamp_s: cmd.header.stamp.as_secs_f64(),
-                        });
-                    }
-                    let was_engaged = input.engaged();
-                    let (command, engaged) = input.step(t_next, dt);
-                    plant.set_command(input.received_any().then_some(command));
-                    if engaged != was_engaged {
-                        if engaged {
-                            eprintln!(
-                                "[uav-sim] {t_next:.3} s: no command for {} s, failsafe engaged: level, hover thrust",
-                                opts.command_timeout
-                            );
-                        } else {
-                            eprintln!(
-                                "[uav-sim] {t_next:.3} s: a command, failsafe released after {:.3} s in all",
-                                input.engaged_s()
-                            );
-                        }
-                    }
-                    w = wind.step(dt, &mut rng);
-                    plant.step(dt, w);
-                    steps += 1;
-                    sim_t = t_next;
-                    if sim_t + 1e-9 >= next_odom {
-                        next_odom += odom_period;
-                        let m = plant.odometry(&opts.plant, &mut rng);
-                        let stamp = wall(t0_wall, sim_t);
-                        let odom = Odometry {
-                            header: Header {
-                                seq: odom_pub.next_seq(),
-                                stamp,
-                                frame_id: "world".into(),
-                            },
-                            // as RotorS' odometry sensor names its frame
-                            child_frame_id: "hummingbird/odometry_sensor1".into(),
-                            position: m.position,
-                            orientation: m.orientation,
-                            linear: m.linear_body,
-                            angular: m.angular_body,
-                            ..Odometry::default()
-                        };
-                        let r = traj.state_at(sim_t);
-                        let c = plant.command();
-                        let truth = plant.truth();
-                        let mut s = lock(&shared);
-                        let index = s.samples.len();
-                        s.samples.push(Sample {
-                            t: sim_t,
-                            reference: [r[0], r[1], r[2], r[3], r[4], r[5]],
-                            position: truth.position,
-                            velocity: truth.velocity,
-                            rpy: truth.rpy,
-                            command: [c.thrust_n, c.roll, c.pitch, c.yaw_rate],
-                            uplink_hold: f64::NAN,
-                            failsafe: input.engaged(),
-                        });
-                        drop(s);
-                        up.send(sim_t, (index, odom));
-                    }
-                }
-                let now = t0.elapsed().as_secs_f64();
-                while let Some((sent, _, (index, odom))) = up.due(now) {
-                    odom_pub.publish(&odom);
-                    let mut s = lock(&shared);
-                    s.odometry_sent += 1;
-                    if let Some(sample) = s.samples.get_mut(index) {
-                        sample.uplink_hold = t0.elapsed().as_secs_f64() - sent;
-                    }
-                }
-                let next = (sim_t + dt).min(up.next_release().unwrap_or(f64::INFINITY));
-                let wait = next - t0.elapsed().as_secs_f64();
-                if wait > 0.0 {
-                    std::thread::sleep(Duration::from_secs_f64(wait));
-                }
-            }
-            let _ = w;
-            let mut s = lock(&shared);
-            s.failsafe_engagements = input.engagements();
-            s.failsafe_s = input.engaged_s();
+            run_uavs(uavs, t0, &done);
         })?)
-    } else {
-        None
     };
 
-    // the reference: a window of points ten times a second
-    let reference_task = reference_pub.map(|p| {
-        let (traj, done) = (traj.clone(), done.clone());
-        let stamp = Time::from_system(t0_wall);
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_millis(100));
-            let mut seq = 0;
-            while !done.load(Ordering::Relaxed) {
-                tick.tick().await;
-                let mut msg = window_message(traj.as_ref(), stamp, t0.elapsed().as_secs_f64(), 2.5, 0.02);
-                msg.header.seq = seq;
-                seq += 1;
-                p.publish(&msg);
-            }
-        })
-    });
-
-    // the controller's status and the machine's CPU, twice a second
-    let poller = {
-        let (shared, done, addr) = (shared.clone(), done.clone(), opts.controller_http.clone());
-        std::thread::Builder::new().name("uav-sim-poll".into()).spawn(move || {
-            let mut last = host_jiffies();
+    // each controller's status twice a second
+    let mut pollers = Vec::new();
+    for f in &flying {
+        let Some(addr) = f.opts.controller_http.clone() else {
+            continue;
+        };
+        let (shared, done) = (f.shared.clone(), done.clone());
+        pollers.push(std::thread::Builder::new().name("uav-sim-poll".into()).spawn(move || {
             while !done.load(Ordering::Relaxed) {
                 let t = t0.elapsed().as_secs_f64();
-                if let Some(a) = addr.as_deref()
-                    && let Ok(status) =
-                        http_get(a, "/status").and_then(|b| Ok(serde_json::from_str::<StatusReport>(&b)?))
+                if let Ok(status) =
+                    http_get(&addr, "/status").and_then(|b| Ok(serde_json::from_str::<StatusReport>(&b)?))
                 {
                     lock(&shared).polls.push(StatusPoll { t, status });
                 }
+                let next = t0 + Duration::from_secs_f64((t / 0.5).floor() * 0.5 + 0.5);
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            }
+        })?);
+    }
+    // the machine's CPU, twice a second
+    let host = Arc::new(Mutex::new(Vec::<HostCpu>::new()));
+    let host_poller = {
+        let (host, done) = (host.clone(), done.clone());
+        std::thread::Builder::new().name("uav-sim-cpu".into()).spawn(move || {
+            let mut last = host_jiffies();
+            while !done.load(Ordering::Relaxed) {
+                let next = t0 + Duration::from_secs_f64((t0.elapsed().as_secs_f64() / 0.5).floor() * 0.5 + 0.5);
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+                let t = t0.elapsed().as_secs_f64();
                 let now = host_jiffies();
                 if let (Some(a), Some(b)) = (last, now) {
                     let total = (b.2 - a.2).max(1.0);
-                    lock(&shared).host.push(HostCpu {
+                    lock(&host).push(HostCpu {
                         t,
                         user_pct: (b.0 - a.0) / total * 100.0,
                         system_pct: (b.1 - a.1) / total * 100.0,
                     });
                 }
                 last = now;
-                let next = t0 + Duration::from_secs_f64((t / 0.5).floor() * 0.5 + 0.5);
-                std::thread::sleep(next.saturating_duration_since(Instant::now()));
             }
         })?
     };
 
     // fly
+    let progress = flying.iter().any(|f| f.opts.progress);
+    let duration_limit = flying
+        .iter()
+        .map(|f| f.opts.duration)
+        .try_fold(0.0f64, |m, d| d.map(|d| m.max(d)));
     let tty = std::io::stderr().is_terminal();
     let mut last_progress = -10.0f64;
     loop {
         tokio::time::sleep(Duration::from_millis(100)).await;
         let t = t0.elapsed().as_secs_f64();
-        let over = opts.duration.is_some_and(|d| t >= d);
-        if opts.progress && (t - last_progress >= if tty { 1.0 } else { 5.0 } || over) {
+        let over = duration_limit.is_some_and(|d| t >= d);
+        if progress && (t - last_progress >= if tty { 1.0 } else { 5.0 } || over) {
             last_progress = t;
-            let s = lock(&shared);
-            let total = opts.duration.map(|d| format!("/{d:.0}")).unwrap_or_default();
-            let mut line = format!("[uav-sim] {} {t:5.1}{total} s", opts.trajectory.kind.name());
-            if s.samples.last().is_some_and(|x| x.failsafe) {
-                line += "  FAILSAFE";
-            }
-            if let Some(x) = s.samples.last() {
-                let e = x.error();
-                let p = x.position;
-                line += &format!(
-                    "  at ({:5.2}, {:5.2}, {:5.2}) m  error {:.3} m",
-                    p[0],
-                    p[1],
-                    p[2],
-                    (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
-                );
-            }
-            if let Some(p) = s.polls.last() {
-                let f = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-                line += &format!(
-                    "  p99 d1 {} d2 {} d3 {} ms",
-                    f(p.status.uplink.p99_ms),
-                    f(p.status.execution.p99_ms),
-                    f(p.status.downlink.p99_ms)
-                );
-            }
+            let total = duration_limit.map(|d| format!("/{d:.0}")).unwrap_or_default();
+            let line = if single {
+                progress_line(&flying[0].opts, &lock(&flying[0].shared), t, &total)
+            } else {
+                let worst = flying
+                    .iter()
+                    .filter_map(|f| {
+                        let s = lock(&f.shared);
+                        let e = s.samples.last()?.error();
+                        Some((
+                            (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt(),
+                            f.opts.namespace.clone(),
+                        ))
+                    })
+                    .fold((0.0, String::new()), |a, b| if b.0 > a.0 { b } else { a });
+                let failsafe = flying
+                    .iter()
+                    .filter(|f| lock(&f.shared).samples.last().is_some_and(|x| x.failsafe))
+                    .count();
+                format!(
+                    "[uav-sim] fleet of {}  {t:5.1}{total} s  largest error {:.3} m ({})  in failsafe {failsafe}",
+                    flying.len(),
+                    worst.0,
+                    worst.1
+                )
+            };
             if tty {
                 eprint!("\r{line}   ");
             } else {
@@ -550,76 +738,119 @@ pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<F
             break;
         }
     }
-    if tty && opts.progress {
+    if tty && progress {
         eprintln!();
     }
     let duration = t0.elapsed().as_secs_f64();
-    let metrics_after = opts
-        .controller_http
-        .as_deref()
-        .and_then(|a| http_get(a, "/metrics").ok())
-        .map(|t| parse_histograms(&t));
+    let metrics_after: Vec<_> = flying
+        .iter()
+        .map(|f| {
+            f.opts
+                .controller_http
+                .as_deref()
+                .and_then(|a| http_get(a, "/metrics").ok())
+                .map(|t| parse_histograms(&t))
+        })
+        .collect();
     done.store(true, Ordering::Relaxed);
     if let Some(s) = sim {
         let _ = s.join();
     }
-    let _ = poller.join();
-    if let Some(t) = reference_task {
+    for p in pollers {
+        let _ = p.join();
+    }
+    let _ = host_poller.join();
+    for t in reference_tasks {
         let _ = t.await;
     }
-    node.shutdown().await;
+    futures::future::join_all(flying.iter().map(|f| f.node.shutdown())).await;
 
-    let mut histograms = std::collections::BTreeMap::new();
-    if let Some(after) = metrics_after {
-        for (key, metric) in [
-            ("uplink", "edge_mpc_uplink_delay_seconds"),
-            ("execution", "edge_mpc_execution_time_seconds"),
-            ("downlink", "edge_mpc_downlink_delay_seconds"),
-        ] {
-            if let Some(end) = after.get(metric) {
-                histograms.insert(
-                    key.to_owned(),
-                    histogram_delta(metrics_before.as_ref().and_then(|b| b.get(metric)), end),
-                );
+    let host = std::mem::take(&mut *lock(&host));
+    let mut logs = Vec::with_capacity(flying.len());
+    for ((f, before), after) in flying.into_iter().zip(metrics_before).zip(metrics_after) {
+        let opts = f.opts;
+        let mut histograms = std::collections::BTreeMap::new();
+        if let Some(after) = after {
+            for (key, metric) in [
+                ("uplink", "edge_mpc_uplink_delay_seconds"),
+                ("execution", "edge_mpc_execution_time_seconds"),
+                ("downlink", "edge_mpc_downlink_delay_seconds"),
+            ] {
+                if let Some(end) = after.get(metric) {
+                    histograms.insert(
+                        key.to_owned(),
+                        histogram_delta(before.as_ref().and_then(|b| b.get(metric)), end),
+                    );
+                }
             }
         }
-    }
-    let s = std::mem::take(&mut *lock(&shared));
-    Ok(FlightLog {
-        samples: s.samples,
-        downlink: s.downlink,
-        commands: s.commands,
-        extras: Extras {
-            meta: FlightMeta {
-                trajectory: opts.trajectory.kind.name().into(),
-                trajectory_params: serde_json::to_value(&opts.trajectory).unwrap_or_default(),
-                duration_s: duration,
-                takeoff_s: opts.takeoff,
-                tolerance_m: opts.tolerance,
-                uplink_delay: opts.uplink.to_string(),
-                downlink_delay: opts.downlink.to_string(),
-                controller: opts.controller_http.clone().unwrap_or_default(),
-                master_uri: opts.master_uri.clone(),
-                wind: format!(
-                    "mean {:?} m/s, gusts {} m/s over {} s",
-                    opts.wind_mean, opts.gust_sigma, opts.gust_tau
-                ),
-                noise: opts.plant.noise_description(),
-                plant: opts.plant.kind.name().into(),
-                mass_kg: opts.plant.mass_kg(),
-                started_unix_s,
-                odometry_sent: s.odometry_sent,
-                commands_received: s.commands_received,
-                command_timeout_s: opts.command_timeout.max(0.0),
-                failsafe_engagements: s.failsafe_engagements,
-                failsafe_s: s.failsafe_s,
-                command_period_s: opts.command_period,
-                uplink_delay_after_s: opts.uplink_delay_after.max(0.0),
-                downlink_delay_after_s: opts.downlink_delay_after.max(0.0),
+        let s = std::mem::take(&mut *lock(&f.shared));
+        logs.push(FlightLog {
+            samples: s.samples,
+            downlink: s.downlink,
+            commands: s.commands,
+            extras: Extras {
+                meta: FlightMeta {
+                    trajectory: opts.trajectory.kind.name().into(),
+                    trajectory_params: serde_json::to_value(&opts.trajectory).unwrap_or_default(),
+                    duration_s: duration,
+                    takeoff_s: opts.takeoff,
+                    tolerance_m: opts.tolerance,
+                    uplink_delay: opts.uplink.to_string(),
+                    downlink_delay: opts.downlink.to_string(),
+                    controller: opts.controller_http.clone().unwrap_or_default(),
+                    master_uri: opts.master_uri.clone(),
+                    wind: format!(
+                        "mean {:?} m/s, gusts {} m/s over {} s",
+                        opts.wind_mean, opts.gust_sigma, opts.gust_tau
+                    ),
+                    noise: opts.plant.noise_description(),
+                    plant: opts.plant.kind.name().into(),
+                    mass_kg: opts.plant.mass_kg(),
+                    started_unix_s,
+                    odometry_sent: s.odometry_sent,
+                    commands_received: s.commands_received,
+                    command_timeout_s: opts.command_timeout.max(0.0),
+                    failsafe_engagements: s.failsafe_engagements,
+                    failsafe_s: s.failsafe_s,
+                    command_period_s: opts.command_period,
+                    uplink_delay_after_s: opts.uplink_delay_after.max(0.0),
+                    downlink_delay_after_s: opts.downlink_delay_after.max(0.0),
+                },
+                polls: s.polls,
+                host_cpu: host.clone(),
+                histograms,
             },
-            polls: s.polls,
-            host_cpu: s.host,
-            histograms,
-        },
-    })
+        });
+    }
+    Ok(logs)
+}
+
+/// The progress line of a flight of one UAV.
+fn progress_line(opts: &FlightOptions, s: &Shared, t: f64, total: &str) -> String {
+    let mut line = format!("[uav-sim] {} {t:5.1}{total} s", opts.trajectory.kind.name());
+    if s.samples.last().is_some_and(|x| x.failsafe) {
+        line += "  FAILSAFE";
+    }
+    if let Some(x) = s.samples.last() {
+        let e = x.error();
+        let p = x.position;
+        line += &format!(
+            "  at ({:5.2}, {:5.2}, {:5.2}) m  error {:.3} m",
+            p[0],
+            p[1],
+            p[2],
+            (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
+        );
+    }
+    if let Some(p) = s.polls.last() {
+        let f = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
+        line += &format!(
+            "  p99 d1 {} d2 {} d3 {} ms",
+            f(p.status.uplink.p99_ms),
+            f(p.status.execution.p99_ms),
+            f(p.status.downlink.p99_ms)
+        );
+    }
+    line
 }

@@ -13,6 +13,9 @@
 //! - [`failsafe`]: the command-loss failsafe: level hover thrust when the commands stop.
 //! - [`flight`]: the node: odometry out at 100 Hz, commands in, latency feedback out,
 //!   reference out, and the recorder.
+//! - [`fleet`]: many UAVs in one process, each with its own master and controller, and
+//!   the fleet's summary.
+//! - [`scale`]: the fleet benchmark's points, table and curve (`make scale`).
 //! - [`commands`]: every command's arrival on the UAV, and the gaps, doubled arrivals and
 //!   `header.seq` anomalies in a window of the flight (handovers between controllers).
 //! - [`recorder`] and [`report`]: the log, its summary and the pictures.
@@ -22,6 +25,7 @@
 pub mod commands;
 pub mod delay;
 pub mod failsafe;
+pub mod fleet;
 pub mod flight;
 pub mod identify;
 pub mod offline;
@@ -30,4 +34,5 @@ pub mod recorder;
 pub mod reference;
 pub mod report;
 pub mod rotors;
+pub mod scale;
 pub mod uav;

@@ -32,6 +32,9 @@ enum Cmd {
     Fly(FlyArgs),
     /// Only the simulated UAV (odometry out, commands in, latency feedback), until stopped or --duration.
     Uav(FlyArgs),
+    /// Fly many UAVs at once, each its own ROS node in its own namespace with its own
+    /// master and controller, on a grid; a report per UAV and one for the fleet.
+    Fleet(FleetArgs),
     /// Only the reference publisher, until stopped or --duration.
     Reference(FlyArgs),
     /// Draw the report again from a report directory's log.
@@ -191,6 +194,88 @@ impl OfflineArgs {
                 println!("report: {}", dir.display());
             }
             None => println!("{}", one_line(&summarize(&log))),
+        }
+        Ok(())
+    }
+}
+
+#[derive(Args, Debug)]
+struct FleetArgs {
+    /// A UAV: NAMESPACE=MASTER_URI[@CONTROLLER_HOST:PORT], e.g.
+    /// /uav_0=http://10.0.0.2:20000@10.0.0.2:21000; repeat for each.
+    #[arg(long = "uav", value_name = "SPEC")]
+    uavs: Vec<uav_sim::fleet::FleetUav>,
+    /// A file of UAVs, one SPEC per line (`#` comments), besides any --uav.
+    #[arg(long)]
+    uav_list: Option<PathBuf>,
+    /// Distance between the trajectories' centres on the grid, m.
+    #[arg(long, default_value_t = 6.0)]
+    spacing: f64,
+    /// The goal's deadline-miss ratio bound, for the fleet's summary.
+    #[arg(long, default_value_t = 0.01)]
+    max_miss_ratio: f64,
+    /// Draw each UAV's pictures too (the logs and summaries are written either way).
+    #[arg(long)]
+    plots: bool,
+    /// Every UAV's flight settings; --master-uri, --namespace and --controller-http
+    /// come from each SPEC, and --report is the fleet's directory (a directory per UAV in it).
+    #[command(flatten)]
+    fly: FlyArgs,
+}
+
+impl FleetArgs {
+    fn flights(&self) -> anyhow::Result<Vec<uav_sim::flight::FlightOptions>> {
+        let mut uavs = self.uavs.clone();
+        if let Some(path) = &self.uav_list {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            uavs.extend(uav_sim::fleet::parse_list(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?);
+        }
+        anyhow::ensure!(!uavs.is_empty(), "name the UAVs with --uav or --uav-list");
+        anyhow::ensure!(
+            self.spacing.is_finite() && self.spacing > 0.0,
+            "--spacing must be positive"
+        );
+        let base = self.fly.options()?;
+        uav_sim::fleet::flight_options(&base, &uavs, self.spacing).map_err(|e| anyhow::anyhow!(e))
+    }
+
+    async fn run(&self, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+        let flights = self.flights()?;
+        if let Some(dir) = &self.fly.report {
+            if self.plots {
+                uav_sim::report::init_font()?;
+            }
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let names: Vec<String> = flights.iter().map(|f| f.namespace.clone()).collect();
+        let logs = uav_sim::flight::fly_fleet(flights, stop).await?;
+        let mut rows = Vec::with_capacity(logs.len());
+        for (name, log) in names.iter().zip(&logs) {
+            let summary = match &self.fly.report {
+                Some(dir) => {
+                    let d = dir.join(name.trim_start_matches('/').replace('/', "_"));
+                    if self.plots {
+                        write_report(log, &d)?
+                    } else {
+                        log.save(&d)?;
+                        let s = summarize(log);
+                        std::fs::write(d.join("summary.json"), serde_json::to_string_pretty(&s)?)?;
+                        std::fs::write(d.join("summary.md"), markdown(&s))?;
+                        s
+                    }
+                }
+                None => summarize(log),
+            };
+            rows.push(uav_sim::fleet::UavRow::of(name, &summary));
+        }
+        let fleet = uav_sim::fleet::summarize_fleet(rows, self.fly.tolerance, self.max_miss_ratio);
+        if let Some(dir) = &self.fly.report {
+            std::fs::write(dir.join("fleet.json"), serde_json::to_string_pretty(&fleet)?)?;
+            std::fs::write(dir.join("fleet.md"), uav_sim::fleet::fleet_markdown(&fleet))?;
+        }
+        println!("{}", uav_sim::fleet::fleet_line(&fleet));
+        if let Some(dir) = &self.fly.report {
+            println!("report: {}", dir.display());
         }
         Ok(())
     }
@@ -505,6 +590,7 @@ async fn run(cmd: Cmd) -> anyhow::Result<()> {
             return Ok(());
         }
         Cmd::Offline(o) => return o.run(),
+        Cmd::Fleet(f) => return f.run(stop).await,
     };
     let opts = FlightOptions {
         simulate,
@@ -625,6 +711,54 @@ mod tests {
         // the default is the rotors plant: the paper model's knobs need it named
         assert!(o(&["--mass", "1.0"]).is_err_and(|e| e.contains("--plant paper-model")));
         assert!(o(&["--plant", "paper-model", "--mass", "1.0"]).is_ok());
+    }
+
+    #[test]
+    fn fleet_options() {
+        let flights = |args: &[&str]| {
+            let cli =
+                Cli::try_parse_from(["edge-mpc-uav-sim", "fleet"].iter().chain(args)).map_err(|e| e.to_string())?;
+            match cli.command {
+                Cmd::Fleet(f) => f.flights().map_err(|e| format!("{e:#}")),
+                other => Err(format!("parsed as {other:?}")),
+            }
+        };
+        let two = flights(&[
+            "--uav",
+            "/uav_0=http://10.0.0.2:20000@10.0.0.2:21000",
+            "--uav",
+            "/uav_1=http://10.0.0.2:20010",
+            "--duration",
+            "12",
+            "--spacing",
+            "8",
+        ])
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(two.len(), 2);
+        assert_eq!(two[1].namespace, "/uav_1");
+        assert_eq!(two[1].master_uri, "http://10.0.0.2:20010");
+        assert_eq!(two[0].controller_http.as_deref(), Some("10.0.0.2:21000"));
+        assert_eq!(two[1].duration, Some(12.0));
+        assert!((two[1].trajectory.center[0] - two[0].trajectory.center[0] - 8.0).abs() < 1e-12);
+        let list = std::env::temp_dir().join(format!("uav-list-{}", std::process::id()));
+        std::fs::write(&list, "/a=http://h:1\n/b=http://h:2\n").unwrap_or_else(|e| panic!("{e}"));
+        let listed = flights(&[
+            "--uav-list",
+            list.to_str().unwrap_or_default(),
+            "--uav",
+            "/c=http://h:3",
+        ]);
+        let _ = std::fs::remove_file(&list);
+        let names: Vec<String> = listed
+            .unwrap_or_else(|e| panic!("{e}"))
+            .into_iter()
+            .map(|f| f.namespace)
+            .collect();
+        assert_eq!(names, ["/c", "/a", "/b"]);
+        assert!(flights(&[]).is_err_and(|e| e.contains("--uav")));
+        assert!(flights(&["--uav", "nonsense"]).is_err());
+        assert!(flights(&["--uav", "/a=http://h:1", "--uav", "/a=http://h:2"]).is_err_and(|e| e.contains("twice")));
+        assert!(flights(&["--uav", "/a=http://h:1", "--spacing", "0"]).is_err());
     }
 
     #[test]

@@ -384,6 +384,8 @@ pub struct Summary {
     pub odometry_sent: u64,
     pub commands_received: u64,
     /// Controller counters over the flight (last poll minus first).
+    #[serde(default)]
+    pub steps: u64,
     pub deadline_misses: u64,
     pub fallbacks: u64,
     pub hover_commands: u64,
@@ -508,6 +510,7 @@ pub fn summarize(log: &FlightLog) -> Summary {
         host_cpu: CpuStats::of("edge machine, % of all cores (/proc/stat)", &host),
         odometry_sent: meta.odometry_sent,
         commands_received: meta.commands_received,
+        steps: counter(|s| s.counters.steps_total),
         deadline_misses: counter(|s| s.counters.deadline_misses_total),
         fallbacks: counter(|s| s.counters.fallbacks_total),
         hover_commands: counter(|s| s.counters.hover_commands_total),
