@@ -6,7 +6,7 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover flights demo demo-local fmt install
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover scale flights demo demo-local fmt install
 
 all: build
 
@@ -66,6 +66,14 @@ bench-handover: images
 # times with a hot standby and 10 times without, in one flight: the longest gap at the UAV.
 bench-failover: images
 	$(CARGO) test -p edge-mpc-e2e --test failover_bench -- --ignored --nocapture --test-threads=1
+
+# A fleet on one edge node: K = 1, 10, 20, 40, 60 UAVs (EDGE_MPC_SCALE_KS), each with its
+# own MpcController, ROS master and MPC pod, flown together for 30 s (EDGE_MPC_SCALE_SECONDS)
+# by one simulator process; per K the UAVs' numbers, CPU and memory per pod, the operator's
+# CPU, memory and API requests, the node's load. Table, JSON and scale.png in target/scale
+# (EDGE_MPC_SCALE_OUT).
+scale: images
+	$(CARGO) test -p edge-mpc-e2e --test scale -- --ignored --nocapture --test-threads=1
 
 # The README's flight table: every trajectory without and with the paper's delays and
 # RotorS' noise on the cluster, and the comparisons (about 20 minutes).

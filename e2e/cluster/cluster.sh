@@ -45,6 +45,9 @@ CNI_BRIDGE="${EDGE_MPC_CNI_BRIDGE:-edgempc0}"
 POD_CIDR="${EDGE_MPC_POD_CIDR:-10.244.77.0/24}"
 SERVICE_CIDR="${EDGE_MPC_SERVICE_CIDR:-10.233.0.0/24}"
 CGROUP_PARENT="edge-mpc"           # kubelet cgroupRoot: /edge-mpc in every hierarchy
+# Pods a node may run: a fleet of K UAVs with a ROS master each is 2 K pods (make scale
+# flies 60). Host-network pods take no pod address, so the /24 pod range does not bound it.
+MAX_PODS="${EDGE_MPC_MAX_PODS:-250}"
 KUBECONFIG_PATH="$S/kubeconfig"
 API_PORT="${EDGE_MPC_API_PORT:-6443}"
 ETCD_PORT="${EDGE_MPC_ETCD_PORT:-12379}"
@@ -756,7 +759,7 @@ evictionHard:
   nodefs.inodesFree: "1%"
   imagefs.available: "1%"
 serializeImagePulls: false
-maxPods: 50
+maxPods: $MAX_PODS
 # No KUBE-FIREWALL / canary chains in the host's iptables (nothing here needs them).
 makeIPTablesUtilChains: false
 EOF

@@ -611,6 +611,11 @@ impl OperatorProcess {
         Ok(Self { child, http, log })
     }
 
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// The process's metrics text, or an error while it is not serving.
     pub async fn metrics(&self) -> anyhow::Result<String> {
         Ok(http(self.http, "GET", "/metrics", "text/plain", "").await?.1)
