@@ -532,14 +532,19 @@ fn run_uavs(mut uavs: Vec<UavLoop>, t0: Instant, done: &AtomicBool) {
 
 /// Flies, and returns the log (empty of samples when the UAV is not simulated).
 pub async fn fly(opts: FlightOptions, stop: Arc<AtomicBool>) -> anyhow::Result<FlightLog> {
-    let mut logs = fly_fleet(vec![opts], stop).await?;
+    let mut logs = fly_all(vec![opts], stop, false).await?;
     logs.pop().context("a flight of one UAV returned no log")
 }
 
 /// Flies every UAV of `fleet` together (each its own ROS node, registered with its own
 /// master, linked to its own controller), all in one thread stepping their plants, from
 /// one start once every controller is connected; returns their logs in `fleet`'s order.
+/// The progress line is the fleet's (`[uav-sim] fleet of K ...`), for a fleet of one too.
 pub async fn fly_fleet(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>) -> anyhow::Result<Vec<FlightLog>> {
+    fly_all(fleet, stop, true).await
+}
+
+async fn fly_all(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>, as_fleet: bool) -> anyhow::Result<Vec<FlightLog>> {
     anyhow::ensure!(!fleet.is_empty(), "a flight needs a UAV");
     let connecting = fleet.into_iter().map(|opts| {
         let stop = stop.clone();
@@ -564,7 +569,7 @@ pub async fn fly_fleet(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>) -> anyh
         futures::future::join_all(nodes.iter().map(RosNode::shutdown)).await;
         return Err(e);
     }
-    let single = connected.len() == 1;
+    let single = connected.len() == 1 && !as_fleet;
     // let the controllers' hover commands flow a moment, so the first ones are not counted as the flight's
     tokio::time::sleep(Duration::from_millis(200)).await;
     for c in &connected {
