@@ -187,7 +187,8 @@ async fn snapshot(pods: &[Pod], operator: &OperatorProcess, simulator: u32) -> a
         at: Instant::now(),
         pods: usage,
         operator: process_usage(operator.pid()).context("the operator's /proc entry")?,
-        simulator: process_usage(simulator).context("the simulator's /proc entry")?,
+        // (0 once it has exited: its last numbers are not there to read)
+        simulator: process_usage(simulator).unwrap_or((0.0, 0.0)),
         api: api_requests(&operator.metrics().await?),
         host: host_jiffies(),
     })
@@ -318,7 +319,7 @@ async fn fleet_of(
     let pods = ns.api::<Pod>().list(&lp).await?.items;
     tokio::time::sleep(Duration::from_secs_f64(takeoff)).await;
     let a = snapshot(&pods, &operator, sim_pid).await?;
-    let until_end = flight_start + Duration::from_secs_f64(seconds - 1.0);
+    let until_end = flight_start + Duration::from_secs_f64(seconds - 3.0);
     tokio::time::sleep(until_end.saturating_duration_since(Instant::now())).await;
     let b = snapshot(&pods, &operator, sim_pid).await?;
     let load = load1();
@@ -379,7 +380,7 @@ async fn fleet_of(
         controller_cpu_max_pct: mpc_cpu.iter().copied().fold(0.0, f64::max),
         master_cpu_pct: mean(&master_cpu),
         operator_cpu_pct: pct(a.operator.0, b.operator.0),
-        simulator_cpu_pct: pct(a.simulator.0, b.simulator.0),
+        simulator_cpu_pct: pct(a.simulator.0, b.simulator.0).max(0.0),
         node_cpu_pct: (b.host.0 - a.host.0) / (b.host.1 - a.host.1).max(1.0) * 100.0,
         load1: load,
         controller_mem_mib: mean(&mpc_mem),
