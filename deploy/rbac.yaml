@@ -24,7 +24,7 @@ rules:
     verbs: [get, list, watch, create, patch, delete]
   - apiGroups: [""]
     resources: [nodes]
-    verbs: [get, list]
+    verbs: [get, list, watch]
   # Which namespaces opted in (edgempc.io/controllers=enabled) and their Pod Security level.
   - apiGroups: [""]
     resources: [namespaces]

@@ -15,6 +15,40 @@ pub const FAILING_REASONS: &[&str] = &[
     "RunContainerError",
 ];
 
+/// Whether `live` already carries everything `want` would apply: the same spec (by the
+/// spec-hash annotation, and the images and deadline a pod's spec may change to), every
+/// label, annotation and owner reference of `want`. A
+/// server-side apply of `want` would then change nothing.
+pub fn carries(live: &Pod, want: &Pod) -> bool {
+    fn covers(
+        live: Option<&std::collections::BTreeMap<String, String>>,
+        want: Option<&std::collections::BTreeMap<String, String>>,
+    ) -> bool {
+        want.into_iter()
+            .flatten()
+            .all(|(k, v)| live.and_then(|l| l.get(k)) == Some(v))
+    }
+    let hash = |p: &Pod| crate::desired::pod_spec_hash(p).map(str::to_owned);
+    // what may change in a live pod's spec: its images and its deadline
+    let mutable = |p: &Pod| {
+        p.spec.as_ref().map(|s| {
+            let images: Vec<Option<String>> = s.containers.iter().map(|c| c.image.clone()).collect();
+            (images, s.active_deadline_seconds)
+        })
+    };
+    let owners = |p: &Pod| p.metadata.owner_references.clone().unwrap_or_default();
+    hash(want).is_some()
+        && hash(live) == hash(want)
+        && mutable(live) == mutable(want)
+        && covers(live.metadata.labels.as_ref(), want.metadata.labels.as_ref())
+        && covers(live.metadata.annotations.as_ref(), want.metadata.annotations.as_ref())
+        && owners(want).iter().all(|o| {
+            owners(live)
+                .iter()
+                .any(|l| l.uid == o.uid && l.controller == o.controller)
+        })
+}
+
 /// Whether the pod's Ready condition is True (and it is not being deleted).
 pub fn is_ready(pod: &Pod) -> bool {
     pod.metadata.deletion_timestamp.is_none()

@@ -5,12 +5,13 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 use k8s_openapi::api::apps::v1::ControllerRevision;
-use k8s_openapi::api::core::v1::{ConfigMap, Namespace, ObjectReference, Pod};
+use k8s_openapi::api::core::v1::{ConfigMap, Namespace, Node, ObjectReference, Pod};
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
 use kube::runtime::controller::{Action, Controller};
 use kube::runtime::events::{Event, EventType, Recorder, Reporter};
-use kube::runtime::watcher;
+use kube::runtime::reflector::{self, ObjectRef, Store};
+use kube::runtime::{WatchStreamExt, watcher};
 use kube::{Client, Resource, ResourceExt};
 use serde_json::json;
 use tracing::{debug, info, warn};
@@ -62,6 +63,50 @@ pub struct Context {
     pub probe: StatusProbe,
     /// Who may get a host-network pod: the namespaces served, the images allowed.
     pub policy: crate::policy::Policy,
+    /// Watch caches of what a reconcile reads and may read a moment late: set once every
+    /// one has listed; until then (and in tests) reconciles ask the API server.
+    pub caches: Arc<std::sync::OnceLock<Caches>>,
+}
+
+/// Reflector stores, filled by their own watches. Read only where a stale answer is
+/// harmless or checked: a namespace's labels (a refusal is confirmed by a fresh read),
+/// the nodes' readiness, the ConfigMaps to prune (one already gone is skipped). The
+/// MpcController, its pods and its ControllerRevisions are always read fresh: the plan
+/// must not act on a lagging view of them.
+#[derive(Clone)]
+pub struct Caches {
+    pub namespaces: Store<Namespace>,
+    pub nodes: Store<Node>,
+    pub config_maps: Store<ConfigMap>,
+}
+
+impl std::fmt::Debug for Caches {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Caches")
+            .field("namespaces", &self.namespaces.state().len())
+            .field("nodes", &self.nodes.state().len())
+            .field("config_maps", &self.config_maps.state().len())
+            .finish()
+    }
+}
+
+/// A store of `api`'s objects kept by a watch in its own task, and that task.
+fn cache<K>(api: Api<K>, config: watcher::Config) -> (Store<K>, tokio::task::JoinHandle<()>)
+where
+    K: Resource<DynamicType = ()> + Clone + serde::de::DeserializeOwned + std::fmt::Debug + Send + Sync + 'static,
+{
+    let (reader, writer) = reflector::store();
+    let stream = reflector::reflector(writer, watcher(api, config)).default_backoff();
+    let task = tokio::spawn(async move {
+        stream
+            .for_each(|event| async move {
+                if let Err(e) = event {
+                    debug!(error = %e, "a cache's watch failed; it starts again");
+                }
+            })
+            .await;
+    });
+    (reader, task)
 }
 
 impl std::fmt::Debug for Context {
@@ -83,6 +128,7 @@ impl Context {
             namespace,
             probe: StatusProbe::default(),
             policy: crate::policy::Policy::default(),
+            caches: Arc::default(),
         }
     }
 
@@ -173,17 +219,37 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     let mpc = &mpc;
     // A spec that got past an older or missing CRD: said, and nothing is made of it (the
     // pods that run stay as they are).
-    let namespace = Api::<Namespace>::all(ctx.client.clone()).get_opt(&ns).await?;
-    let labels = namespace
-        .map(|n| n.metadata.labels.unwrap_or_default())
-        .unwrap_or_default();
-    let refused = crate::validation::validate(mpc)
-        .map_err(|e| crate::policy::Refusal {
-            reason: "InvalidSpec",
-            message: format!("the spec is invalid: {e}; the operator makes nothing of it until it is fixed"),
-        })
-        .and_then(|()| crate::policy::namespace_served(&ctx.policy, &labels))
-        .and_then(|()| crate::policy::check(&ctx.policy, mpc));
+    let judge = |labels: &BTreeMap<String, String>| {
+        crate::validation::validate(mpc)
+            .map_err(|e| crate::policy::Refusal {
+                reason: "InvalidSpec",
+                message: format!("the spec is invalid: {e}; the operator makes nothing of it until it is fixed"),
+            })
+            .and_then(|()| crate::policy::namespace_served(&ctx.policy, labels))
+            .and_then(|()| crate::policy::check(&ctx.policy, mpc))
+    };
+    let fresh_labels = || async {
+        let namespace = Api::<Namespace>::all(ctx.client.clone()).get_opt(&ns).await?;
+        Ok::<_, Error>(
+            namespace
+                .map(|n| n.metadata.labels.unwrap_or_default())
+                .unwrap_or_default(),
+        )
+    };
+    // The namespace's labels from the cache; a refusal is confirmed by a fresh read (a
+    // namespace opted in a moment ago may not be in the cache yet).
+    let cached_labels = ctx
+        .caches
+        .get()
+        .and_then(|c| c.namespaces.get(&ObjectRef::new(&ns)))
+        .map(|n| n.metadata.labels.clone().unwrap_or_default());
+    let refused = match cached_labels {
+        Some(labels) => match judge(&labels) {
+            Ok(()) => Ok(()),
+            Err(_) => judge(&fresh_labels().await?),
+        },
+        None => judge(&fresh_labels().await?),
+    };
     if let Err(refusal) = refused {
         warn!(mpccontroller = %mpc.name_any(), reason = refusal.reason, message = %refusal.message, "refused");
         let observed = Observed {
@@ -387,7 +453,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         keep.extend(live_pods.iter().filter_map(desired::pod_revision));
         keep.extend(planned.create.iter().map(|n| n.revision.as_str()));
         let keep_configs: Vec<&str> = keep_configs.iter().map(String::as_str).collect();
-        prune_config_maps(mpc, &config_maps, &keep_configs).await?;
+        prune_config_maps(mpc, ctx, &config_maps, &keep_configs).await?;
         for old in revisions::to_prune(&history, &keep, mpc.spec.rollout.revision_history_limit) {
             history_api.delete(&old.name_any(), &DeleteParams::default()).await?;
         }
@@ -526,24 +592,30 @@ async fn observe_mpc_pods(
 /// The nodes that are not Ready (unreachable, their kubelet silent): a pod on one is no
 /// standby. Nodes that cannot be read count as Ready.
 async fn lost_nodes(ctx: &Context) -> std::collections::BTreeSet<String> {
-    let nodes: Api<k8s_openapi::api::core::v1::Node> = Api::all(ctx.client.clone());
+    if let Some(c) = ctx.caches.get() {
+        return not_ready(c.nodes.state().iter().map(|n| n.as_ref()));
+    }
+    let nodes: Api<Node> = Api::all(ctx.client.clone());
     match nodes.list(&ListParams::default()).await {
-        Ok(list) => list
-            .items
-            .into_iter()
-            .filter(|n| {
-                !n.status
-                    .as_ref()
-                    .and_then(|s| s.conditions.as_ref())
-                    .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Ready" && c.status == "True"))
-            })
-            .map(|n| n.name_any())
-            .collect(),
+        Ok(list) => not_ready(list.items.iter()),
         Err(e) => {
             debug!(error = %e, "cannot list nodes: every node counts as Ready");
             Default::default()
         }
     }
+}
+
+/// The names of the nodes whose Ready condition is not True.
+fn not_ready<'a>(nodes: impl Iterator<Item = &'a Node>) -> std::collections::BTreeSet<String> {
+    nodes
+        .filter(|n| {
+            !n.status
+                .as_ref()
+                .and_then(|s| s.conditions.as_ref())
+                .is_some_and(|cs| cs.iter().any(|c| c.type_ == "Ready" && c.status == "True"))
+        })
+        .map(|n| n.name_any())
+        .collect()
 }
 
 /// The evaluations due this pass (the commander's as commanding, a pre-flight shadow's
@@ -1315,6 +1387,10 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
                 w.node_selector = l.node_selector.clone();
                 w.tolerations = l.tolerations.clone();
             }
+            // The same spec (hash), labels, annotations and owner: nothing to apply.
+            if pods::carries(&live, &want) {
+                return Ok(live);
+            }
             Ok(pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?)
         }
         None => {
@@ -1334,12 +1410,36 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
 }
 
 /// Deletes the ConfigMaps of revisions no pod runs any more.
-async fn prune_config_maps(mpc: &MpcController, api: &Api<ConfigMap>, keep: &[&str]) -> Result<(), Error> {
-    let selector = format!("{LABEL_CONTROLLER}={}", mpc.name_any());
-    for cm in api.list(&ListParams::default().labels(&selector)).await? {
+/// The candidates come from the cache when there is one (a ConfigMap made a moment ago
+/// and not in it yet waits for a later pass; one already deleted is skipped).
+async fn prune_config_maps(
+    mpc: &MpcController,
+    ctx: &Context,
+    api: &Api<ConfigMap>,
+    keep: &[&str],
+) -> Result<(), Error> {
+    let name = mpc.name_any();
+    let candidates: Vec<ConfigMap> = match ctx.caches.get() {
+        Some(c) => c
+            .config_maps
+            .state()
+            .iter()
+            .filter(|cm| cm.namespace() == mpc.namespace() && cm.labels().get(LABEL_CONTROLLER) == Some(&name))
+            .map(|cm| cm.as_ref().clone())
+            .collect(),
+        None => {
+            let selector = format!("{LABEL_CONTROLLER}={name}");
+            api.list(&ListParams::default().labels(&selector)).await?.items
+        }
+    };
+    for cm in candidates {
         let revision = cm.labels().get(LABEL_REVISION).map(String::as_str);
         if owned_by(&cm, mpc) && revision.is_some_and(|r| !keep.contains(&r)) {
-            api.delete(&cm.name_any(), &DeleteParams::default()).await?;
+            match api.delete(&cm.name_any(), &DeleteParams::default()).await {
+                Ok(_) => {}
+                Err(kube::Error::Api(e)) if e.code == 404 => {}
+                Err(e) => return Err(e.into()),
+            }
         }
     }
     Ok(())
@@ -1355,6 +1455,36 @@ pub fn error_policy(mpc: Arc<MpcController>, error: &Error, ctx: Arc<Context>) -
 /// Runs the controller until `shutdown` resolves.
 pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = ()> + Send + Sync + 'static) {
     let owned = watcher::Config::default().labels(desired::LABEL_CONTROLLER);
+    let namespace_watch = match &ctx.namespace {
+        Some(ns) => watcher::Config::default().fields(&format!("metadata.name={ns}")),
+        None => watcher::Config::default(),
+    };
+    let (namespaces, ns_task) = cache(Api::<Namespace>::all(ctx.client.clone()), namespace_watch);
+    let (nodes, nodes_task) = cache(Api::<Node>::all(ctx.client.clone()), watcher::Config::default());
+    let (config_maps, cm_task) = cache(ctx.api::<ConfigMap>(), owned.clone());
+    let caches = Caches {
+        namespaces,
+        nodes,
+        config_maps,
+    };
+    let filling = {
+        let ctx = ctx.clone();
+        tokio::spawn(async move {
+            let ready = futures::future::try_join3(
+                caches.namespaces.wait_until_ready(),
+                caches.nodes.wait_until_ready(),
+                caches.config_maps.wait_until_ready(),
+            )
+            .await;
+            match ready {
+                Ok(_) => {
+                    info!("watch caches filled: namespaces, nodes and ConfigMaps are read from them");
+                    let _ = ctx.caches.set(caches);
+                }
+                Err(e) => warn!(error = %e, "a watch cache was dropped before it filled"),
+            }
+        })
+    };
     let controller = Controller::new(ctx.api::<MpcController>(), watcher::Config::default());
     // A namespace labelled (or unlabelled) later: its MpcControllers are reconciled again.
     let store = controller.store();
@@ -1387,5 +1517,8 @@ pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = 
             }
         })
         .await;
+    for task in [ns_task, nodes_task, cm_task, filling] {
+        task.abort();
+    }
     info!("controller stopped");
 }

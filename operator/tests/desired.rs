@@ -799,3 +799,44 @@ fn an_invalid_spec_is_said_and_the_rest_of_the_status_stays() {
     assert_eq!(s.controller, running.controller);
     assert_eq!(s.phase.as_deref(), Some("Degraded"));
 }
+
+#[test]
+fn a_ros_master_pod_that_carries_its_desired_state_needs_no_apply() {
+    use edge_mpc_operator::pods::carries;
+    let mpc = default_mpc();
+    let want = desired::rosmaster_pod(&mpc).expect("a managed master");
+    // the live pod as the API server returns it: what was applied, plus its own fields
+    let mut live = want.clone();
+    live.metadata.uid = Some("pod-uid".into());
+    live.metadata.resource_version = Some("42".into());
+    live.metadata
+        .labels
+        .get_or_insert_with(BTreeMap::new)
+        .insert("someone/else".into(), "x".into());
+    live.status = Some(PodStatus::default());
+    assert!(carries(&live, &want));
+
+    let mut relabelled = live.clone();
+    relabelled
+        .metadata
+        .labels
+        .as_mut()
+        .map(|l| l.insert("app.kubernetes.io/name".into(), "tampered".into()));
+    assert!(!carries(&relabelled, &want), "a label changed by hand is applied back");
+    let mut reimaged = live.clone();
+    if let Some(s) = reimaged.spec.as_mut() {
+        s.containers[0].image = Some("elsewhere/rosmaster:1".into());
+    }
+    assert!(!carries(&reimaged, &want), "an image changed by hand is applied back");
+    let mut orphan = live.clone();
+    orphan.metadata.owner_references = None;
+    assert!(!carries(&orphan, &want), "an owner reference removed is applied back");
+    let mut unhashed = live.clone();
+    unhashed.metadata.annotations = None;
+    assert!(!carries(&unhashed, &want));
+    // another spec is another hash
+    let mut spec = example_spec("circle");
+    spec.ros_master.port += 1;
+    let other = desired::rosmaster_pod(&mk_mpc(spec)).expect("a managed master");
+    assert!(!carries(&live, &other));
+}
