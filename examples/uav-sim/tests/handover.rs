@@ -2,17 +2,14 @@
 //! commands from both, the second one registering mid-flight, and its log shows a clean
 //! handover between them and the time both published.
 //!
-//! Without `rosmaster` installed the test prints why and passes without running.
+//! Without `rosmaster` installed the test fails under `CI` and says SKIPPED otherwise.
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use edge_mpc_ros::msgs::{CommandLatency, Header, Odometry, RollPitchYawrateThrust};
 use edge_mpc_ros::wire::Time;
-use edge_mpc_ros::xmlrpc;
 use edge_mpc_ros::{NodeOptions, Publisher, RosNode};
 use uav_sim::flight::{FlightOptions, fly};
 
@@ -20,61 +17,8 @@ const CMD: &str = "/hummingbird/command/roll_pitch_yawrate_thrust";
 const ODOM: &str = "/hummingbird/odometry_sensor1/odometry";
 const FEEDBACK: &str = "/hummingbird/command/latency_feedback";
 
-fn rosmaster() -> Option<PathBuf> {
-    let found = ["/usr/bin/rosmaster", "/usr/local/bin/rosmaster"]
-        .iter()
-        .map(PathBuf::from)
-        .find(|p| p.exists());
-    if found.is_none() {
-        let why = "rosmaster is not installed (apt-get install python3-rosmaster)";
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "{why}: CI is set, so this is a failure"
-        );
-        let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}; test not run\n"));
-    }
-    found
-}
-
-/// A child process killed when dropped.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap_or_else(|e| panic!("no free port: {e}"))
-}
-
-async fn start_master(bin: &PathBuf) -> (Proc, String) {
-    let port = free_port();
-    let child = Command::new("/usr/bin/python3")
-        .arg(bin)
-        .args(["--core", "-p", &port.to_string()])
-        .env("ROS_IP", "127.0.0.1")
-        .env("ROS_HOME", std::env::temp_dir().join("edge-mpc-ros-home"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start rosmaster: {e}"));
-    let uri = format!("http://127.0.0.1:{port}/");
-    let start = Instant::now();
-    while xmlrpc::ros_call(&uri, "getPid", &["/test".into()], Duration::from_secs(1))
-        .await
-        .is_err()
-    {
-        assert!(start.elapsed() < Duration::from_secs(30), "rosmaster did not answer");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    (Proc(child), uri)
-}
+mod common;
+use common::{rosmaster, start_master};
 
 async fn node(name: &str, master: &str) -> RosNode {
     let n = RosNode::start(NodeOptions::loopback(name, master))
