@@ -90,7 +90,10 @@ fn unescape(s: &str) -> String {
     while let Some(i) = rest.find('&') {
         out.push_str(&rest[..i]);
         rest = &rest[i..];
-        let end = rest.find(';').unwrap_or(rest.len() - 1);
+        // a `&` that no `;` follows is text (the rest is pushed as it is)
+        let Some(end) = rest.find(';') else {
+            break;
+        };
         let entity = &rest[1..end];
         let decoded = match entity {
             "lt" => Some('<'),
@@ -506,5 +509,11 @@ mod tests {
     #[test]
     fn entities_decode() {
         assert_eq!(unescape("a&lt;b&amp;&#65;&#x42;&bogus"), "a<b&AB&bogus");
+        // a `&` at the end, or with no `;` after it, is text (the fuzz test found the first
+        // one panicking)
+        assert_eq!(unescape("a&"), "a&");
+        assert_eq!(unescape("&"), "&");
+        assert_eq!(unescape("x&lt;y&z"), "x<y&z");
+        assert_eq!(unescape("&&lt;"), "&<");
     }
 }
