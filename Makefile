@@ -6,7 +6,7 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover scale flights demo demo-local fmt install
+.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover scale fuzz flights demo demo-local fmt install
 
 all: build
 
@@ -66,6 +66,12 @@ bench-handover: images
 # times with a hot standby and 10 times without, in one flight: the longest gap at the UAV.
 bench-failover: images
 	$(CARGO) test -p edge-mpc-e2e --test failover_bench -- --ignored --nocapture --test-threads=1
+
+# The ROS client's property tests with new random cases each run (make test runs a fixed
+# seed): FUZZ_CASES per target, 100000 by default.
+FUZZ_CASES ?= 100000
+fuzz:
+	FUZZ_SEED=random FUZZ_CASES=$(FUZZ_CASES) $(CARGO) test --release -p edge-mpc-ros --test fuzz -- --nocapture
 
 # A fleet on one edge node: K = 1, 10, 20, 40, 60 UAVs (EDGE_MPC_SCALE_KS), each with its
 # own MpcController, ROS master and MPC pod, flown together for 30 s (EDGE_MPC_SCALE_SECONDS)

@@ -4,7 +4,9 @@
 //! may allocate beyond what it was sent (a global allocator with a cap aborts the run
 //! otherwise), and whatever decodes encodes back to the same bytes.
 //!
-//! Bounded: `FUZZ_CASES` cases per target (default 3000, a few seconds in all). Failing
+//! Bounded: `FUZZ_CASES` cases per target (default 3000, a few seconds in all). The cases
+//! come from a fixed seed, so that `make test` is the same run every time
+//! (`FUZZ_SEED=N` another, `FUZZ_SEED=random` new ones each run: `make fuzz`). Failing
 //! inputs are kept by proptest in `tests/fuzz.proptest-regressions` and rerun first.
 //! `UPDATE_CORPUS=1` rewrites the generated seeds of the corpus.
 
@@ -34,9 +36,20 @@ fn cases() -> u32 {
         .unwrap_or(3000)
 }
 
+/// `FUZZ_SEED`: a number, or `random`; 1 when unset.
+fn rng_seed() -> proptest::test_runner::RngSeed {
+    use proptest::test_runner::RngSeed;
+    match std::env::var("FUZZ_SEED").ok().as_deref() {
+        Some("random") => RngSeed::Random,
+        Some(n) => RngSeed::Fixed(n.parse().unwrap_or_else(|_| panic!("FUZZ_SEED={n}: a number or random"))),
+        None => RngSeed::Fixed(1),
+    }
+}
+
 fn runner() -> TestRunner {
     TestRunner::new(Config {
         cases: cases(),
+        rng_seed: rng_seed(),
         failure_persistence: Some(Box::new(proptest::test_runner::FileFailurePersistence::Direct(
             concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fuzz.proptest-regressions"),
         ))),
