@@ -41,7 +41,10 @@ fn rng_seed() -> proptest::test_runner::RngSeed {
     use proptest::test_runner::RngSeed;
     match std::env::var("FUZZ_SEED").ok().as_deref() {
         Some("random") => RngSeed::Random,
-        Some(n) => RngSeed::Fixed(n.parse().unwrap_or_else(|_| panic!("FUZZ_SEED={n}: a number or random"))),
+        Some(n) => RngSeed::Fixed(
+            n.parse()
+                .unwrap_or_else(|_| panic!("FUZZ_SEED={n}: a number or random")),
+        ),
         None => RngSeed::Fixed(1),
     }
 }
