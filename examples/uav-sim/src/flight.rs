@@ -576,16 +576,7 @@ async fn fly_all(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>, as_fleet: boo
         while c.cmd_rx.try_recv().is_ok() {}
     }
 
-    let metrics_before: Vec<_> = connected
-        .iter()
-        .map(|c| {
-            c.opts
-                .controller_http
-                .as_deref()
-                .and_then(|a| http_get(a, "/metrics").ok())
-                .map(|t| parse_histograms(&t))
-        })
-        .collect();
+    let metrics_before: Vec<_> = connected.iter().map(|c| controller_histograms(&c.opts)).collect();
     let t0 = Instant::now();
     let t0_wall = SystemTime::now();
     let done = Arc::new(AtomicBool::new(false));
@@ -747,16 +738,7 @@ async fn fly_all(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>, as_fleet: boo
         eprintln!();
     }
     let duration = t0.elapsed().as_secs_f64();
-    let metrics_after: Vec<_> = flying
-        .iter()
-        .map(|f| {
-            f.opts
-                .controller_http
-                .as_deref()
-                .and_then(|a| http_get(a, "/metrics").ok())
-                .map(|t| parse_histograms(&t))
-        })
-        .collect();
+    let metrics_after: Vec<_> = flying.iter().map(|f| controller_histograms(&f.opts)).collect();
     done.store(true, Ordering::Relaxed);
     if let Some(s) = sim {
         let _ = s.join();
@@ -829,6 +811,14 @@ async fn fly_all(fleet: Vec<FlightOptions>, stop: Arc<AtomicBool>, as_fleet: boo
         });
     }
     Ok(logs)
+}
+
+/// The delay histograms of the UAV's controller (`/metrics`), if it has one that answers.
+fn controller_histograms(
+    opts: &FlightOptions,
+) -> Option<std::collections::BTreeMap<String, crate::recorder::Histogram>> {
+    let text = http_get(opts.controller_http.as_deref()?, "/metrics").ok()?;
+    Some(parse_histograms(&text))
 }
 
 /// The progress line of a flight of one UAV.

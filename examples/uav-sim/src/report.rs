@@ -592,6 +592,22 @@ fn cpu(root: &Area<'_>, log: &FlightLog, title: &str) -> Res {
     Ok(())
 }
 
+/// For the tests that draw: whether the font loads; without it, a failure under `CI`,
+/// else SKIPPED on the terminal.
+#[cfg(test)]
+pub(crate) fn font_or_skip() -> bool {
+    if init_font().is_ok() {
+        return true;
+    }
+    let why = "no TrueType font (install fonts-dejavu-core)";
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "{why}: CI is set, so this is a failure"
+    );
+    let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
+    false
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -599,13 +615,7 @@ mod tests {
 
     #[test]
     fn report_files_are_written_and_are_pngs() {
-        if init_font().is_err() {
-            let why = "no TrueType font (install fonts-dejavu-core)";
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "{why}: CI is set, so this is a failure"
-            );
-            let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
+        if !font_or_skip() {
             return;
         }
         let samples: Vec<Sample> = (0..500)

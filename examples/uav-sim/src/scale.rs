@@ -288,13 +288,7 @@ mod tests {
 
     #[test]
     fn the_curve_is_a_png() {
-        if crate::report::init_font().is_err() {
-            let why = "no TrueType font (install fonts-dejavu-core)";
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "{why}: CI is set, so this is a failure"
-            );
-            let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
+        if !crate::report::font_or_skip() {
             return;
         }
         let path = std::env::temp_dir().join(format!("scale-{}.png", std::process::id()));
