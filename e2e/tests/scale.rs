@@ -30,9 +30,6 @@ use kube::api::{Api, ListParams};
 use uav_sim::fleet::FleetSummary;
 use uav_sim::scale::{ScalePoint, draw_scale, knee, scale_markdown};
 
-/// Clock ticks per second of /proc/PID/stat (USER_HZ, 100 on Linux).
-const TICKS: f64 = 100.0;
-
 fn fleet_sizes() -> Vec<usize> {
     std::env::var("EDGE_MPC_SCALE_KS")
         .unwrap_or_else(|_| "1,10,20,40,60".into())
@@ -104,9 +101,8 @@ fn pod_usage(uid: &str) -> Option<(f64, f64)> {
 /// A process's CPU time (s, user + system) and resident memory (bytes).
 fn process_usage(pid: u32) -> Option<(f64, f64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // the fields after the command's closing parenthesis; utime and stime are 14 and 15
-    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
-    let cpu = (fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?) / TICKS;
+    let cpu = edge_mpc_controller::telemetry::parse_proc_stat(&stat)?;
+    let cpu = cpu.user_seconds + cpu.system_seconds;
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let rss_kb: f64 = status
         .lines()
