@@ -1106,6 +1106,7 @@ spec:
                   image: localhost/edge-mpc/rosmaster:0.1.0
                   managed: true
                   port: 11311
+                  shared: false
                 description: 'The ROS master the controller and the UAV register with: a pod the operator manages, or an external one.'
                 properties:
                   image:
@@ -1165,6 +1166,14 @@ spec:
                         maxProperties: 16
                         type: object
                     type: object
+                  shared:
+                    default: false
+                    description: |-
+                      Share one managed master with the other MpcControllers of the namespace that share
+                      the same port: one pod (`shared-rosmaster-PORT`) owned by all of them, which lives
+                      while any of them does. Saves a master pod (about 16 MiB) per controller in a fleet;
+                      the sharers must agree on image, resources and placement.
+                    type: boolean
                   uri:
                     description: URI of an external ROS master, for example http://10.0.0.5:11311.
                     nullable: true
@@ -1178,6 +1187,8 @@ spec:
                   rule: self.managed || has(self.uri)
                 - message: 'rosMaster.uri names an external master: set rosMaster.managed to false to use it'
                   rule: '!(self.managed && has(self.uri))'
+                - message: 'rosMaster.shared shares a master the operator manages: set rosMaster.managed to true (an external master named by rosMaster.uri can be shared as it is)'
+                  rule: '!self.shared || self.managed'
               slo:
                 default:
                   consecutiveBreaches: 3

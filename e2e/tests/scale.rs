@@ -14,7 +14,8 @@
 //! in `EDGE_MPC_SCALE_OUT` (default `target/scale`), and the first K that misses the goal
 //! (every UAV within 0.4 m per axis, deadline misses under 1%) with what bounds it.
 //! `EDGE_MPC_SCALE_MASTERS=per-controller,shared` flies each K a second time with one ROS
-//! master for the whole fleet (the first MpcController's; the others name it as external).
+//! master for the whole fleet (`rosMaster.shared: true`: one pod the operator runs, owned
+//! by all K).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -198,8 +199,8 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
-/// Flies a fleet of `k` and measures it; with `shared`, every controller uses the ROS
-/// master of the first (`rosMaster.managed: false` and its URI) instead of its own.
+/// Flies a fleet of `k` and measures it; with `shared`, every controller shares one ROS
+/// master the operator runs (`rosMaster.shared: true`, one port) instead of its own.
 async fn fleet_of(
     client: &kube::Client,
     node: std::net::IpAddr,
@@ -210,7 +211,7 @@ async fn fleet_of(
     let ns = TestNamespace::new(client, "scale").await?;
     let operator = OperatorProcess::start(&ns.name, "scale")?;
     let ports: Vec<(u16, u16)> = (0..k).map(|_| free_ports()).collect();
-    // with one master, every UAV registers with the first controller's
+    // with one master, every UAV registers with the one on the first port
     let master_of = |i: usize| if shared { ports[0].0 } else { ports[i].0 };
     let started = Instant::now();
     for (i, &(master, metrics)) in ports.iter().enumerate() {
@@ -218,9 +219,9 @@ async fn fleet_of(
         mpc.metadata.name = Some(format!("uav-{i}"));
         mpc.spec.uav.name = format!("uav_{i}");
         mpc.spec.uav.ros_namespace = format!("/uav_{i}");
-        if shared && i > 0 {
-            mpc.spec.ros_master.managed = false;
-            mpc.spec.ros_master.uri = Some(format!("http://{node}:{}", master_of(i)));
+        if shared {
+            mpc.spec.ros_master.shared = true;
+            mpc.spec.ros_master.port = master_of(i);
         }
         apply(&ns, &mpc).await?;
     }
@@ -522,5 +523,157 @@ async fn a_fleet_of_three_flies_and_every_cost_is_measured() -> anyhow::Result<(
         p.max_pods.is_some_and(|m| m >= 2 * 60),
         "the node must take a fleet of 60: {p:?}"
     );
+    Ok(())
+}
+
+/// The operator's requests so far, by `verb resource`, from its metrics text.
+fn api_requests_by_resource(metrics: &str) -> BTreeMap<String, f64> {
+    let label = |rest: &str, key: &str| {
+        rest.split(&format!("{key}=\""))
+            .nth(1)
+            .and_then(|v| v.split('"').next())
+            .unwrap_or("?")
+            .to_owned()
+    };
+    let mut counts = BTreeMap::new();
+    for line in metrics.lines() {
+        let Some(rest) = line.strip_prefix("edge_mpc_operator_api_requests_total{") else {
+            continue;
+        };
+        let value: f64 = rest.rsplit(' ').next().and_then(|v| v.parse().ok()).unwrap_or(0.0);
+        *counts
+            .entry(format!("{} {}", label(rest, "verb"), label(rest, "resource")))
+            .or_insert(0.0) += value;
+    }
+    counts
+}
+
+/// A metric's value summed over its series, from metrics text.
+fn metric_sum(metrics: &str, name: &str) -> f64 {
+    metrics
+        .lines()
+        .filter(|l| l.strip_prefix(name).is_some_and(|r| r.starts_with('{') || r.starts_with(' ')))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+/// What the operator costs with MpcControllers that fly nothing.
+#[derive(Debug)]
+struct AtRest {
+    controllers: usize,
+    /// Seconds from the first apply until every one has a Ready condition in its status.
+    all_have_status_s: f64,
+    memory_mib: f64,
+    cpu_pct: f64,
+    api_rps: f64,
+    reconciles_per_s: f64,
+    /// Requests at rest by `verb resource`, per second.
+    by_resource: BTreeMap<String, f64>,
+}
+
+/// `n` MpcControllers no pod of which can run: the first half with their own ROS master,
+/// the rest naming an external master; every pod asks for a node label no node has. Once
+/// every one has a status the operator is measured at rest for `rest_s` seconds.
+async fn operator_at_rest(client: &kube::Client, n: usize, rest_s: f64) -> anyhow::Result<AtRest> {
+    let ns = TestNamespace::new(client, "idle").await?;
+    let operator = OperatorProcess::start(&ns.name, "idle")?;
+    let started = Instant::now();
+    for i in 0..n {
+        let (master, metrics) = free_ports();
+        let mut mpc = example("circle", master, metrics)?;
+        mpc.metadata.name = Some(format!("idle-{i}"));
+        mpc.spec.uav.name = format!("idle_{i}");
+        mpc.spec.uav.ros_namespace = format!("/idle_{i}");
+        mpc.spec.controller.node_selector = Some([("edgempc.io/no-such-node".to_owned(), "true".to_owned())].into());
+        if i >= n / 2 {
+            mpc.spec.ros_master.managed = false;
+            mpc.spec.ros_master.uri = Some(format!("http://192.0.2.1:{master}"));
+        }
+        apply(&ns, &mpc).await?;
+    }
+    let api = ns.api::<MpcController>();
+    wait_for(
+        Duration::from_secs(120 + n as u64),
+        || async {
+            let list = api.list(&ListParams::default()).await?;
+            let with_status = list
+                .items
+                .iter()
+                .filter(|m| m.status.as_ref().is_some_and(|s| s.conditions.iter().any(|c| c.type_ == "Ready")))
+                .count();
+            Ok((with_status == n).then_some(()))
+        },
+        || async { format!("all {n} idle MpcControllers to have a status") },
+    )
+    .await?;
+    let all_have_status_s = started.elapsed().as_secs_f64();
+    // settle: the first passes' pod creations and status writes are done
+    tokio::time::sleep(Duration::from_secs(10)).await;
+    let m0 = operator.metrics().await?;
+    let (cpu0, _) = process_usage(operator.pid()).context("the operator's /proc entry")?;
+    let t0 = Instant::now();
+    tokio::time::sleep(Duration::from_secs_f64(rest_s)).await;
+    let m1 = operator.metrics().await?;
+    let (cpu1, rss) = process_usage(operator.pid()).context("the operator's /proc entry")?;
+    let dt = t0.elapsed().as_secs_f64();
+    let (a, b) = (api_requests_by_resource(&m0), api_requests_by_resource(&m1));
+    let by_resource: BTreeMap<String, f64> = b
+        .iter()
+        .map(|(k, v)| (k.clone(), (v - a.get(k).copied().unwrap_or(0.0)) / dt))
+        .filter(|(_, v)| *v > 0.0)
+        .collect();
+    let reconciles = metric_sum(&m1, "edge_mpc_operator_reconciles_total") - metric_sum(&m0, "edge_mpc_operator_reconciles_total");
+    let point = AtRest {
+        controllers: n,
+        all_have_status_s,
+        memory_mib: rss / 1048576.0,
+        cpu_pct: (cpu1 - cpu0) / dt * 100.0,
+        api_rps: by_resource.values().sum(),
+        reconciles_per_s: reconciles / dt,
+        by_resource,
+    };
+    println!(
+        "SCALE-AT-REST: {n} MpcControllers: every one has a status after {:.1} s; at rest over {dt:.0} s: operator {:.1}% of a core, {:.0} MiB, {:.2} API req/s {:?}, {:.1} reconciles/s",
+        point.all_have_status_s, point.cpu_pct, point.memory_mib, point.api_rps, point.by_resource, point.reconciles_per_s
+    );
+    let mut operator = operator;
+    ns.delete().await?;
+    operator.terminate()?;
+    Ok(point)
+}
+
+/// The operator at scale (`make scale`): `EDGE_MPC_SCALE_IDLE` (300) MpcControllers that
+/// cannot fly, the operator's memory, the time until each has a status, its requests and
+/// reconciles per second at rest.
+#[tokio::test]
+#[ignore = "a benchmark: make scale"]
+async fn scale_operator_at_rest() -> anyhow::Result<()> {
+    let client = client().await?;
+    install_crd(&client).await?;
+    let n = setting("EDGE_MPC_SCALE_IDLE", 300) as usize;
+    let p = operator_at_rest(&client, n, 60.0).await?;
+    let out = out_dir();
+    std::fs::create_dir_all(&out)?;
+    std::fs::write(out.join("at-rest.txt"), format!("{p:#?}\n"))?;
+    Ok(())
+}
+
+/// In `make test`: with twenty MpcControllers that cannot fly, once each has its status the
+/// operator at rest reads none of them, nor their pods or ControllerRevisions, from the
+/// API server (the watch caches answer) and writes no status that has not changed.
+#[tokio::test]
+async fn idle_controllers_cost_the_operator_no_reads_and_no_writes_at_rest() -> anyhow::Result<()> {
+    let client = client().await?;
+    install_crd(&client).await?;
+    let p = operator_at_rest(&client, 20, 15.0).await?;
+    assert!(p.reconciles_per_s > 0.0, "the idle controllers are still reconciled: {p:?}");
+    let touching = |r: &str| ["mpccontrollers", "pods", "controllerrevisions", "configmaps"].iter().any(|k| r.ends_with(&format!(" {k}")) || r.ends_with(&format!(" {k}/status")));
+    let at_rest: Vec<(&String, &f64)> = p
+        .by_resource
+        .iter()
+        .filter(|(r, _)| !r.starts_with("watch ") && touching(r))
+        .collect();
+    assert!(at_rest.is_empty(), "requests at rest: {at_rest:?} ({p:?})");
+    assert!(p.memory_mib > 1.0 && p.all_have_status_s > 0.0, "{p:?}");
     Ok(())
 }

@@ -162,11 +162,17 @@ pub enum AntiAffinity {
     {"rule": "!has(self.resources) || ((!has(self.resources.limits) || self.resources.limits.all(k, isQuantity(string(self.resources.limits[k])))) && (!has(self.resources.requests) || self.resources.requests.all(k, isQuantity(string(self.resources.requests[k])))))",
      "message": "rosMaster.resources: every limit and request must be a quantity such as 500m, 2 or 256Mi"},
     {"rule": "self.managed || has(self.uri)", "message": "rosMaster.uri is required when rosMaster.managed is false"},
-    {"rule": "!(self.managed && has(self.uri))", "message": "rosMaster.uri names an external master: set rosMaster.managed to false to use it"}
+    {"rule": "!(self.managed && has(self.uri))", "message": "rosMaster.uri names an external master: set rosMaster.managed to false to use it"},
+    {"rule": "!self.shared || self.managed", "message": "rosMaster.shared shares a master the operator manages: set rosMaster.managed to true (an external master named by rosMaster.uri can be shared as it is)"}
 ]))]
 pub struct RosMasterSpec {
     /// Run a ROS master pod (rosmaster --core) for this controller. When false, `uri` names an external master.
     pub managed: bool,
+    /// Share one managed master with the other MpcControllers of the namespace that share
+    /// the same port: one pod (`shared-rosmaster-PORT`) owned by all of them, which lives
+    /// while any of them does. Saves a master pod (about 16 MiB) per controller in a fleet;
+    /// the sharers must agree on image, resources and placement.
+    pub shared: bool,
     /// TCP port of the managed master on the node's network (hostNetwork).
     #[schemars(range(min = 1024, max = 65535))]
     pub port: u16,
@@ -186,6 +192,7 @@ impl Default for RosMasterSpec {
     fn default() -> Self {
         Self {
             managed: true,
+            shared: false,
             port: 11311,
             image: DEFAULT_ROSMASTER_IMAGE.into(),
             uri: None,

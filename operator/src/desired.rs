@@ -53,8 +53,21 @@ const MANAGED_BY: (&str, &str) = ("app.kubernetes.io/managed-by", "edge-mpc-oper
 
 /// Name of the ROS master pod of an MpcController.
 pub fn rosmaster_pod_name(mpc: &MpcController) -> String {
-    format!("{}-rosmaster", mpc.name_any())
+    if mpc.spec.ros_master.shared {
+        shared_rosmaster_pod_name(mpc.spec.ros_master.port)
+    } else {
+        format!("{}-rosmaster", mpc.name_any())
+    }
 }
+
+/// Name of the ROS master pod shared by a namespace's MpcControllers on `port`.
+pub fn shared_rosmaster_pod_name(port: u16) -> String {
+    format!("shared-rosmaster-{port}")
+}
+
+/// Label of a shared ROS master pod: its port. Such a pod carries an empty
+/// [`LABEL_CONTROLLER`] (it is no one controller's) and one owner reference per sharer.
+pub const LABEL_SHARED_MASTER: &str = "edgempc.io/shared-master";
 
 /// Name of the MPC pod of one revision of an MpcController.
 pub fn controller_pod_name(mpc: &MpcController, revision: &str) -> String {
@@ -253,6 +266,16 @@ pub fn rosmaster_pod(mpc: &MpcController) -> Option<Pod> {
     };
     let mut meta = metadata(mpc, rosmaster_pod_name(mpc), "rosmaster");
     meta.annotations = Some(BTreeMap::from([(ANNOTATION_SPEC_HASH.to_owned(), short_hash(&hashed))]));
+    if spec.shared {
+        // Everyone's and no one's: each sharer applies its own owner reference (none is
+        // the controller), so the pod lives until the last of them is deleted.
+        let labels = meta.labels.get_or_insert_default();
+        labels.insert(LABEL_CONTROLLER.to_owned(), String::new());
+        labels.insert(LABEL_SHARED_MASTER.to_owned(), port.to_string());
+        for o in meta.owner_references.iter_mut().flatten() {
+            o.controller = Some(false);
+        }
+    }
     Some(Pod {
         metadata: meta,
         spec: Some(pod_spec),

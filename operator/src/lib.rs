@@ -8,6 +8,7 @@
 
 pub mod crd;
 pub mod desired;
+pub mod freshness;
 pub mod http;
 pub mod manual;
 pub mod metrics;

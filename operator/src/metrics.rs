@@ -42,6 +42,15 @@ pub struct ApiRequestLabels {
     pub resource: String,
 }
 
+/// Where a reconcile read an object from.
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ReadLabels {
+    /// `mpccontrollers`, `pods` or `controllerrevisions`.
+    pub resource: String,
+    /// `cache` (the watch cache showed this operator's last writes) or `api` (read fresh).
+    pub source: String,
+}
+
 impl ApiRequestLabels {
     /// The verb and resource of a request to the API server, from its method and URI
     /// (`/api/v1/namespaces/NS/pods/NAME`, `/apis/GROUP/VERSION/RESOURCE?watch=true`).
@@ -132,6 +141,8 @@ pub struct Metrics {
     pub standby_calls_failed: Counter,
     /// Requests to the API server, by verb and resource.
     pub api_requests: Family<ApiRequestLabels, Counter>,
+    /// A reconcile's reads of its MpcController and children, by where they came from.
+    pub reads: Family<ReadLabels, Counter>,
     /// 1 for each condition of each MpcController, labelled with its status and reason.
     pub conditions: Family<ConditionLabels, Gauge>,
     condition_series: Mutex<ConditionSeries>,
@@ -246,8 +257,15 @@ impl Default for Metrics {
             "Requests to the Kubernetes API server, by verb and resource",
             api_requests.clone(),
         );
+        let reads = Family::<ReadLabels, Counter>::default();
+        registry.register(
+            "reconcile_reads",
+            "Reads of an MpcController, its pods and its ControllerRevisions by the reconciler: from the watch cache, or fresh from the API server while the cache lags the operator's own writes",
+            reads.clone(),
+        );
         Self {
             api_requests,
+            reads,
             conditions,
             condition_series: Mutex::default(),
             failovers,
@@ -277,6 +295,15 @@ impl Metrics {
         self.reconcile_duration.observe(took.as_secs_f64());
         let result = error.unwrap_or("ok").to_owned();
         self.reconciles.get_or_create(&ResultLabel { result }).inc();
+    }
+
+    pub fn observe_read(&self, resource: &str, cached: bool) {
+        self.reads
+            .get_or_create(&ReadLabels {
+                resource: resource.to_owned(),
+                source: if cached { "cache" } else { "api" }.to_owned(),
+            })
+            .inc();
     }
 
     pub fn observe_evaluation(&self, verdict: &str) {

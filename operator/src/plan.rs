@@ -997,15 +997,20 @@ pub fn evaluations_due(
     due
 }
 
-/// Seconds until the next evaluation is due.
-pub fn next_evaluation_in(state: &RolloutState, slo_spec: &SloSpec, now: Timestamp) -> f64 {
+/// Seconds until the next evaluation is due, `None` when nothing is evaluated (no
+/// revision commands and no pre-flight analyses).
+pub fn next_evaluation_in(state: &RolloutState, slo_spec: &SloSpec, now: Timestamp) -> Option<f64> {
     let interval = slo_spec.interval.as_secs_f64();
     let wait = |e: Option<&SloEvaluation>| e.map_or(0.0, |e| (interval - secs(&e.time, now)).max(0.05));
-    let a = wait(state.analysis.as_ref().and_then(|a| a.last_evaluation.as_ref()));
+    let a = state.analysis.as_ref().map(|a| wait(a.last_evaluation.as_ref()));
     let p = state
         .preflight
         .as_ref()
         .filter(|p| p.phase == PREFLIGHT_ANALYZING)
-        .map_or(interval, |p| wait(p.last_evaluation.as_ref()));
-    a.min(p).max(0.05)
+        .map(|p| wait(p.last_evaluation.as_ref()));
+    let due = match (a, p) {
+        (Some(a), Some(p)) => a.min(p),
+        (a, p) => a.or(p)?,
+    };
+    Some(due.max(0.05))
 }

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use futures::StreamExt;
+use futures::{FutureExt, StreamExt};
 use k8s_openapi::api::apps::v1::ControllerRevision;
 use k8s_openapi::api::core::v1::{ConfigMap, Namespace, Node, ObjectReference, Pod};
 use k8s_openapi::apimachinery::pkg::apis::meta::v1::Time;
@@ -11,13 +11,14 @@ use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
 use kube::runtime::controller::{Action, Controller};
 use kube::runtime::events::{Event, EventType, Recorder, Reporter};
 use kube::runtime::reflector::{self, ObjectRef, Store};
-use kube::runtime::{WatchStreamExt, watcher};
+use kube::runtime::{Predicate, PredicateConfig, WatchStreamExt, predicates, watcher};
 use kube::{Client, Resource, ResourceExt};
 use serde_json::json;
 use tracing::{debug, info, warn};
 
 use crate::crd::{MpcController, MpcControllerStatus};
 use crate::desired::{self, LABEL_COMPONENT, LABEL_CONTROLLER, LABEL_REVISION};
+use crate::freshness::{Expectations, Kind, Written};
 use crate::metrics::Metrics;
 use crate::probe::{self, StatusProbe};
 use crate::revisions;
@@ -66,18 +67,25 @@ pub struct Context {
     /// Watch caches of what a reconcile reads and may read a moment late: set once every
     /// one has listed; until then (and in tests) reconciles ask the API server.
     pub caches: Arc<std::sync::OnceLock<Caches>>,
+    /// This operator's writes the caches have not shown yet: until they do, what they
+    /// touched is read fresh.
+    pub expectations: Arc<Expectations>,
 }
 
-/// Reflector stores, filled by their own watches. Read only where a stale answer is
-/// harmless or checked: a namespace's labels (a refusal is confirmed by a fresh read),
-/// the nodes' readiness, the ConfigMaps to prune (one already gone is skipped). The
-/// MpcController, its pods and its ControllerRevisions are always read fresh: the plan
-/// must not act on a lagging view of them.
+/// Reflector stores, filled by their own watches. A namespace's labels (a refusal is
+/// confirmed by a fresh read), the nodes' readiness and the ConfigMaps to prune (one
+/// already gone is skipped) are read from them as they are. The MpcController, its pods
+/// and its ControllerRevisions are read from them only when they show this operator's own
+/// last writes (see [`crate::freshness`]); otherwise fresh: the plan must never act on a
+/// view older than what it did itself.
 #[derive(Clone)]
 pub struct Caches {
     pub namespaces: Store<Namespace>,
     pub nodes: Store<Node>,
     pub config_maps: Store<ConfigMap>,
+    pub mpc_controllers: Store<MpcController>,
+    pub pods: Store<Pod>,
+    pub revisions: Store<ControllerRevision>,
 }
 
 impl std::fmt::Debug for Caches {
@@ -86,6 +94,9 @@ impl std::fmt::Debug for Caches {
             .field("namespaces", &self.namespaces.state().len())
             .field("nodes", &self.nodes.state().len())
             .field("config_maps", &self.config_maps.state().len())
+            .field("mpc_controllers", &self.mpc_controllers.state().len())
+            .field("pods", &self.pods.state().len())
+            .field("revisions", &self.revisions.state().len())
             .finish()
     }
 }
@@ -129,6 +140,7 @@ impl Context {
             probe: StatusProbe::default(),
             policy: crate::policy::Policy::default(),
             caches: Arc::default(),
+            expectations: Arc::default(),
         }
     }
 
@@ -210,7 +222,8 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     let api: Api<MpcController> = Api::namespaced(ctx.client.clone(), &ns);
     // The rollout state must never be read stale: the watch cache can lag behind this
     // operator's own last status write (a rollback just recorded, say).
-    let Some(mpc) = api.get_opt(&cached.name_any()).await? else {
+    let Some(mpc) = current_mpc(cached, ctx, &api).await? else {
+        ctx.expectations.forget(&ns, &cached.name_any());
         return Ok(Action::await_change());
     };
     if mpc.metadata.deletion_timestamp.is_some() {
@@ -267,11 +280,33 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     // Hands off (`kubectl mpc pause`): no pod is created, deleted or replaced.
     let paused = manual::paused(mpc.annotations());
     let mut withheld = Vec::new();
+    let children = read_pods(mpc, ctx, &pods).await?;
+    let shared = mpc.spec.ros_master.managed && mpc.spec.ros_master.shared;
+    let master_name = desired::rosmaster_pod_name(mpc);
+    let live_master = if shared {
+        read_pod(ctx, &pods, &ns, &master_name).await?
+    } else {
+        children
+            .iter()
+            .find(|p| p.metadata.name.as_deref() == Some(master_name.as_str()))
+            .cloned()
+    };
+    // The masters this controller used and uses no more: its own when it shares one or
+    // none, a shared one it left (deleted with its last sharer).
+    let keep_master = desired::rosmaster_pod(mpc).map(|p| p.name_any());
+    for left in masters_left(mpc, ctx, &pods, &children, keep_master.as_deref()).await? {
+        let name = left.name_any();
+        if paused {
+            withheld.push(format!("let go of ROS master pod {name}: spec.rosMaster no longer uses it"));
+        } else {
+            leave_master(mpc, ctx, &pods, &left).await?;
+        }
+    }
 
     // 1. The ROS master, and from it the URI the controller must use.
     let master = match desired::rosmaster_pod(mpc) {
         Some(want) if paused => {
-            let live = pods.get_opt(&want.name_any()).await?;
+            let live = live_master;
             match &live {
                 None => withheld.push(format!("create ROS master pod {}", want.name_any())),
                 Some(l) if desired::pod_spec_hash(l) != desired::pod_spec_hash(&want) => {
@@ -281,7 +316,24 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             }
             live
         }
-        Some(want) => match ensure_rosmaster(mpc, ctx, &pods, want.clone()).await {
+        Some(want) if shared => match ensure_shared_master(mpc, ctx, &pods, live_master, want.clone()).await {
+            Ok((p, note)) => {
+                observed_error = note;
+                p
+            }
+            Err(Error::Kube(e)) if let Some(why) = refusal(&e) => {
+                let note = format!(
+                    "the API server refused shared ROS master pod {}: {why}; fix spec.rosMaster or spec.controller (placement)",
+                    want.name_any()
+                );
+                ctx.event(mpc, EventType::Warning, "CreateRefused", "Create", note.clone())
+                    .await;
+                observed_error = Some(note);
+                pods.get_opt(&want.name_any()).await?
+            }
+            Err(e) => return Err(e),
+        },
+        Some(want) => match ensure_rosmaster(mpc, ctx, &pods, live_master, want.clone()).await {
             Ok(p) => Some(p),
             Err(Error::Kube(e)) if let Some(why) = refusal(&e) => {
                 let note = format!(
@@ -295,19 +347,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             }
             Err(e) => return Err(e),
         },
-        None => {
-            let name = desired::rosmaster_pod_name(mpc);
-            if let Some(stale) = pods.get_opt(&name).await?
-                && owned_by(&stale, mpc)
-            {
-                if paused {
-                    withheld.push(format!("delete ROS master pod {name}: rosMaster.managed is false"));
-                } else {
-                    pods.delete(&name, &DeleteParams::default()).await?;
-                }
-            }
-            None
-        }
+        None => None,
     };
     let master_ready = master.as_ref().is_none_or(status::is_ready);
     let master_ip = master.as_ref().and_then(|p| p.status.as_ref()?.host_ip.clone());
@@ -321,11 +361,15 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     let mut shadow_pod = None;
     let mut soon = false;
     let mut next_evaluation = None;
+    let mut probing = false;
     let update = desired::revision(mpc);
     let update_revision = Some(update.hash.clone());
-    let mut history = list_history(mpc, &history_api).await?;
-    record_revision(mpc, &history_api, &mut history, &update).await?;
-    let live_pods = list_mpc_pods(mpc, &pods).await?;
+    let mut history = list_history(mpc, ctx, &history_api).await?;
+    record_revision(mpc, ctx, &history_api, &mut history, &update).await?;
+    let live_pods: Vec<Pod> = children
+        .into_iter()
+        .filter(|p| p.labels().get(LABEL_COMPONENT).map(String::as_str) == Some("mpc"))
+        .collect();
     if let (Some(uri), true) = (&master_uri, master_ready) {
         let mut state = RolloutState::from_status(mpc.status.as_ref());
         if let Some(stable) = state.stable.clone()
@@ -415,7 +459,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             .filter_map(|p| desired::pod_revision(p).map(str::to_owned))
             .collect();
         let made = create_pods(mpc, ctx, &planned.create, &update, &history, uri).await?;
-        repair_pods(mpc, &pods, &live_pods, &update, &history).await?;
+        repair_pods(mpc, ctx, &pods, &live_pods, &update, &history).await?;
         observed_error = observed_error.or(made.error);
         keep_configs.extend(made.revisions);
 
@@ -455,14 +499,17 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         let keep_configs: Vec<&str> = keep_configs.iter().map(String::as_str).collect();
         prune_config_maps(mpc, ctx, &config_maps, &keep_configs).await?;
         for old in revisions::to_prune(&history, &keep, mpc.spec.rollout.revision_history_limit) {
-            history_api.delete(&old.name_any(), &DeleteParams::default()).await?;
+            delete_child(mpc, ctx, Kind::ControllerRevision, &history_api, &old.name_any()).await?;
         }
         soon |= planned.soon;
-        next_evaluation = Some(Duration::from_secs_f64(plan::next_evaluation_in(
-            &planned.state,
-            slo_spec,
-            jiff::Timestamp::now(),
-        )));
+        next_evaluation = plan::next_evaluation_in(&planned.state, slo_spec, jiff::Timestamp::now())
+            .map(Duration::from_secs_f64);
+        // Nothing is evaluated yet and a pod runs: its status endpoint is read again soon
+        // (it may report ready before its pod does).
+        probing = live_pods.iter().any(|p| {
+            p.metadata.deletion_timestamp.is_none()
+                && p.status.as_ref().and_then(|s| s.phase.as_deref()) == Some("Running")
+        });
         rollout_state = Some(planned.state);
     } else if master_uri.is_none() && !mpc.spec.ros_master.managed {
         observed_error = Some("rosMaster.uri is not set".to_owned());
@@ -487,7 +534,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
 
     // Pods and ConfigMaps are watched; the SLOs are evaluated on a timer.
     let ready = status::find(&new_status.conditions, status::READY).is_some_and(|c| c.status == "True");
-    let fallback = if soon {
+    let fallback = if soon || (probing && next_evaluation.is_none()) {
         Duration::from_secs(1)
     } else if ready {
         Duration::from_secs(300)
@@ -695,11 +742,7 @@ async fn hand_over(mpc: &MpcController, ctx: &Context, planned: &mut plan::Plan)
 async fn delete_pods(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, names: &[String]) -> Result<(), Error> {
     for name in names {
         info!(mpccontroller = %mpc.name_any(), pod = %name, "deleting an MPC pod in shadow");
-        match pods.delete(name, &DeleteParams::default()).await {
-            Ok(_) => {}
-            Err(kube::Error::Api(e)) if e.code == 404 => {}
-            Err(e) => return Err(e.into()),
-        }
+        delete_child(mpc, ctx, Kind::Pod, pods, name).await?;
         ctx.event(
             mpc,
             EventType::Normal,
@@ -756,6 +799,7 @@ async fn create_pods(
             Ok(_) => {
                 pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
                     .await
+                    .inspect(|p| ctx.expectations.wrote_object(Kind::Pod, &mpc.name_any(), p))
             }
             Err(e) => Err(e),
         };
@@ -800,6 +844,7 @@ async fn create_pods(
 /// containers cannot change; where the master was when it was made is the pod's own).
 async fn repair_pods(
     mpc: &MpcController,
+    ctx: &Context,
     pods: &Api<Pod>,
     live: &[Pod],
     update: &desired::Revision,
@@ -842,8 +887,10 @@ async fn repair_pods(
             .flatten()
             .any(|(k, v)| pod.labels().get(k) != Some(v));
         if drifted {
-            pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+            let applied = pods
+                .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
                 .await?;
+            ctx.expectations.wrote_object(Kind::Pod, &mpc.name_any(), &applied);
         }
     }
     Ok(())
@@ -930,14 +977,78 @@ fn crashed(pod: &Pod) -> Option<String> {
     })
 }
 
-/// The MPC pods of an MpcController.
-async fn list_mpc_pods(mpc: &MpcController, api: &Api<Pod>) -> Result<Vec<Pod>, Error> {
-    list_owned(
-        mpc,
-        api,
-        &format!("{LABEL_CONTROLLER}={},{LABEL_COMPONENT}=mpc", mpc.name_any()),
-    )
-    .await
+/// The MpcController as this pass must see it: the cached copy when it shows this
+/// operator's last write of it (its status), else read fresh. `None`: it is gone.
+async fn current_mpc(
+    cached: &MpcController,
+    ctx: &Context,
+    api: &Api<MpcController>,
+) -> Result<Option<MpcController>, Error> {
+    let (ns, name) = (cached.namespace().unwrap_or_default(), cached.name_any());
+    let version = cached.resource_version();
+    if ctx.caches.get().is_some()
+        && ctx
+            .expectations
+            .cache_shows(Kind::MpcController, &ns, &name, |_| version.clone())
+    {
+        ctx.metrics.observe_read("mpccontrollers", true);
+        return Ok(Some(cached.clone()));
+    }
+    ctx.metrics.observe_read("mpccontrollers", false);
+    Ok(api.get_opt(&name).await?)
+}
+
+/// The pods of an MpcController (its ROS master and its MPC pods): from the cache when it
+/// shows every write of this controller's reconciles, else listed fresh.
+async fn read_pods(mpc: &MpcController, ctx: &Context, api: &Api<Pod>) -> Result<Vec<Pod>, Error> {
+    let (ns, name) = (mpc.namespace().unwrap_or_default(), mpc.name_any());
+    if let Some(c) = ctx.caches.get()
+        && ctx.expectations.cache_shows(Kind::Pod, &ns, &name, |pod| {
+            c.pods
+                .get(&ObjectRef::new(pod).within(&ns))
+                .and_then(|p| p.resource_version())
+        })
+    {
+        ctx.metrics.observe_read("pods", true);
+        return Ok(from_cache(&c.pods, mpc));
+    }
+    ctx.metrics.observe_read("pods", false);
+    list_owned(mpc, api, &format!("{LABEL_CONTROLLER}={name}")).await
+}
+
+/// The objects of `store` that `mpc` owns and that carry its label.
+fn from_cache<K>(store: &Store<K>, mpc: &MpcController) -> Vec<K>
+where
+    K: Resource<DynamicType = ()> + Clone,
+{
+    let name = mpc.name_any();
+    store
+        .state()
+        .iter()
+        .filter(|o| {
+            o.meta().namespace == mpc.namespace()
+                && o.meta().labels.as_ref().and_then(|l| l.get(LABEL_CONTROLLER)) == Some(&name)
+                && owned_by(o.as_ref(), mpc)
+        })
+        .map(|o| o.as_ref().clone())
+        .collect()
+}
+
+/// Deletes a child of `mpc` (gone already counts) and remembers what the deletion left.
+async fn delete_child<K>(mpc: &MpcController, ctx: &Context, kind: Kind, api: &Api<K>, name: &str) -> Result<(), Error>
+where
+    K: Resource + Clone + serde::de::DeserializeOwned + std::fmt::Debug,
+{
+    let ns = mpc.namespace().unwrap_or_default();
+    let left = match api.delete(name, &DeleteParams::default()).await {
+        // Deleting gracefully: the object stays, with its deletion timestamp, at a version.
+        Ok(either::Either::Left(obj)) => obj.resource_version().map_or(Written::Gone, Written::At),
+        Ok(either::Either::Right(_)) => Written::Gone,
+        Err(kube::Error::Api(e)) if e.code == 404 => Written::Gone,
+        Err(e) => return Err(e.into()),
+    };
+    ctx.expectations.wrote(kind, &ns, &mpc.name_any(), name, left);
+    Ok(())
 }
 
 /// The objects `selector` finds that `mpc` owns.
@@ -980,8 +1091,11 @@ async fn write_status(
             "kind": "MpcController",
             "status": new_status,
         });
-        api.patch_status(&mpc.name_any(), &apply_params(), &Patch::Apply(&patch))
+        let written = api
+            .patch_status(&mpc.name_any(), &apply_params(), &Patch::Apply(&patch))
             .await?;
+        ctx.expectations
+            .wrote_object(Kind::MpcController, &mpc.name_any(), &written);
     }
     ctx.metrics.observe_status(mpc, &new_status);
     Ok(new_status)
@@ -1310,9 +1424,26 @@ fn revision_ref(mpc: &MpcController, hash: &str) -> Option<ObjectReference> {
     })
 }
 
-/// The ControllerRevisions of an MpcController.
-async fn list_history(mpc: &MpcController, api: &Api<ControllerRevision>) -> Result<Vec<ControllerRevision>, Error> {
-    list_owned(mpc, api, &format!("{LABEL_CONTROLLER}={}", mpc.name_any())).await
+/// The ControllerRevisions of an MpcController: from the cache when it shows every write
+/// of this controller's reconciles, else listed fresh.
+async fn list_history(
+    mpc: &MpcController,
+    ctx: &Context,
+    api: &Api<ControllerRevision>,
+) -> Result<Vec<ControllerRevision>, Error> {
+    let (ns, name) = (mpc.namespace().unwrap_or_default(), mpc.name_any());
+    if let Some(c) = ctx.caches.get()
+        && ctx.expectations.cache_shows(Kind::ControllerRevision, &ns, &name, |cr| {
+            c.revisions
+                .get(&ObjectRef::new(cr).within(&ns))
+                .and_then(|r| r.resource_version())
+        })
+    {
+        ctx.metrics.observe_read("controllerrevisions", true);
+        return Ok(from_cache(&c.revisions, mpc));
+    }
+    ctx.metrics.observe_read("controllerrevisions", false);
+    list_owned(mpc, api, &format!("{LABEL_CONTROLLER}={name}")).await
 }
 
 /// The revision of `hash`: the spec's own, or the one its ControllerRevision holds.
@@ -1333,6 +1464,7 @@ fn revision_for(update: &desired::Revision, history: &[ControllerRevision], hash
 /// Makes sure the spec's revision has a ControllerRevision with the highest number.
 async fn record_revision(
     mpc: &MpcController,
+    ctx: &Context,
     api: &Api<ControllerRevision>,
     history: &mut Vec<ControllerRevision>,
     rev: &desired::Revision,
@@ -1346,6 +1478,8 @@ async fn record_revision(
     }
     let cr = revisions::controller_revision(mpc, rev, number);
     let applied = api.patch(&cr.name_any(), &apply_params(), &Patch::Apply(&cr)).await?;
+    ctx.expectations
+        .wrote_object(Kind::ControllerRevision, &mpc.name_any(), &applied);
     match existing {
         Some(i) => history[i] = applied,
         None => history.push(applied),
@@ -1362,13 +1496,20 @@ fn owned_by<K: Resource>(child: &K, mpc: &MpcController) -> bool {
         .is_some_and(|refs| refs.iter().any(|r| Some(&r.uid) == uid.as_ref()))
 }
 
-async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, want: Pod) -> Result<Pod, Error> {
+async fn ensure_rosmaster(
+    mpc: &MpcController,
+    ctx: &Context,
+    pods: &Api<Pod>,
+    live: Option<Pod>,
+    want: Pod,
+) -> Result<Pod, Error> {
     let name = want.name_any();
     let want_hash = desired::pod_spec_hash(&want).map(str::to_owned);
-    match pods.get_opt(&name).await? {
+    let owner = mpc.name_any();
+    match live {
         Some(live) if live.metadata.deletion_timestamp.is_some() => Ok(live),
         Some(live) if desired::pod_spec_hash(&live).map(str::to_owned) != want_hash => {
-            pods.delete(&name, &DeleteParams::default()).await?;
+            delete_child(mpc, ctx, Kind::Pod, pods, &name).await?;
             ctx.event_about(
                 mpc,
                 Some(live.object_ref(&())),
@@ -1391,10 +1532,13 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
             if pods::carries(&live, &want) {
                 return Ok(live);
             }
-            Ok(pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?)
+            let applied = pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?;
+            ctx.expectations.wrote_object(Kind::Pod, &owner, &applied);
+            Ok(applied)
         }
         None => {
             let created = pods.patch(&name, &apply_params(), &Patch::Apply(&want)).await?;
+            ctx.expectations.wrote_object(Kind::Pod, &owner, &created);
             ctx.event_about(
                 mpc,
                 Some(created.object_ref(&())),
@@ -1406,6 +1550,169 @@ async fn ensure_rosmaster(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, w
             .await;
             Ok(created)
         }
+    }
+}
+
+/// One pod by name: from the cache when there is one (used for a shared ROS master, which
+/// no one controller's writes can vouch for: a lagging view costs only an apply that
+/// changes nothing), else read fresh.
+async fn read_pod(ctx: &Context, pods: &Api<Pod>, ns: &str, name: &str) -> Result<Option<Pod>, Error> {
+    match ctx.caches.get() {
+        Some(c) => Ok(c
+            .pods
+            .get(&ObjectRef::new(name).within(ns))
+            .map(|p| p.as_ref().clone())),
+        None => Ok(pods.get_opt(name).await?),
+    }
+}
+
+/// The ROS master pods `mpc` has a part in but no longer uses: its own dedicated one
+/// (among `children`) and shared ones that list it as an owner.
+async fn masters_left(
+    mpc: &MpcController,
+    ctx: &Context,
+    pods: &Api<Pod>,
+    children: &[Pod],
+    keep: Option<&str>,
+) -> Result<Vec<Pod>, Error> {
+    let kept = |p: &Pod| keep.is_some_and(|k| p.metadata.name.as_deref() == Some(k));
+    let mut left: Vec<Pod> = children
+        .iter()
+        .filter(|p| p.labels().get(LABEL_COMPONENT).map(String::as_str) == Some("rosmaster") && !kept(p))
+        .cloned()
+        .collect();
+    let shared: Vec<Pod> = match ctx.caches.get() {
+        Some(c) => c
+            .pods
+            .state()
+            .iter()
+            .filter(|p| p.namespace() == mpc.namespace() && p.labels().contains_key(desired::LABEL_SHARED_MASTER))
+            .map(|p| p.as_ref().clone())
+            .collect(),
+        None => {
+            pods.list(&ListParams::default().labels(desired::LABEL_SHARED_MASTER))
+                .await?
+                .items
+        }
+    };
+    left.extend(shared.into_iter().filter(|p| owned_by(p, mpc) && !kept(p)));
+    Ok(left)
+}
+
+/// Lets go of a ROS master pod: deletes it when `mpc` is its only owner, else takes back
+/// `mpc`'s part of a shared one (its owner reference, with an empty apply by its field
+/// manager) and leaves it to the others.
+async fn leave_master(mpc: &MpcController, ctx: &Context, pods: &Api<Pod>, master: &Pod) -> Result<(), Error> {
+    let name = master.name_any();
+    let others = master
+        .owner_references()
+        .iter()
+        .filter(|o| Some(&o.uid) != mpc.uid().as_ref())
+        .count();
+    if others == 0 {
+        info!(mpccontroller = %mpc.name_any(), pod = %name, "deleting a ROS master pod it no longer uses");
+        return delete_child(mpc, ctx, Kind::Pod, pods, &name).await;
+    }
+    info!(mpccontroller = %mpc.name_any(), pod = %name, others, "leaving a shared ROS master pod");
+    let nothing = json!({"apiVersion": "v1", "kind": "Pod", "metadata": {"name": name}});
+    match pods.patch(&name, &sharer_params(mpc), &Patch::Apply(&nothing)).await {
+        Ok(_) => Ok(()),
+        Err(kube::Error::Api(e)) if e.code == 404 => Ok(()),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// The field manager of one sharer of a shared ROS master: each owns its own owner
+/// reference, all of them the spec they agree on. Never forced: a sharer asking for
+/// another spec gets a conflict, not the master of the others restarted.
+fn sharer_params(mpc: &MpcController) -> PatchParams {
+    PatchParams::apply(&format!("{FIELD_MANAGER}/{}", mpc.name_any()))
+}
+
+/// Makes sure the shared ROS master `want` runs and lists `mpc` among its owners. A
+/// master whose spec this controller no longer agrees with is replaced only when it is the
+/// only sharer; otherwise it stays, and the second value says why.
+async fn ensure_shared_master(
+    mpc: &MpcController,
+    ctx: &Context,
+    pods: &Api<Pod>,
+    live: Option<Pod>,
+    mut want: Pod,
+) -> Result<(Option<Pod>, Option<String>), Error> {
+    let name = want.name_any();
+    let owner = mpc.name_any();
+    let port = mpc.spec.ros_master.port;
+    let disagree = |why: String| {
+        format!(
+            "shared ROS master pod {name} runs another spec than this MpcController asks for ({why}); the MpcControllers sharing port {port} must agree on rosMaster.image, rosMaster.resources and the placement: change them together, or give this one another port"
+        )
+    };
+    if let Some(live) = &live {
+        if live.metadata.deletion_timestamp.is_some() {
+            return Ok((Some(live.clone()), None));
+        }
+        if desired::pod_spec_hash(live) != desired::pod_spec_hash(&want) {
+            let others = live
+                .owner_references()
+                .iter()
+                .any(|o| Some(&o.uid) != mpc.uid().as_ref());
+            if others {
+                return Ok((Some(live.clone()), Some(disagree("its spec hash differs".into()))));
+            }
+            delete_child(mpc, ctx, Kind::Pod, pods, &name).await?;
+            ctx.event_about(
+                mpc,
+                Some(live.object_ref(&())),
+                EventType::Normal,
+                "Replacing",
+                "Replace",
+                format!("replacing shared ROS master pod {name}: its spec changed and no other MpcController shares it"),
+            )
+            .await;
+            return Ok((Some(live.clone()), None));
+        }
+        // Its placement is the one it was made with.
+        if let (Some(w), Some(l)) = (want.spec.as_mut(), live.spec.as_ref()) {
+            w.node_selector = l.node_selector.clone();
+            w.tolerations = l.tolerations.clone();
+        }
+        let listed = live
+            .owner_references()
+            .iter()
+            .any(|o| Some(&o.uid) == mpc.uid().as_ref());
+        let labelled = want
+            .labels()
+            .iter()
+            .all(|(k, v)| live.labels().get(k) == Some(v));
+        if listed && labelled {
+            return Ok((Some(live.clone()), None));
+        }
+    }
+    match pods.patch(&name, &sharer_params(mpc), &Patch::Apply(&want)).await {
+        Ok(applied) => {
+            ctx.expectations.wrote_object(Kind::Pod, &owner, &applied);
+            if live.is_none() {
+                ctx.event_about(
+                    mpc,
+                    Some(applied.object_ref(&())),
+                    EventType::Normal,
+                    "SharingMaster",
+                    "Share",
+                    format!("shares ROS master pod {name} (port {port})"),
+                )
+                .await;
+            }
+            Ok((Some(applied), None))
+        }
+        Err(kube::Error::Api(e)) if e.code == 409 => {
+            let live = match live {
+                Some(l) => Some(l),
+                None => pods.get_opt(&name).await?,
+            };
+            let note = Some(disagree(e.message.clone()));
+            Ok((live, note))
+        }
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -1453,6 +1760,12 @@ pub fn error_policy(mpc: Arc<MpcController>, error: &Error, ctx: Arc<Context>) -
 }
 
 /// Runs the controller until `shutdown` resolves.
+///
+/// An MpcController is reconciled when its spec, labels or annotations change (a spec
+/// edit, `kubectl mpc promote`, pause), when one of its pods or ConfigMaps changes, when
+/// its namespace does, and on the timer its last pass asked for (the next SLO evaluation,
+/// or a check soon while something is in flight). A status write, this operator's own
+/// every other second, is no reason to reconcile again.
 pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = ()> + Send + Sync + 'static) {
     let owned = watcher::Config::default().labels(desired::LABEL_CONTROLLER);
     let namespace_watch = match &ctx.namespace {
@@ -1462,30 +1775,55 @@ pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = 
     let (namespaces, ns_task) = cache(Api::<Namespace>::all(ctx.client.clone()), namespace_watch);
     let (nodes, nodes_task) = cache(Api::<Node>::all(ctx.client.clone()), watcher::Config::default());
     let (config_maps, cm_task) = cache(ctx.api::<ConfigMap>(), owned.clone());
+    let (revisions, cr_task) = cache(ctx.api::<ControllerRevision>(), owned.clone());
+    // The pods and MpcControllers are watched once: the watch that triggers reconciles
+    // also fills the store a reconcile reads.
+    let (pods, pod_writer) = reflector::store();
+    let pod_stream = watcher(ctx.api::<Pod>(), owned.clone())
+        .default_backoff()
+        .reflect(pod_writer)
+        .touched_objects();
+    let (mpc_controllers, mpc_writer) = reflector::store();
+    let changes = predicates::generation
+        .combine(predicates::annotations)
+        .combine(predicates::labels);
+    let mpc_stream = watcher(ctx.api::<MpcController>(), watcher::Config::default())
+        .default_backoff()
+        .reflect(mpc_writer)
+        .applied_objects()
+        .predicate_filter(changes, PredicateConfig::default());
     let caches = Caches {
         namespaces,
         nodes,
         config_maps,
+        mpc_controllers: mpc_controllers.clone(),
+        pods,
+        revisions,
     };
     let filling = {
         let ctx = ctx.clone();
         tokio::spawn(async move {
-            let ready = futures::future::try_join3(
-                caches.namespaces.wait_until_ready(),
-                caches.nodes.wait_until_ready(),
-                caches.config_maps.wait_until_ready(),
-            )
+            let ready = futures::future::try_join_all([
+                caches.namespaces.wait_until_ready().boxed(),
+                caches.nodes.wait_until_ready().boxed(),
+                caches.config_maps.wait_until_ready().boxed(),
+                caches.revisions.wait_until_ready().boxed(),
+                caches.pods.wait_until_ready().boxed(),
+                caches.mpc_controllers.wait_until_ready().boxed(),
+            ])
             .await;
             match ready {
                 Ok(_) => {
-                    info!("watch caches filled: namespaces, nodes and ConfigMaps are read from them");
+                    info!(
+                        "watch caches filled: MpcControllers, pods, ControllerRevisions, ConfigMaps, namespaces and nodes are read from them"
+                    );
                     let _ = ctx.caches.set(caches);
                 }
                 Err(e) => warn!(error = %e, "a watch cache was dropped before it filled"),
             }
         })
     };
-    let controller = Controller::new(ctx.api::<MpcController>(), watcher::Config::default());
+    let controller = Controller::for_stream(mpc_stream, mpc_controllers);
     // A namespace labelled (or unlabelled) later: its MpcControllers are reconciled again.
     let store = controller.store();
     let namespaces = match &ctx.namespace {
@@ -1493,7 +1831,7 @@ pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = 
         None => watcher::Config::default(),
     };
     controller
-        .owns(ctx.api::<Pod>(), owned.clone())
+        .owns_stream(pod_stream)
         .owns(ctx.api::<ConfigMap>(), owned)
         .watches(
             Api::<Namespace>::all(ctx.client.clone()),
@@ -1517,7 +1855,7 @@ pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = 
             }
         })
         .await;
-    for task in [ns_task, nodes_task, cm_task, filling] {
+    for task in [ns_task, nodes_task, cm_task, cr_task, filling] {
         task.abort();
     }
     info!("controller stopped");

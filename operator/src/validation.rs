@@ -134,6 +134,12 @@ pub fn validate(mpc: &MpcController) -> Result<(), InvalidField> {
         }
         _ => {}
     }
+    if m.shared && !m.managed {
+        return Err(invalid(
+            "spec.rosMaster.shared",
+            "shares a master the operator manages: set rosMaster.managed to true (an external master named by rosMaster.uri can be shared as it is)",
+        ));
+    }
     if let Some(uri) = &m.uri {
         let rest = uri.strip_prefix("http://").or_else(|| uri.strip_prefix("https://"));
         let host_port = rest.map(|r| r.strip_suffix('/').unwrap_or(r));
