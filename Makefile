@@ -77,7 +77,9 @@ fuzz:
 # own MpcController, ROS master and MPC pod, flown together for 30 s (EDGE_MPC_SCALE_SECONDS)
 # by one simulator process; per K the UAVs' numbers, CPU and memory per pod, the operator's
 # CPU, memory and API requests, the node's load. Table, JSON and scale.png in target/scale
-# (EDGE_MPC_SCALE_OUT).
+# (EDGE_MPC_SCALE_OUT). Then the operator at rest with EDGE_MPC_SCALE_IDLE (300)
+# MpcControllers that cannot fly: its memory, the time until each has a status, its
+# requests and reconciles per second.
 scale: images
 	$(CARGO) test -p edge-mpc-e2e --test scale -- --ignored --nocapture --test-threads=1
 

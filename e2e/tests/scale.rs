@@ -552,7 +552,10 @@ fn api_requests_by_resource(metrics: &str) -> BTreeMap<String, f64> {
 fn metric_sum(metrics: &str, name: &str) -> f64 {
     metrics
         .lines()
-        .filter(|l| l.strip_prefix(name).is_some_and(|r| r.starts_with('{') || r.starts_with(' ')))
+        .filter(|l| {
+            l.strip_prefix(name)
+                .is_some_and(|r| r.starts_with('{') || r.starts_with(' '))
+        })
         .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
         .sum()
 }
@@ -599,7 +602,11 @@ async fn operator_at_rest(client: &kube::Client, n: usize, rest_s: f64) -> anyho
             let with_status = list
                 .items
                 .iter()
-                .filter(|m| m.status.as_ref().is_some_and(|s| s.conditions.iter().any(|c| c.type_ == "Ready")))
+                .filter(|m| {
+                    m.status
+                        .as_ref()
+                        .is_some_and(|s| s.conditions.iter().any(|c| c.type_ == "Ready"))
+                })
                 .count();
             Ok((with_status == n).then_some(()))
         },
@@ -622,7 +629,8 @@ async fn operator_at_rest(client: &kube::Client, n: usize, rest_s: f64) -> anyho
         .map(|(k, v)| (k.clone(), (v - a.get(k).copied().unwrap_or(0.0)) / dt))
         .filter(|(_, v)| *v > 0.0)
         .collect();
-    let reconciles = metric_sum(&m1, "edge_mpc_operator_reconciles_total") - metric_sum(&m0, "edge_mpc_operator_reconciles_total");
+    let reconciles =
+        metric_sum(&m1, "edge_mpc_operator_reconciles_total") - metric_sum(&m0, "edge_mpc_operator_reconciles_total");
     let point = AtRest {
         controllers: n,
         all_have_status_s,
@@ -633,8 +641,14 @@ async fn operator_at_rest(client: &kube::Client, n: usize, rest_s: f64) -> anyho
         by_resource,
     };
     println!(
-        "SCALE-AT-REST: {n} MpcControllers: every one has a status after {:.1} s; at rest over {dt:.0} s: operator {:.1}% of a core, {:.0} MiB, {:.2} API req/s {:?}, {:.1} reconciles/s",
-        point.all_have_status_s, point.cpu_pct, point.memory_mib, point.api_rps, point.by_resource, point.reconciles_per_s
+        "SCALE-AT-REST: {} MpcControllers: every one has a status after {:.1} s; at rest over {dt:.0} s: operator {:.1}% of a core, {:.0} MiB, {:.2} API req/s {:?}, {:.1} reconciles/s",
+        point.controllers,
+        point.all_have_status_s,
+        point.cpu_pct,
+        point.memory_mib,
+        point.api_rps,
+        point.by_resource,
+        point.reconciles_per_s
     );
     let mut operator = operator;
     ns.delete().await?;
@@ -666,8 +680,15 @@ async fn idle_controllers_cost_the_operator_no_reads_and_no_writes_at_rest() -> 
     let client = client().await?;
     install_crd(&client).await?;
     let p = operator_at_rest(&client, 20, 15.0).await?;
-    assert!(p.reconciles_per_s > 0.0, "the idle controllers are still reconciled: {p:?}");
-    let touching = |r: &str| ["mpccontrollers", "pods", "controllerrevisions", "configmaps"].iter().any(|k| r.ends_with(&format!(" {k}")) || r.ends_with(&format!(" {k}/status")));
+    assert!(
+        p.reconciles_per_s > 0.0,
+        "the idle controllers are still reconciled: {p:?}"
+    );
+    let touching = |r: &str| {
+        ["mpccontrollers", "pods", "controllerrevisions", "configmaps"]
+            .iter()
+            .any(|k| r.ends_with(&format!(" {k}")) || r.ends_with(&format!(" {k}/status")))
+    };
     let at_rest: Vec<(&String, &f64)> = p
         .by_resource
         .iter()

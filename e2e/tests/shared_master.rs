@@ -11,8 +11,8 @@ use std::time::Duration;
 use edge_mpc_e2e::*;
 use k8s_openapi::api::core::v1::{Pod, ResourceRequirements};
 use k8s_openapi::apimachinery::pkg::api::resource::Quantity;
-use kube::api::{DeleteParams, ListParams};
 use kube::ResourceExt;
+use kube::api::{DeleteParams, ListParams};
 
 const MASTERS: &str = "app.kubernetes.io/component=rosmaster";
 
@@ -54,7 +54,10 @@ async fn controllers_share_one_master_that_lives_while_any_of_them_does() -> any
         master.owner_references()
     );
     let (a, b) = (ns.status("uav-a").await?, ns.status("uav-b").await?);
-    assert!(a.ros_master_uri.is_some() && a.ros_master_uri == b.ros_master_uri, "{a:?} {b:?}");
+    assert!(
+        a.ros_master_uri.is_some() && a.ros_master_uri == b.ros_master_uri,
+        "{a:?} {b:?}"
+    );
     let node = node_ip(&client).await?;
     let state = ros_master_system_state((node, master_port).into()).await?;
     assert!(
@@ -74,7 +77,10 @@ async fn controllers_share_one_master_that_lives_while_any_of_them_does() -> any
         Duration::from_secs(60),
         || async {
             let s = ns.status("uav-c").await?;
-            Ok(s.conditions.iter().find(|c| c.message.contains("must agree")).map(|c| c.message.clone()))
+            Ok(s.conditions
+                .iter()
+                .find(|c| c.message.contains("must agree"))
+                .map(|c| c.message.clone()))
         },
         || async { "uav-c's status to say that the sharers must agree".to_owned() },
     )

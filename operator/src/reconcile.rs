@@ -297,7 +297,9 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     for left in masters_left(mpc, ctx, &pods, &children, keep_master.as_deref()).await? {
         let name = left.name_any();
         if paused {
-            withheld.push(format!("let go of ROS master pod {name}: spec.rosMaster no longer uses it"));
+            withheld.push(format!(
+                "let go of ROS master pod {name}: spec.rosMaster no longer uses it"
+            ));
         } else {
             leave_master(mpc, ctx, &pods, &left).await?;
         }
@@ -406,6 +408,7 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
         let (observed, readings) = observe_mpc_pods(mpc, ctx, &live_pods).await;
         let (evaluations, read_latency) = evaluate_due(mpc, ctx, &state, &observed, &readings, now);
         latency = read_latency;
+        let evaluated = !evaluations.is_empty();
 
         let world = plan::World {
             update: &update.hash,
@@ -502,8 +505,13 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             delete_child(mpc, ctx, Kind::ControllerRevision, &history_api, &old.name_any()).await?;
         }
         soon |= planned.soon;
-        next_evaluation = plan::next_evaluation_in(&planned.state, slo_spec, jiff::Timestamp::now())
-            .map(Duration::from_secs_f64);
+        next_evaluation =
+            plan::next_evaluation_in(&planned.state, slo_spec, jiff::Timestamp::now()).map(Duration::from_secs_f64);
+        // An evaluation due with no pod to evaluate (none made, none ready) waits for one:
+        // the pod watch brings the pass that can make it, not a timer every 50 ms.
+        if !evaluated && !live_pods.iter().any(pods::is_ready) {
+            next_evaluation = None;
+        }
         // Nothing is evaluated yet and a pod runs: its status endpoint is read again soon
         // (it may report ready before its pod does).
         probing = live_pods.iter().any(|p| {
@@ -514,6 +522,13 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
     } else if master_uri.is_none() && !mpc.spec.ros_master.managed {
         observed_error = Some("rosMaster.uri is not set".to_owned());
     }
+
+    // What is in flight waits only on pods that do not run yet (unschedulable, pulling):
+    // their watch brings the next pass, no 1 s poll.
+    let on_pod_events = !probing
+        && rollout_state
+            .as_ref()
+            .is_none_or(|s| s.preflight.is_none() && s.handover.is_none());
 
     // 3. Status.
     let observed = Observed {
@@ -534,14 +549,16 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
 
     // Pods and ConfigMaps are watched; the SLOs are evaluated on a timer.
     let ready = status::find(&new_status.conditions, status::READY).is_some_and(|c| c.status == "True");
-    let fallback = if soon || (probing && next_evaluation.is_none()) {
+    let fallback = if (soon && !on_pod_events) || (probing && next_evaluation.is_none()) {
         Duration::from_secs(1)
     } else if ready {
         Duration::from_secs(300)
     } else {
         Duration::from_secs(5)
     };
-    Ok(Action::requeue(next_evaluation.map_or(fallback, |d| d.min(fallback))))
+    let again = next_evaluation.map_or(fallback, |d| d.min(fallback));
+    debug!(mpccontroller = %mpc.name_any(), again = ?again, "next pass");
+    Ok(Action::requeue(again))
 }
 
 /// An Event for what was asked by hand, and what came of it.
@@ -796,11 +813,10 @@ async fn create_pods(
             .patch(&cm.name_any(), &apply_params(), &Patch::Apply(&cm))
             .await
         {
-            Ok(_) => {
-                pods.patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
-                    .await
-                    .inspect(|p| ctx.expectations.wrote_object(Kind::Pod, &mpc.name_any(), p))
-            }
+            Ok(_) => pods
+                .patch(&want.name_any(), &apply_params(), &Patch::Apply(&want))
+                .await
+                .inspect(|p| ctx.expectations.wrote_object(Kind::Pod, &mpc.name_any(), p)),
             Err(e) => Err(e),
         };
         let created = match applied {
@@ -1433,11 +1449,13 @@ async fn list_history(
 ) -> Result<Vec<ControllerRevision>, Error> {
     let (ns, name) = (mpc.namespace().unwrap_or_default(), mpc.name_any());
     if let Some(c) = ctx.caches.get()
-        && ctx.expectations.cache_shows(Kind::ControllerRevision, &ns, &name, |cr| {
-            c.revisions
-                .get(&ObjectRef::new(cr).within(&ns))
-                .and_then(|r| r.resource_version())
-        })
+        && ctx
+            .expectations
+            .cache_shows(Kind::ControllerRevision, &ns, &name, |cr| {
+                c.revisions
+                    .get(&ObjectRef::new(cr).within(&ns))
+                    .and_then(|r| r.resource_version())
+            })
     {
         ctx.metrics.observe_read("controllerrevisions", true);
         return Ok(from_cache(&c.revisions, mpc));
@@ -1558,10 +1576,7 @@ async fn ensure_rosmaster(
 /// changes nothing), else read fresh.
 async fn read_pod(ctx: &Context, pods: &Api<Pod>, ns: &str, name: &str) -> Result<Option<Pod>, Error> {
     match ctx.caches.get() {
-        Some(c) => Ok(c
-            .pods
-            .get(&ObjectRef::new(name).within(ns))
-            .map(|p| p.as_ref().clone())),
+        Some(c) => Ok(c.pods.get(&ObjectRef::new(name).within(ns)).map(|p| p.as_ref().clone())),
         None => Ok(pods.get_opt(name).await?),
     }
 }
@@ -1666,7 +1681,9 @@ async fn ensure_shared_master(
                 EventType::Normal,
                 "Replacing",
                 "Replace",
-                format!("replacing shared ROS master pod {name}: its spec changed and no other MpcController shares it"),
+                format!(
+                    "replacing shared ROS master pod {name}: its spec changed and no other MpcController shares it"
+                ),
             )
             .await;
             return Ok((Some(live.clone()), None));
@@ -1680,10 +1697,7 @@ async fn ensure_shared_master(
             .owner_references()
             .iter()
             .any(|o| Some(&o.uid) == mpc.uid().as_ref());
-        let labelled = want
-            .labels()
-            .iter()
-            .all(|(k, v)| live.labels().get(k) == Some(v));
+        let labelled = want.labels().iter().all(|(k, v)| live.labels().get(k) == Some(v));
         if listed && labelled {
             return Ok((Some(live.clone()), None));
         }
@@ -1759,6 +1773,17 @@ pub fn error_policy(mpc: Arc<MpcController>, error: &Error, ctx: Arc<Context>) -
     Action::requeue(Duration::from_secs(5))
 }
 
+/// Waits until `store` has listed its objects once.
+async fn filled<K>(name: &'static str, store: &Store<K>) -> Result<(), reflector::store::WriterDropped>
+where
+    K: Resource + Clone + 'static,
+    K::DynamicType: Eq + std::hash::Hash + Clone,
+{
+    let ready = store.wait_until_ready().await;
+    debug!(cache = name, filled = ready.is_ok(), "a watch cache has listed");
+    ready
+}
+
 /// Runs the controller until `shutdown` resolves.
 ///
 /// An MpcController is reconciled when its spec, labels or annotations change (a spec
@@ -1804,12 +1829,12 @@ pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = 
         let ctx = ctx.clone();
         tokio::spawn(async move {
             let ready = futures::future::try_join_all([
-                caches.namespaces.wait_until_ready().boxed(),
-                caches.nodes.wait_until_ready().boxed(),
-                caches.config_maps.wait_until_ready().boxed(),
-                caches.revisions.wait_until_ready().boxed(),
-                caches.pods.wait_until_ready().boxed(),
-                caches.mpc_controllers.wait_until_ready().boxed(),
+                filled("namespaces", &caches.namespaces).boxed(),
+                filled("nodes", &caches.nodes).boxed(),
+                filled("configmaps", &caches.config_maps).boxed(),
+                filled("controllerrevisions", &caches.revisions).boxed(),
+                filled("pods", &caches.pods).boxed(),
+                filled("mpccontrollers", &caches.mpc_controllers).boxed(),
             ])
             .await;
             match ready {
