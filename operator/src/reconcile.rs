@@ -1834,7 +1834,10 @@ pub async fn run(ctx: Arc<Context>, shutdown: impl std::future::Future<Output = 
                 filled("configmaps", &caches.config_maps).boxed(),
                 filled("controllerrevisions", &caches.revisions).boxed(),
                 filled("pods", &caches.pods).boxed(),
-                filled("mpccontrollers", &caches.mpc_controllers).boxed(),
+                // Not the MpcController store: the controller waits on it before its first
+                // pass (no pass runs on an unlisted one), and a store's readiness wakes
+                // only the last task that waits on it; a second waiter here would leave
+                // one of the two asleep.
             ])
             .await;
             match ready {
