@@ -81,7 +81,7 @@ fuzz:
 # MpcControllers that cannot fly: its memory, the time until each has a status, its
 # requests and reconciles per second.
 scale: images
-	$(CARGO) test -p edge-mpc-e2e --test scale -- --ignored --nocapture --test-threads=1
+	EDGE_MPC_E2E_RELEASE=1 $(CARGO) test -p edge-mpc-e2e --test scale -- --ignored --nocapture --test-threads=1
 
 # The README's flight table: every trajectory without and with the paper's delays and
 # RotorS' noise on the cluster, and the comparisons (about 20 minutes).

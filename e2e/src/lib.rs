@@ -544,14 +544,21 @@ pub async fn ros_master_system_state(addr: SocketAddr) -> anyhow::Result<String>
     Ok(body)
 }
 
-/// A binary of this workspace (debug profile), built if needed.
+/// A binary of this workspace, built if needed: the debug profile, or the release one with
+/// `EDGE_MPC_E2E_RELEASE=1`.
 pub fn workspace_binary(package: &str, bin: &str) -> anyhow::Result<PathBuf> {
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| repo_root().join("target"));
-    let path = target.join("debug").join(bin);
+    // Benchmarks (`make scale`) measure the optimised build: EDGE_MPC_E2E_RELEASE=1.
+    let release = std::env::var("EDGE_MPC_E2E_RELEASE").is_ok_and(|v| v == "1");
+    let path = target.join(if release { "release" } else { "debug" }).join(bin);
+    let mut args = vec!["build", "-q", "-p", package, "--bin", bin];
+    if release {
+        args.push("--release");
+    }
     let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-        .args(["build", "-q", "-p", package, "--bin", bin])
+        .args(&args)
         .current_dir(repo_root())
         .status()?;
     if !status.success() || !path.exists() {

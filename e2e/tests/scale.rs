@@ -15,7 +15,9 @@
 //! (every UAV within 0.4 m per axis, deadline misses under 1%) with what bounds it.
 //! `EDGE_MPC_SCALE_MASTERS=per-controller,shared` flies each K a second time with one ROS
 //! master for the whole fleet (`rosMaster.shared: true`: one pod the operator runs, owned
-//! by all K).
+//! by all K). `make scale` runs the operator and the simulator as release builds
+//! (`EDGE_MPC_E2E_RELEASE=1`), then `scale_operator_at_rest`: `EDGE_MPC_SCALE_IDLE` (300)
+//! MpcControllers that cannot fly, and what the operator costs with them.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

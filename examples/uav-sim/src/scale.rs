@@ -11,7 +11,13 @@ use serde::{Deserialize, Serialize};
 use crate::fleet::FleetSummary;
 
 /// A named, coloured line of (K, value) points.
-type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+/// A curve: its name, colour, points, and whether it is a second layout's (drawn paler,
+/// with hollow markers).
+type Series = (String, RGBColor, Vec<(f64, f64)>, bool);
+
+/// Values at or below this are drawn on it: the y axes are logarithmic (a fleet that falls
+/// apart is orders of magnitude off one that flies).
+const FLOOR: f64 = 0.01;
 
 /// What a fleet of K UAVs cost and how it flew.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,21 +129,21 @@ pub fn draw_scale(points: &[ScalePoint], path: &Path) -> anyhow::Result<()> {
     let lines = |area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
                  title: &str,
                  unit: &str,
-                 series: Vec<Series<'_>>|
+                 series: Vec<Series>|
      -> anyhow::Result<()> {
         let top = series
             .iter()
             .flat_map(|s| s.2.iter().map(|p| p.1))
             .filter(|v| v.is_finite())
             .fold(0.0f64, f64::max)
-            .max(1e-3)
-            * 1.15;
+            .max(FLOOR * 10.0)
+            * 2.0;
         let mut chart = ChartBuilder::on(area)
             .caption(title, ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(36)
             .y_label_area_size(64)
-            .build_cartesian_2d(x.clone(), 0.0..top)
+            .build_cartesian_2d(x.clone(), (FLOOR..top).log_scale())
             .map_err(|e| err(&e))?;
         chart
             .configure_mesh()
@@ -145,14 +151,21 @@ pub fn draw_scale(points: &[ScalePoint], path: &Path) -> anyhow::Result<()> {
             .y_desc(unit)
             .draw()
             .map_err(|e| err(&e))?;
-        for (name, colour, pts) in series {
+        for (name, colour, pts, second) in series {
+            let pts: Vec<(f64, f64)> = pts.into_iter().map(|(k, v)| (k, v.max(FLOOR))).collect();
+            let style = if second {
+                colour.mix(0.45).stroke_width(2)
+            } else {
+                colour.stroke_width(2)
+            };
             chart
-                .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
+                .draw_series(LineSeries::new(pts.clone(), style))
                 .map_err(|e| err(&e))?
                 .label(name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            let marker = if second { style } else { colour.filled() };
             chart
-                .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 4, marker)))
                 .map_err(|e| err(&e))?;
         }
         chart
@@ -164,8 +177,31 @@ pub fn draw_scale(points: &[ScalePoint], path: &Path) -> anyhow::Result<()> {
             .map_err(|e| err(&e))?;
         Ok(())
     };
-    let pts = |f: &dyn Fn(&ScalePoint) -> Option<f64>| -> Vec<(f64, f64)> {
-        points.iter().filter_map(|p| f(p).map(|v| (p.k as f64, v))).collect()
+    // one curve per layout of the masters, in the order they were flown
+    let mut layouts: Vec<&str> = Vec::new();
+    for p in points {
+        if !layouts.contains(&p.masters.as_str()) {
+            layouts.push(&p.masters);
+        }
+    }
+    let curves = |name: &str, colour: RGBColor, f: &dyn Fn(&ScalePoint) -> Option<f64>| -> Vec<Series> {
+        layouts
+            .iter()
+            .enumerate()
+            .map(|(i, layout)| {
+                let pts = points
+                    .iter()
+                    .filter(|p| p.masters == *layout)
+                    .filter_map(|p| f(p).map(|v| (p.k as f64, v)))
+                    .collect();
+                let label = if layouts.len() > 1 {
+                    format!("{name}, {layout} masters")
+                } else {
+                    name.to_owned()
+                };
+                (label, colour, pts, i > 0)
+            })
+            .collect()
     };
     let (red, blue, green, orange) = (
         RGBColor(220, 40, 40),
@@ -177,44 +213,39 @@ pub fn draw_scale(points: &[ScalePoint], path: &Path) -> anyhow::Result<()> {
         &panels[0],
         "deadline misses and tracking (goal: misses < 1%, every axis within 0.4 m)",
         "% / cm",
-        vec![
-            (
-                "misses, worst UAV (%)",
-                red,
-                pts(&|p| Some(p.fleet.worst_miss_ratio * 100.0)),
-            ),
-            (
-                "misses, all UAVs (%)",
-                orange,
-                pts(&|p| Some(p.fleet.miss_ratio * 100.0)),
-            ),
-            (
-                "worst axis error (cm)",
-                blue,
-                pts(&|p| Some(p.fleet.worst_axis_error_m * 100.0)),
-            ),
-        ],
+        [
+            curves("misses, worst UAV (%)", red, &|p| {
+                Some(p.fleet.worst_miss_ratio * 100.0)
+            }),
+            curves("misses, all UAVs (%)", orange, &|p| Some(p.fleet.miss_ratio * 100.0)),
+            curves("worst axis error (cm)", blue, &|p| {
+                Some(p.fleet.worst_axis_error_m * 100.0)
+            }),
+        ]
+        .concat(),
     )?;
     lines(
         &panels[1],
         "worst UAV's p99 of the three delays",
         "ms",
-        vec![
-            ("d2 execution", red, pts(&|p| p.fleet.worst_execution_p99_ms)),
-            ("d1 uplink", blue, pts(&|p| p.fleet.worst_uplink_p99_ms)),
-            ("d3 downlink", green, pts(&|p| p.fleet.worst_downlink_p99_ms)),
-        ],
+        [
+            curves("d2 execution", red, &|p| p.fleet.worst_execution_p99_ms),
+            curves("d1 uplink", blue, &|p| p.fleet.worst_uplink_p99_ms),
+            curves("d3 downlink", green, &|p| p.fleet.worst_downlink_p99_ms),
+        ]
+        .concat(),
     )?;
     lines(
         &panels[2],
         "CPU",
         "% of one core (node: % of all)",
-        vec![
-            ("per MPC pod", red, pts(&|p| Some(p.controller_cpu_pct))),
-            ("per ROS master pod", blue, pts(&|p| Some(p.master_cpu_pct))),
-            ("operator", green, pts(&|p| Some(p.operator_cpu_pct))),
-            ("node", orange, pts(&|p| Some(p.node_cpu_pct))),
-        ],
+        [
+            curves("per MPC pod", red, &|p| Some(p.controller_cpu_pct)),
+            curves("per ROS master pod", blue, &|p| Some(p.master_cpu_pct)),
+            curves("operator", green, &|p| Some(p.operator_cpu_pct)),
+            curves("node", orange, &|p| Some(p.node_cpu_pct)),
+        ]
+        .concat(),
     )?;
     root.present()
         .map_err(|e| err(&e))
