@@ -318,37 +318,33 @@ async fn reconcile_inner(cached: &MpcController, ctx: &Context) -> Result<Action
             }
             live
         }
-        Some(want) if shared => match ensure_shared_master(mpc, ctx, &pods, live_master, want.clone()).await {
-            Ok((p, note)) => {
-                observed_error = note;
-                p
+        Some(want) => {
+            let ensured = if shared {
+                ensure_shared_master(mpc, ctx, &pods, live_master, want.clone()).await
+            } else {
+                ensure_rosmaster(mpc, ctx, &pods, live_master, want.clone())
+                    .await
+                    .map(|p| (Some(p), None))
+            };
+            match ensured {
+                Ok((p, note)) => {
+                    observed_error = note;
+                    p
+                }
+                Err(Error::Kube(e)) if let Some(why) = refusal(&e) => {
+                    let note = format!(
+                        "the API server refused {}ROS master pod {}: {why}; fix spec.rosMaster or spec.controller (placement)",
+                        if shared { "shared " } else { "" },
+                        want.name_any()
+                    );
+                    ctx.event(mpc, EventType::Warning, "CreateRefused", "Create", note.clone())
+                        .await;
+                    observed_error = Some(note);
+                    pods.get_opt(&want.name_any()).await?
+                }
+                Err(e) => return Err(e),
             }
-            Err(Error::Kube(e)) if let Some(why) = refusal(&e) => {
-                let note = format!(
-                    "the API server refused shared ROS master pod {}: {why}; fix spec.rosMaster or spec.controller (placement)",
-                    want.name_any()
-                );
-                ctx.event(mpc, EventType::Warning, "CreateRefused", "Create", note.clone())
-                    .await;
-                observed_error = Some(note);
-                pods.get_opt(&want.name_any()).await?
-            }
-            Err(e) => return Err(e),
-        },
-        Some(want) => match ensure_rosmaster(mpc, ctx, &pods, live_master, want.clone()).await {
-            Ok(p) => Some(p),
-            Err(Error::Kube(e)) if let Some(why) = refusal(&e) => {
-                let note = format!(
-                    "the API server refused ROS master pod {}: {why}; fix spec.rosMaster or spec.controller (placement)",
-                    want.name_any()
-                );
-                ctx.event(mpc, EventType::Warning, "CreateRefused", "Create", note.clone())
-                    .await;
-                observed_error = Some(note);
-                pods.get_opt(&want.name_any()).await?
-            }
-            Err(e) => return Err(e),
-        },
+        }
         None => None,
     };
     let master_ready = master.as_ref().is_none_or(status::is_ready);
