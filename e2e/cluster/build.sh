@@ -5,7 +5,8 @@
 # A cached component is skipped. GOMODCACHE and GOCACHE live under the cache dir
 # too, so a fresh clone elsewhere on the same machine reuses them.
 #
-# Usage: build.sh [all|kubernetes|etcd|crictl|coredns|pause]   (default: all)
+# Usage: build.sh [all|kubernetes|etcd|crictl|coredns|pause|kind]   (default: all)
+#   kind: what the kind cluster (e2e/kind) needs besides those: kubeadm and the kind CLI
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -122,9 +123,10 @@ k8s_staging_version() { # MODULE -> v0.<minor>.<patch>
   local v="${K8S_VERSION#v1.}"; printf 'v0.%s\n' "$v"
 }
 
-build_kubernetes() {
+build_kubernetes() { # [COMPONENT...] (default: K8S_COMPONENTS)
   local want=() c
-  for c in "${K8S_COMPONENTS[@]}"; do
+  (( $# )) || set -- "${K8S_COMPONENTS[@]}"
+  for c in "$@"; do
     if is_cached "$c" "$K8S_VERSION"; then
       log "$c $K8S_VERSION: cached"
     else
@@ -281,6 +283,19 @@ build_pause() {
   install_bin "$dir/out/pause" pause "$PAUSE_VERSION"
 }
 
+# ---------------------------------------------------------------------- kind
+# The kind CLI from its Go module (sigs.k8s.io/kind is a single module with no replace
+# directives, so go install works as is).
+build_kind_cli() {
+  if is_cached kind "$KIND_VERSION"; then log "kind $KIND_VERSION: cached"; return 0; fi
+  log "building kind $KIND_VERSION"
+  local out="$SRC/kind-$KIND_VERSION/out"; rm -rf "$out"; mkdir -p "$out"
+  GOBIN="$out" go install -trimpath -ldflags "-s -w" "sigs.k8s.io/kind@$KIND_VERSION" \
+    >"$SRC/kind-$KIND_VERSION/build.log" 2>&1 \
+    || { tail -n 30 "$SRC/kind-$KIND_VERSION/build.log" >&2; die "go install sigs.k8s.io/kind failed"; }
+  install_bin "$out/kind" kind "$KIND_VERSION"
+}
+
 main() {
   local what="${1:-all}" t0=$SECONDS
   case "$what" in
@@ -290,7 +305,8 @@ main() {
     crictl) build_crictl ;;
     coredns) build_coredns ;;
     pause) build_pause ;;
-    *) die "usage: $0 [all|kubernetes|etcd|crictl|coredns|pause]" ;;
+    kind) build_kubernetes "${KIND_K8S_COMPONENTS[@]}"; build_kind_cli ;;
+    *) die "usage: $0 [all|kubernetes|etcd|crictl|coredns|pause|kind]" ;;
   esac
   log "done in $(( SECONDS - t0 ))s (binaries under $EDGE_MPC_CACHE/bin)"
 }

@@ -14,6 +14,11 @@ COREDNS_PLUGINS=(root metadata cancel timeouts reload nsid bufsize bind debug re
                  header minimal template hosts k8s_external kubernetes file loop forward whoami
                  dnstap transfer)
 
+# The kind CLI (e2e/kind): v0.33 still boots nodes on cgroup v1, as this machine has.
+KIND_VERSION="${KIND_VERSION:-v0.33.0}"
+# What the kind node image needs besides K8S_COMPONENTS: kubeadm brings the node up.
+KIND_K8S_COMPONENTS=(kubeadm)
+
 EDGE_MPC_CACHE="${EDGE_MPC_CACHE:-/var/cache/edge-mpc}"
 EDGE_MPC_CLUSTER_STATE="${EDGE_MPC_CLUSTER_STATE:-/var/lib/edge-mpc/cluster}"
 
