@@ -6,7 +6,7 @@
 CARGO ?= cargo
 export EDGE_MPC_CACHE ?= /var/cache/edge-mpc
 
-.PHONY: all build crds lint unit e2e test images cluster-up cluster-down bench bench-handover bench-failover scale fuzz flights demo demo-local fmt install
+.PHONY: all build crds lint unit e2e e2e-kind test images cluster-up cluster-down kind-up kind-down bench bench-handover bench-failover scale fuzz flights demo demo-local fmt install
 
 all: build
 
@@ -32,15 +32,13 @@ lint:
 unit:
 	$(CARGO) test --workspace --exclude edge-mpc-e2e
 
-# Builds and loads the images: into the local cluster, or (KUBECONFIG set) prints the
-# archives to load into kind (kind load image-archive) or microk8s (microk8s ctr image import).
+# Builds and loads the images: into the local cluster, or the cluster KUBECONFIG names
+# (kind: kind load image-archive; microk8s and others: prints the commands to run on the node).
 images:
 ifeq ($(strip $(KUBECONFIG)),)
 	e2e/cluster/cluster.sh up
-	scripts/images.sh
-else
-	scripts/images.sh --no-import
 endif
+	scripts/images.sh
 
 # End-to-end tests on a real cluster; one at a time, since the pods share the node's ports.
 e2e: images
@@ -53,6 +51,17 @@ cluster-up:
 
 cluster-down:
 	e2e/cluster/cluster.sh down
+
+# A kind cluster on this machine (podman, a node image built here; e2e/kind/kind.sh).
+kind-up:
+	e2e/kind/kind.sh up
+
+kind-down:
+	e2e/kind/kind.sh down
+
+# Every e2e test on the kind cluster, as a kind user runs them.
+e2e-kind: kind-up
+	KUBECONFIG=$$(e2e/kind/kind.sh kubeconfig) $(MAKE) e2e
 
 bench:
 	$(CARGO) bench -p edge-mpc --bench solvers

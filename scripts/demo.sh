@@ -123,9 +123,13 @@ if [[ -z "${KUBECONFIG:-}" ]]; then
     "$ROOT/scripts/images.sh" >/dev/null
   fi
 else
-  log "using the cluster of KUBECONFIG=$KUBECONFIG; building the images"
-  "$ROOT/scripts/images.sh" --no-import
-  log "load the archives above into your cluster (kind load image-archive FILE, or microk8s ctr image import FILE)"
+  command -v kubectl >/dev/null || kubectl() { "$("$ROOT/e2e/cluster/cluster.sh" bin kubectl)" "$@"; }
+  if [[ "${EDGE_MPC_SKIP_IMAGES:-0}" == 1 ]]; then
+    log "EDGE_MPC_SKIP_IMAGES=1: using the images loaded before"
+  else
+    log "using the cluster of KUBECONFIG=$KUBECONFIG; building and loading the images"
+    "$ROOT/scripts/images.sh" >/dev/null
+  fi
 fi
 build -p edge-mpc-uav-sim --bin edge-mpc-uav-sim
 

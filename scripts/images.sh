@@ -2,7 +2,10 @@
 # Builds the project's images without a Docker engine or a registry and, unless told
 # not to, imports them into the local e2e cluster's containerd.
 #
-#   scripts/images.sh              build all images, import them into e2e/cluster
+#   scripts/images.sh              build all images, load them into the cluster KUBECONFIG
+#                                  names (scripts/load-images.sh: kind loads them; microk8s
+#                                  and others are told how), or without KUBECONFIG import
+#                                  them into the local cluster (e2e/cluster)
 #   scripts/images.sh --no-import  build only
 # Prints the OCI archive paths.
 #
@@ -10,8 +13,8 @@
 #   localhost/edge-mpc/operator:$VERSION     operator/Containerfile
 #   localhost/edge-mpc/controller:$VERSION   controller-image/Containerfile
 #   localhost/edge-mpc/rosmaster:$VERSION    images/rosmaster/Containerfile
-# On kind:      kind load image-archive FILE
-# On microk8s:  microk8s ctr image import FILE
+# On kind:      kind load image-archive FILE    (scripts/load-images.sh does it)
+# On microk8s:  microk8s ctr image import FILE  (on the node)
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -32,8 +35,6 @@ archives+=("$OUT/controller-$VERSION.oci.tar")
 archives+=("$("$ROOT/images/rosmaster/build.sh")")
 
 if (( import )); then
-  for a in "${archives[@]}"; do
-    "$ROOT/e2e/cluster/cluster.sh" import-image "$a" >&2
-  done
+  "$ROOT/scripts/load-images.sh" "${archives[@]}" >&2
 fi
 printf '%s\n' "${archives[@]}"

@@ -26,7 +26,9 @@ fn generate(dirs: &[&Path], out: &Path) {
 }
 
 fn main() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // At run time, not env!(): a build script compiled once serves every checkout that
+    // shares the target directory, wherever it is.
+    let root = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR"));
     let out = std::path::PathBuf::from(std::env::var_os("OUT_DIR").unwrap_or_default());
     println!("cargo::rerun-if-changed=build/codegen.rs");
     println!("cargo::rerun-if-changed=src/msgdef.rs");

@@ -427,21 +427,37 @@ pub async fn commanding_pod(ns: &TestNamespace, name: &str) -> anyhow::Result<Op
     Ok(ns.api::<k8s_openapi::api::core::v1::Pod>().get_opt(&pod).await?)
 }
 
-/// The node's address when it is one of this machine's (so the simulator run here reaches
-/// hostNetwork pods on it); `None`, after printing why the caller skips, when it is not.
-/// With the environment variable `CI` set, a node elsewhere is an error instead.
-pub async fn local_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
+/// The node's address when the simulator run here can reach hostNetwork pods on it: one of
+/// this machine's (the local cluster), or one routed to from here (a kind node container on
+/// this machine's podman network, a node on the same LAN), shown by connecting to the
+/// kubelet's port on it. `None`, after printing why the caller skips, when it is neither.
+/// With the environment variable `CI` set, an unreachable node is an error instead.
+pub async fn reachable_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
     let node = node_ip(client).await?;
     if is_local_address(node) {
         return Ok(Some(node));
     }
-    let why = format!("the node's address {node} is not this machine's, so the simulator cannot reach its pods");
+    let kubelet = SocketAddr::new(node, KUBELET_PORT);
+    let reached = tokio::time::timeout(Duration::from_secs(3), tokio::net::TcpStream::connect(kubelet)).await;
+    let why = match reached {
+        Ok(Ok(_)) => return Ok(Some(node)),
+        Ok(Err(e)) => {
+            format!("the node's address {node} cannot be reached from here (kubelet port {KUBELET_PORT}: {e})")
+        }
+        Err(_) => format!(
+            "the node's address {node} cannot be reached from here (kubelet port {KUBELET_PORT}: no answer in 3 s)"
+        ),
+    };
+    let why = format!("{why}, so the simulator cannot reach its hostNetwork pods");
     if std::env::var_os("CI").is_some() {
         bail!("{why}: CI is set, so this is a failure");
     }
     skipped(&why);
     Ok(None)
 }
+
+/// The port every kubelet serves its API on (the node's address, TLS).
+const KUBELET_PORT: u16 = 10250;
 
 /// Says SKIPPED where a person sees it: on the terminal's stderr itself, which the test
 /// harness does not capture (it captures `println!` and `eprintln!` of passing tests).
@@ -453,23 +469,65 @@ pub fn skipped(why: &str) {
 /// manages (its components can then be restarted); `None`, after printing why the caller
 /// skips, when `KUBECONFIG` names another cluster. With `CI` set, that is an error.
 pub fn local_cluster() -> anyhow::Result<Option<PathBuf>> {
-    let script = repo_root().join("e2e/cluster/cluster.sh");
-    let ours = Command::new(&script)
-        .arg("kubeconfig")
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
-    let used = kubeconfig_path()?;
-    if ours
-        .as_ref()
-        .is_some_and(|p| p.canonicalize().ok() == used.canonicalize().ok())
-    {
-        return Ok(Some(script));
+    if is_local_cluster() {
+        return Ok(Some(repo_root().join("e2e/cluster/cluster.sh")));
     }
     let why = format!(
         "the suite's cluster ({}) is not the one e2e/cluster/cluster.sh runs, whose containerd and kubelet it restarts",
-        used.display()
+        kubeconfig_path()?.display()
+    );
+    if std::env::var_os("CI").is_some() {
+        bail!("{why}: CI is set, so this is a failure");
+    }
+    skipped(&why);
+    Ok(None)
+}
+
+/// The kind cluster `e2e/kind/kind.sh` runs on this machine when the suite uses it.
+pub fn kind_cluster() -> Option<PathBuf> {
+    let script = repo_root().join("e2e/kind/kind.sh");
+    uses_cluster_of(&script).then_some(script)
+}
+
+/// Whether the suite runs on the cluster `e2e/cluster/cluster.sh` manages (no SKIPPED
+/// line, no failure: for checks that only that cluster's set-up makes possible).
+pub fn is_local_cluster() -> bool {
+    uses_cluster_of(&repo_root().join("e2e/cluster/cluster.sh"))
+}
+
+/// Whether the kubeconfig `SCRIPT kubeconfig` prints is the suite's.
+fn uses_cluster_of(script: &Path) -> bool {
+    let Some(ours) = Command::new(script)
+        .arg("kubeconfig")
+        .stderr(std::process::Stdio::null())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| {
+            PathBuf::from(String::from_utf8_lossy(&o.stdout).trim())
+                .canonicalize()
+                .ok()
+        })
+    else {
+        return false;
+    };
+    kubeconfig_path().ok().and_then(|p| p.canonicalize().ok()) == Some(ours)
+}
+
+/// The script that restarts the node's containerd and kubelet (`SCRIPT restart
+/// containerd|kubelet`, the containers left running): the local cluster's `cluster.sh`,
+/// or `e2e/kind/kind.sh` on the kind cluster it runs here. `None`, after printing why the
+/// caller skips, on any other cluster; with `CI` set, that is an error.
+pub fn node_restarter() -> anyhow::Result<Option<PathBuf>> {
+    if is_local_cluster() {
+        return Ok(Some(repo_root().join("e2e/cluster/cluster.sh")));
+    }
+    if let Some(kind) = kind_cluster() {
+        return Ok(Some(kind));
+    }
+    let why = format!(
+        "the suite's cluster ({}) is neither the one e2e/cluster/cluster.sh nor the kind cluster e2e/kind/kind.sh runs, so its containerd and kubelet cannot be restarted from here",
+        kubeconfig_path()?.display()
     );
     if std::env::var_os("CI").is_some() {
         bail!("{why}: CI is set, so this is a failure");

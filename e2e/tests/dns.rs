@@ -413,7 +413,7 @@ async fn services_resolve_by_name_from_host_network_and_pod_network_pods_and_oth
         return Ok(());
     };
     // The node-name records are the local cluster's (its CoreDNS's node-hosts).
-    let node_names = local_cluster()?.is_some();
+    let node_names = is_local_cluster();
     let failures = resolve_from_both_pods(&client, &dns, None, node_names, "").await?;
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     Ok(())

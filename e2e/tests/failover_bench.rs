@@ -119,7 +119,7 @@ async fn failovers_and_restarts_measured_at_the_uav() -> anyhow::Result<()> {
     let runs = setting("EDGE_MPC_BENCH_RUNS", 10);
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         anyhow::bail!("the benchmark flies the simulator against the node's address: the node must be this machine");
     };
     let ns = TestNamespace::new(&client, "failover-bench").await?;

@@ -5,8 +5,9 @@
 //! injected on both links. Each flight must stay within the paper's 0.4 m per axis after
 //! take-off and leave a complete report.
 //!
-//! The flights need the node to be this machine (the simulator reaches the pods on the
-//! node's address); on a cluster whose node is elsewhere (kind) they are skipped.
+//! The flights need the node's address to be reachable from this machine (the simulator
+//! reaches the pods on it): the local cluster's node, a kind node on this machine, a node
+//! on the same network. Elsewhere they are skipped, or fail when `CI` is set.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -38,7 +39,7 @@ fn num(v: &Value, path: &str) -> f64 {
 async fn fly(trajectory: &str, delays: &str) -> anyhow::Result<Option<Value>> {
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         return Ok(None);
     };
     let label = if delays == "none" {

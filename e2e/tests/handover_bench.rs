@@ -63,7 +63,7 @@ async fn handovers_and_rollbacks_measured_at_the_uav() -> anyhow::Result<()> {
     let rollbacks = setting("EDGE_MPC_BENCH_ROLLBACKS", 10);
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         anyhow::bail!("the benchmark flies the simulator against the node's address: the node must be this machine");
     };
     let ns = TestNamespace::new(&client, "handover-bench").await?;

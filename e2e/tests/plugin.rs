@@ -10,8 +10,8 @@
 //! puts the first revision's configuration back into the spec.
 //!
 //! The outputs are printed on lines starting with `PLUGIN:` (the README's "Day 2" shows
-//! them). The flight needs the node to be this machine; elsewhere it is skipped, or fails
-//! when `CI` is set.
+//! them). The flight needs the node's address to be reachable from this machine;
+//! elsewhere it is skipped, or fails when `CI` is set.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -120,7 +120,7 @@ fn condition_message(st: &MpcControllerStatus, type_: &str) -> String {
 async fn kubectl_mpc_operates_a_flying_controller() -> anyhow::Result<()> {
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         return Ok(());
     };
     let plugin = workspace_binary("kubectl-mpc", "kubectl-mpc")?;

@@ -17,8 +17,8 @@
 //!
 //! Measured numbers are printed on lines starting with `HANDOVER:` and `ROLLBACK:`.
 //!
-//! The flights need the node to be this machine (the simulator reaches the pods on the
-//! node's address); elsewhere they are skipped, or fail when `CI` is set.
+//! The flights need the node's address to be reachable from this machine (the simulator
+//! reaches the pods on it); elsewhere they are skipped, or fail when `CI` is set.
 
 use std::collections::BTreeMap;
 use std::net::{IpAddr, SocketAddr};
@@ -70,7 +70,7 @@ struct Setup {
 async fn setup(prefix: &str) -> anyhow::Result<Option<Setup>> {
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         return Ok(None);
     };
     let ns = TestNamespace::new(&client, prefix).await?;
@@ -1630,13 +1630,14 @@ async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() 
     Ok(())
 }
 
-/// containerd and then the kubelet of the local cluster restarted mid-flight (SIGTERM and
-/// start, `cluster.sh restart`), a standby armed: the containers outlive both, so the
+/// containerd and then the kubelet of the node restarted mid-flight (`cluster.sh restart`
+/// on the local cluster: SIGTERM and start; `kind.sh restart` on kind: systemctl restart in
+/// the node container), a standby armed: the containers outlive both, so the
 /// UAV's commands never stop, nobody fails over, no pod restarts, the standby stays armed.
 /// `NODE:` lines.
 #[tokio::test]
 async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow::Result<()> {
-    let Some(script) = local_cluster()? else {
+    let Some(script) = node_restarter()? else {
         return Ok(());
     };
     let Some(s) = setup("restarts").await? else {
@@ -1674,7 +1675,8 @@ async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow
                 .output()?;
             anyhow::ensure!(
                 out.status.success(),
-                "cluster.sh restart {component}: {}",
+                "{} restart {component}: {}",
+                script.display(),
                 String::from_utf8_lossy(&out.stderr)
             );
             let done = unix_now();

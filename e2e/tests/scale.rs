@@ -435,7 +435,7 @@ async fn fleet_of(
 async fn scale() -> anyhow::Result<()> {
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         return Ok(());
     };
     let seconds = setting("EDGE_MPC_SCALE_SECONDS", 30) as f64;
@@ -498,7 +498,7 @@ async fn scale() -> anyhow::Result<()> {
 async fn a_fleet_of_three_flies_and_every_cost_is_measured() -> anyhow::Result<()> {
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         return Ok(());
     };
     let p = fleet_of(&client, node, 3, 15.0, false).await?;

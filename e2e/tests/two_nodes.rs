@@ -156,7 +156,7 @@ async fn a_standby_on_another_node_survives_the_loss_of_the_commanders_node_and_
     };
     let client = client().await?;
     install_crd(&client).await?;
-    let Some(node) = local_node(&client).await? else {
+    let Some(node) = reachable_node(&client).await? else {
         return Ok(());
     };
     let first = kubectl(&["get", "nodes", "-o", "jsonpath={.items[0].metadata.name}"])?;
