@@ -294,7 +294,7 @@ pub fn compute(
         let since = a
             .started_at
             .as_ref()
-            .map_or_else(|| "its pod became ready".to_owned(), |t| t.0.to_string());
+            .map_or_else(|| "its pod became ready".to_owned(), as_stored);
         (
             true,
             "Analyzing",
@@ -589,4 +589,11 @@ pub fn latency_summary(reading: &Reading, revision: &str) -> Option<LatencySumma
 /// The condition of a type, if present.
 pub fn find<'a>(conditions: &'a [Condition], type_: &str) -> Option<&'a Condition> {
     conditions.iter().find(|c| c.type_ == type_)
+}
+
+/// A time as the API server stores it in a status (RFC 3339 in whole seconds): a message
+/// that names a time the pass just set must read the same when a later pass makes it from
+/// the stored one, or a pass with nothing to do would rewrite the status.
+fn as_stored(t: &Time) -> String {
+    t.0.strftime("%Y-%m-%dT%H:%M:%SZ").to_string()
 }

@@ -840,3 +840,43 @@ fn a_ros_master_pod_that_carries_its_desired_state_needs_no_apply() {
     let other = desired::rosmaster_pod(&mk_mpc(spec)).expect("a managed master");
     assert!(!carries(&live, &other));
 }
+
+/// A pass that starts an analysis names its start in Progressing; the next pass makes the
+/// message from the start as the API server stored it (whole seconds). Both must read the
+/// same, or a pass with nothing to do rewrites the status (seen on kind, where the next
+/// pass came before the first evaluation was written again).
+#[test]
+fn the_analysis_message_reads_the_same_from_the_stored_start() {
+    let mpc = default_mpc();
+    let master = mk_pod("hb-rosmaster", "Running", true, None, None);
+    let ctl = mk_pod("hb-mpc", "Running", true, Some("abc"), None);
+    let started = Time(jiff::Timestamp::new(1_800_000_046, 606_511_990).expect("time"));
+    let stored: Time = serde_json::from_value(serde_json::to_value(&started).expect("to json")).expect("from json");
+    assert_ne!(started, stored, "the API server keeps whole seconds");
+    let progressing = |started_at: &Time| {
+        let rollout = edge_mpc_operator::rollout::RolloutState {
+            analysis: Some(edge_mpc_operator::crd::AnalysisStatus {
+                revision: "abc".into(),
+                phase: edge_mpc_operator::rollout::ANALYZING.into(),
+                started_at: Some(started_at.clone()),
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        let observed = Observed {
+            master: Some(&master),
+            controller: Some(&ctl),
+            master_uri: Some(MASTER.into()),
+            update_revision: Some("abc".into()),
+            rollout: Some(rollout),
+            ..Observed::default()
+        };
+        let s = status::compute(&mpc, &observed, None, now(1_800_000_050));
+        let c = cond(&s, "Progressing").clone();
+        assert_eq!(c.reason, "Analyzing", "{s:#?}");
+        c.message
+    };
+    let first = progressing(&started);
+    assert!(first.contains("since 2027-01-15T08:00:46Z:"), "{first}");
+    assert_eq!(first, progressing(&stored));
+}
