@@ -41,8 +41,9 @@ endif
 	scripts/images.sh
 
 # End-to-end tests on a real cluster; one at a time, since the pods share the node's ports.
+E2E_ARGS ?=
 e2e: images
-	$(CARGO) test -p edge-mpc-e2e -- --test-threads=1
+	$(CARGO) test -p edge-mpc-e2e $(E2E_ARGS) -- --test-threads=1
 
 test: lint unit e2e
 
@@ -59,9 +60,10 @@ kind-up:
 kind-down:
 	e2e/kind/kind.sh down
 
-# Every e2e test on the kind cluster, as a kind user runs them.
+# Every e2e test on the kind cluster, as a kind user runs them (all of them, even after a
+# failure).
 e2e-kind: kind-up
-	KUBECONFIG=$$(e2e/kind/kind.sh kubeconfig) $(MAKE) e2e
+	KUBECONFIG=$$(e2e/kind/kind.sh kubeconfig) $(MAKE) e2e E2E_ARGS=--no-fail-fast
 
 bench:
 	$(CARGO) bench -p edge-mpc --bench solvers

@@ -11,7 +11,15 @@
 #   kind.sh kubeconfig           print the kubeconfig's path (fails if the cluster is down)
 #   kind.sh load FILE...         kind load image-archive FILE (the project's OCI archives)
 #   kind.sh restart COMPONENT    restart the node's kubelet or containerd (systemd units)
+#   kind.sh add-node             add a second node to the running cluster (what kind itself
+#                                does only at creation: a node container from the same
+#                                image on the same network, kubeadm join with kind's token)
+#   kind.sh lose-node            kill the second node's container (its kubelet, containerd
+#                                and pods die at once, as in a power cut)
+#   kind.sh remove-node          delete the second node and its container
 #   kind.sh node                 print the node container's name
+#   kind.sh node-pids            print each node container's pid (nsenter -t PID -n enters
+#                                the network namespace its host-network pods listen in)
 #   kind.sh kind ARGS...         run the kind CLI with this cluster's provider settings
 #
 # The node image holds the control plane's images (kube-apiserver, kube-controller-manager,
@@ -27,13 +35,14 @@ set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 ROOT="$(cd "$HERE/../.." && pwd)"
-# shellcheck source=../cluster/versions.sh
+# shellcheck source=e2e/cluster/versions.sh
 source "$ROOT/e2e/cluster/versions.sh"
 
 NAME="${EDGE_MPC_KIND_NAME:-edge-mpc}"
 STATE="${EDGE_MPC_KIND_STATE:-/var/lib/edge-mpc/kind}"
 KCFG="$STATE/kubeconfig"
 UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
+NODE_MONITOR_GRACE="${EDGE_MPC_NODE_MONITOR_GRACE:-20s}"
 SUITE="${EDGE_MPC_DEBIAN_SUITE:-bookworm}"
 MIRROR="${EDGE_MPC_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 SECURITY_MIRROR="${EDGE_MPC_DEBIAN_SECURITY_MIRROR:-http://deb.debian.org/debian-security}"
@@ -128,7 +137,7 @@ node_image() {
   key="$(
     printf '%s\n' "$NODE_RECIPE" "$KIND_VERSION" "$K8S_VERSION" "$ETCD_VERSION" "$COREDNS_VERSION" \
       "$PAUSE_VERSION" "$CRICTL_VERSION" "$SUITE" "${NODE_PACKAGES[@]}" "${PROXY_PACKAGES[@]}" "$POD_CIDR"
-    cat "$HERE"/node/* "$0"
+    cat "$HERE"/node/*
   )"
   key="$(printf '%s' "$key" | sha256sum | cut -c1-12)"
   printf 'localhost/edge-mpc/kind-node:%s-%s\n' "$K8S_VERSION" "$key"
@@ -260,6 +269,11 @@ kubeadmConfigPatches:
       imageTag: $ETCD_VERSION
   dns:
     imageTag: $COREDNS_VERSION
+  controllerManager:
+    extraArgs:
+      # how long a silent node stays Ready (upstream's 50s would make the lost-node test
+      # wait longer for nothing), as on the local cluster (kubeadm v1beta3: a map)
+      node-monitor-grace-period: "$NODE_MONITOR_GRACE"
 - |
   kind: KubeletConfiguration
   # root cannot lower oom_score_adj here (no CAP_SYS_RESOURCE)
@@ -287,6 +301,9 @@ up() {
   [[ -d /lib/modules ]] || mkdir -p /lib/modules
   if running && podman container exists "$(node_name)"; then
     log "kind cluster $NAME: running"
+    local has; has="$(podman inspect -f '{{.ImageName}}' "$(node_name)")"
+    [[ "$has" == "$(node_image)" ]] \
+      || log "its node runs $has; the node image is now $(node_image): '$0 down' and '$0 up' to use it"
     [[ "$(podman inspect -f '{{.State.Running}}' "$(node_name)")" == true ]] \
       || { log "starting its stopped node"; podman start "$(node_name)" >/dev/null; }
   else
@@ -341,16 +358,104 @@ restart() { # kubelet|containerd
   podman exec "$(node_name)" systemctl restart "$1.service"
 }
 
+# ------------------------------------------------------------------ a second node
+# The tests that lose a node and migrate between nodes add one and take it away, as they
+# do on the local cluster (cluster.sh add-node). Named like the local cluster's second
+# node (<first node>-n2), with the second share of the pod subnet and a route to each
+# node's share through the other node's address (what kindnetd would do).
+N2_POD_CIDR=10.244.1.0/24
+
+n2_name() { printf '%s-n2\n' "$(node_name)"; }
+addr_of() { podman inspect -f '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$1"; }
+
+add_node() {
+  running || die "kind cluster $NAME is not running (run '$0 up' first)"
+  local n2 first ip1 ip2 vol i
+  n2="$(n2_name)"; first="$(node_name)"
+  podman container exists "$n2" && die "the second node $n2 exists (run '$0 remove-node' first)"
+  [[ -f "$KCFG" ]] || write_kubeconfig
+  log "adding node $n2"
+  # Labelled as kind labels its nodes, so kind load and kind delete cluster include it.
+  vol="$(podman volume create --label "$n2=true")"
+  podman run --name "$n2" --hostname "$n2" --label io.x-k8s.kind.role=worker \
+    --label "io.x-k8s.kind.cluster=$NAME" --privileged --tmpfs /tmp --tmpfs /run \
+    --volume "$vol:/var:suid,exec,dev" --volume /lib/modules:/lib/modules:ro \
+    --detach --tty --net kind -e container=podman --cgroupns=private \
+    "$(podman inspect -f '{{.ImageName}}' "$first")" >/dev/null
+  for (( i = 0; i < 120; i++ )); do
+    podman exec "$n2" systemctl is-active -q edge-mpc-images.service 2>/dev/null && break
+    sleep 1
+  done
+  (( i < 120 )) || die "the second node's containerd and images did not come up in 120s"
+  ip1="$(addr_of "$first")"; ip2="$(addr_of "$n2")"
+  podman exec "$n2" sed -i "s|$POD_CIDR|$N2_POD_CIDR|" /etc/cni/net.d/10-edge-mpc.conflist
+  podman exec "$first" ip route replace "$N2_POD_CIDR" via "$ip2"
+  podman exec "$n2" ip route replace "$POD_CIDR" via "$ip1"
+  podman exec -i "$n2" sh -c 'cat >/kind/kubeadm.conf' <<EOF
+apiVersion: kubeadm.k8s.io/v1beta4
+kind: JoinConfiguration
+nodeRegistration:
+  criSocket: unix:///run/containerd/containerd.sock
+  kubeletExtraArgs:
+  - name: node-ip
+    value: "$ip2"
+  - name: provider-id
+    value: "kind://podman/$NAME/$n2"
+discovery:
+  bootstrapToken:
+    apiServerEndpoint: "$ip1:6443"
+    token: abcdef.0123456789abcdef
+    unsafeSkipCAVerification: true
+skipPhases:
+- preflight
+EOF
+  podman exec "$n2" kubeadm join --config /kind/kubeadm.conf >"$STATE/n2-join.log" 2>&1 \
+    || { tail -n 20 "$STATE/n2-join.log" >&2; die "kubeadm join of $n2 failed (log: $STATE/n2-join.log)"; }
+  kubectl_ wait --for=condition=Ready "node/$n2" --timeout="${UP_TIMEOUT}s" >/dev/null \
+    || die "the second node $n2 did not become Ready"
+  log "second node $n2 Ready at $ip2"
+}
+
+lose_node() {
+  local n2; n2="$(n2_name)"
+  podman container exists "$n2" || die "there is no second node (run '$0 add-node')"
+  podman kill "$n2" >/dev/null
+  log "second node $n2 lost: its container killed (kubelet, containerd and pods with it)"
+}
+
+remove_node() {
+  local n2; n2="$(n2_name)"
+  if [[ -f "$KCFG" ]] && running; then
+    kubectl_ delete node "$n2" --ignore-not-found --wait=false >/dev/null 2>&1 || true
+  fi
+  if podman container exists "$n2"; then
+    podman rm -f -v "$n2" >/dev/null
+    podman volume ls -q --filter "label=$n2" | xargs -r podman volume rm -f >/dev/null
+    log "second node $n2 removed"
+  fi
+  if podman container exists "$(node_name)"; then
+    podman exec "$(node_name)" ip route del "$N2_POD_CIDR" 2>/dev/null || true
+  fi
+}
+
 main() {
   local cmd="${1:-}"; shift || true
   case "$cmd" in
     up) up ;;
     down) down ;;
     build) ensure_tools; build_node_image ;;
-    kubeconfig) running && [[ -f "$KCFG" ]] || die "kind cluster $NAME is not running"; printf '%s\n' "$KCFG" ;;
+    kubeconfig)
+      if ! running || [[ ! -f "$KCFG" ]]; then die "kind cluster $NAME is not running"; fi
+      printf '%s\n' "$KCFG" ;;
     load) [[ $# -ge 1 ]] || die "usage: $0 load FILE..."; load "$@" ;;
     restart) [[ $# -eq 1 ]] || die "usage: $0 restart kubelet|containerd"; restart "$1" ;;
     node) node_name ;;
+    add-node) add_node ;;
+    lose-node) lose_node ;;
+    remove-node) remove_node ;;
+    node-pids)
+      podman ps -q --filter "label=io.x-k8s.kind.cluster=$NAME" \
+        | xargs -r podman inspect -f '{{.State.Pid}}' ;;
     kind) KIND "$@" ;;
     -h|--help|help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//' ;;
     *) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//' >&2; exit 2 ;;

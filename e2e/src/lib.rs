@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context as _, bail};
+use anyhow::{Context as _, bail, ensure};
 use edge_mpc_operator::crd::{MpcController, MpcControllerStatus};
 use k8s_openapi::api::core::v1::{Event, Namespace, Node, Pod};
 use k8s_openapi::apiextensions_apiserver::pkg::apis::apiextensions::v1::CustomResourceDefinition;
@@ -465,25 +465,8 @@ pub fn skipped(why: &str) {
     let _ = std::io::Write::write_fmt(&mut std::io::stderr(), format_args!("SKIPPED: {why}\n"));
 }
 
-/// The local cluster's script when the suite runs on the cluster `e2e/cluster/cluster.sh`
-/// manages (its components can then be restarted); `None`, after printing why the caller
-/// skips, when `KUBECONFIG` names another cluster. With `CI` set, that is an error.
-pub fn local_cluster() -> anyhow::Result<Option<PathBuf>> {
-    if is_local_cluster() {
-        return Ok(Some(repo_root().join("e2e/cluster/cluster.sh")));
-    }
-    let why = format!(
-        "the suite's cluster ({}) is not the one e2e/cluster/cluster.sh runs, whose containerd and kubelet it restarts",
-        kubeconfig_path()?.display()
-    );
-    if std::env::var_os("CI").is_some() {
-        bail!("{why}: CI is set, so this is a failure");
-    }
-    skipped(&why);
-    Ok(None)
-}
-
-/// The kind cluster `e2e/kind/kind.sh` runs on this machine when the suite uses it.
+/// The kind cluster's script (`e2e/kind/kind.sh`) when the suite uses the kind cluster it
+/// runs on this machine.
 pub fn kind_cluster() -> Option<PathBuf> {
     let script = repo_root().join("e2e/kind/kind.sh");
     uses_cluster_of(&script).then_some(script)
@@ -514,11 +497,12 @@ fn uses_cluster_of(script: &Path) -> bool {
     kubeconfig_path().ok().and_then(|p| p.canonicalize().ok()) == Some(ours)
 }
 
-/// The script that restarts the node's containerd and kubelet (`SCRIPT restart
-/// containerd|kubelet`, the containers left running): the local cluster's `cluster.sh`,
-/// or `e2e/kind/kind.sh` on the kind cluster it runs here. `None`, after printing why the
-/// caller skips, on any other cluster; with `CI` set, that is an error.
-pub fn node_restarter() -> anyhow::Result<Option<PathBuf>> {
+/// The script that manages the suite's cluster's nodes: `SCRIPT restart containerd|kubelet`
+/// (the containers left running) and `SCRIPT add-node|lose-node|remove-node` (a second
+/// node, `<first node>-n2`): the local cluster's `cluster.sh`, or `e2e/kind/kind.sh` on the
+/// kind cluster it runs here. `None`, after printing why the caller skips (the test
+/// `needs` what), on any other cluster; with `CI` set, that is an error.
+pub fn cluster_script(needs: &str) -> anyhow::Result<Option<PathBuf>> {
     if is_local_cluster() {
         return Ok(Some(repo_root().join("e2e/cluster/cluster.sh")));
     }
@@ -526,7 +510,7 @@ pub fn node_restarter() -> anyhow::Result<Option<PathBuf>> {
         return Ok(Some(kind));
     }
     let why = format!(
-        "the suite's cluster ({}) is neither the one e2e/cluster/cluster.sh nor the kind cluster e2e/kind/kind.sh runs, so its containerd and kubelet cannot be restarted from here",
+        "the suite's cluster ({}) is neither the one e2e/cluster/cluster.sh nor the kind cluster e2e/kind/kind.sh runs, and this test {needs}",
         kubeconfig_path()?.display()
     );
     if std::env::var_os("CI").is_some() {
@@ -535,6 +519,9 @@ pub fn node_restarter() -> anyhow::Result<Option<PathBuf>> {
     skipped(&why);
     Ok(None)
 }
+
+/// What [`cluster_script`] is for in the tests that add a node.
+pub const ADDS_A_NODE: &str = "adds a second node to the running cluster and takes it away";
 
 /// Where a flight named `name` writes its report: under `EDGE_MPC_FLIGHT_REPORTS`, or the
 /// temporary directory.
@@ -759,18 +746,48 @@ pub fn kubectl(args: &[&str]) -> anyhow::Result<String> {
 }
 
 /// The pid of the process of this machine listening on TCP `port` (a host-network pod's
-/// process is one of this machine's), from `ss -ltnpH`.
+/// process is one of this machine's), from `ss -ltnpH`: in this machine's network
+/// namespace (the local cluster's node), else in each kind node container's (entered with
+/// `nsenter -n`, so the pid is this machine's and can be signalled from here).
 pub fn listening_pid(port: u16) -> anyhow::Result<u32> {
-    let out = Command::new("ss")
-        .args(["-ltnpH", &format!("sport = :{port}")])
+    let mut seen = ss_listener(&[], port)?;
+    if let Some(pid) = seen.0 {
+        return Ok(pid);
+    }
+    if let Some(kind) = kind_cluster() {
+        let out = Command::new(&kind).arg("node-pids").output()?;
+        ensure!(
+            out.status.success(),
+            "{} node-pids: {}",
+            kind.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for node in String::from_utf8_lossy(&out.stdout).split_whitespace() {
+            let (pid, text) = ss_listener(&["nsenter", "-t", node, "-n", "--"], port)?;
+            if let Some(pid) = pid {
+                return Ok(pid);
+            }
+            seen.1.push_str(&text);
+        }
+    }
+    bail!("no process listens on port {port}: {}", seen.1)
+}
+
+/// `PREFIX... ss -ltnpH sport = :PORT`: the listener's pid if there is one, and what ss said.
+fn ss_listener(prefix: &[&str], port: u16) -> anyhow::Result<(Option<u32>, String)> {
+    let mut args: Vec<String> = prefix.iter().map(|s| s.to_string()).collect();
+    args.extend(["ss".into(), "-ltnpH".into(), format!("sport = :{port}")]);
+    let out = Command::new(&args[0])
+        .args(&args[1..])
         .output()
-        .context("ss (iproute2) is needed to find a pod's process")?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    text.split("pid=")
+        .with_context(|| format!("{} (iproute2, util-linux) is needed to find a pod's process", args[0]))?;
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let pid = text
+        .split("pid=")
         .nth(1)
         .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|pid| pid.parse().ok())
-        .ok_or_else(|| anyhow::anyhow!("no process listens on port {port}: {text}"))
+        .and_then(|pid| pid.parse().ok());
+    Ok((pid, text))
 }
 
 /// The UAV simulator binary of this workspace (`examples/uav-sim`), built if needed.

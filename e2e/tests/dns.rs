@@ -10,12 +10,13 @@
 //! | the pod on the pod network, local cluster | the node's name (the node's own `/etc/hosts` says 127.0.0.1) | the node's InternalIP |
 //!
 //! Both pods must also have the kube-dns Service's address as their nameserver and the
-//! namespace's search list. The second test does it all again with both pods on the local
-//! cluster's second node (`cluster.sh add-node`: a kubelet of its own, in its own network
-//! namespace), removed after. Without a kube-dns Service the tests say SKIPPED, or fail
+//! namespace's search list. The second test does it all again with both pods on a second
+//! node (`cluster.sh add-node` on the local cluster: a kubelet of its own, in its own
+//! network namespace; `kind.sh add-node` on kind: another node container), removed after;
+//! the node-name records are the local cluster's CoreDNS's, checked there only. Without a kube-dns Service the tests say SKIPPED, or fail
 //! when `CI` is set; so do the forwarding checks when the node's nameserver does not answer
-//! the external name itself, and the second-node test on a cluster `cluster.sh` does not
-//! run. Prints `DNS:` lines with what was resolved.
+//! the external name itself, and the second-node test on a cluster neither `cluster.sh` nor
+//! `kind.sh` runs. Prints `DNS:` lines with what was resolved.
 
 use std::collections::BTreeMap;
 use std::net::{IpAddr, Ipv4Addr, UdpSocket};
@@ -422,7 +423,7 @@ async fn services_resolve_by_name_from_host_network_and_pod_network_pods_and_oth
 #[tokio::test]
 async fn pods_on_a_second_node_resolve_through_the_same_kube_dns() -> anyhow::Result<()> {
     let _nodes = NODES.lock().await;
-    let Some(script) = local_cluster()? else {
+    let Some(script) = cluster_script(ADDS_A_NODE)? else {
         return Ok(());
     };
     let client = client().await?;
@@ -434,11 +435,13 @@ async fn pods_on_a_second_node_resolve_through_the_same_kube_dns() -> anyhow::Re
     let _second = SecondNode(script.clone());
     ensure!(
         out.status.success(),
-        "cluster.sh add-node: {}",
+        "{} add-node: {}",
+        script.display(),
         String::from_utf8_lossy(&out.stderr)
     );
     let n2 = format!("{}-n2", first.trim());
-    let failures = resolve_from_both_pods(&client, &dns, Some(&n2), true, "second node: ").await?;
+    let node_names = is_local_cluster();
+    let failures = resolve_from_both_pods(&client, &dns, Some(&n2), node_names, "second node: ").await?;
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     Ok(())
 }

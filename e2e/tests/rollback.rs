@@ -1637,7 +1637,7 @@ async fn a_deleted_ros_master_leaves_the_uav_flying_and_reachable_by_new_pods() 
 /// `NODE:` lines.
 #[tokio::test]
 async fn the_flight_goes_on_while_containerd_and_the_kubelet_restart() -> anyhow::Result<()> {
-    let Some(script) = node_restarter()? else {
+    let Some(script) = cluster_script("restarts the node's containerd and kubelet")? else {
         return Ok(());
     };
     let Some(s) = setup("restarts").await? else {

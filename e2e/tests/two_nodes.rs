@@ -1,20 +1,20 @@
-//! The hot standby on two nodes: the local cluster gets a second node for this test
-//! (`cluster.sh add-node`: its own kubelet and containerd in a network namespace at
-//! 10.250.0.2, so its host-network pods really live elsewhere) and loses it again at the
-//! end. One flight of the simulated hummingbird, every command's arrival recorded:
+//! The hot standby on two nodes: the cluster gets a second node for this test and loses
+//! it again at the end (`cluster.sh add-node` on the local cluster: its own kubelet and
+//! containerd in a network namespace at 10.250.0.2, so its host-network pods really live
+//! elsewhere; `kind.sh add-node` on kind: a second node container). One flight of the simulated hummingbird, every command's arrival recorded:
 //!
 //! 1. `standby.antiAffinity: Required` on one schedulable node: the standby cannot be
 //!    placed, and `StandbyReady` says why; with the second node it runs there.
 //! 2. A failover across the nodes (the commander killed on the first node).
 //! 3. The commander's node lost mid-flight (its network cut off, its kubelet, containerd
-//!    and containers killed): the standby on the other node takes command within the
+//!    and containers killed; on kind its container killed): the standby on the other node takes command within the
 //!    failover bound; once Kubernetes calls the node not Ready, the operator makes a new
 //!    standby (which, Required, waits for a node).
 //! 4. Live migration: the node comes back, and a change of the MPC pods' placement
 //!    (`controller.nodeSelector`) is pre-flown on the target node and handed over.
 //!
-//! Needs the cluster `e2e/cluster/cluster.sh` runs (it adds the node); elsewhere it says
-//! SKIPPED, or fails when `CI` is set. `NODES:` lines.
+//! Needs the cluster `e2e/cluster/cluster.sh` or `e2e/kind/kind.sh` runs (it adds the
+//! node); elsewhere it says SKIPPED, or fails when `CI` is set. `NODES:` lines.
 
 use std::collections::BTreeMap;
 use std::net::{IpAddr, SocketAddr};
@@ -47,7 +47,8 @@ impl SecondNode {
         let out = std::process::Command::new(script).arg(what).output()?;
         anyhow::ensure!(
             out.status.success(),
-            "cluster.sh {what}: {}",
+            "{} {what}: {}",
+            script.display(),
             String::from_utf8_lossy(&out.stderr)
         );
         Ok(())
@@ -151,7 +152,7 @@ fn gaps(report: &Path, started: f64, from: f64, to: f64) -> anyhow::Result<serde
 #[tokio::test]
 async fn a_standby_on_another_node_survives_the_loss_of_the_commanders_node_and_migration_hands_over()
 -> anyhow::Result<()> {
-    let Some(script) = local_cluster()? else {
+    let Some(script) = cluster_script(ADDS_A_NODE)? else {
         return Ok(());
     };
     let client = client().await?;
