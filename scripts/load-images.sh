@@ -44,7 +44,7 @@ if [[ "$first" == kind://* ]]; then
   if command -v kind >/dev/null; then
     KIND=(kind)
   else
-    # shellcheck source=../e2e/cluster/versions.sh
+    # shellcheck source=e2e/cluster/versions.sh
     source "$ROOT/e2e/cluster/versions.sh"
     KIND=("$(bin_path kind "$KIND_VERSION")")
     [[ -x "${KIND[0]}" ]] || "$ROOT/e2e/cluster/build.sh" kind
