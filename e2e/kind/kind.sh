@@ -411,8 +411,12 @@ skipPhases:
 EOF
   podman exec "$n2" kubeadm join --config /kind/kubeadm.conf >"$STATE/n2-join.log" 2>&1 \
     || { tail -n 20 "$STATE/n2-join.log" >&2; die "kubeadm join of $n2 failed (log: $STATE/n2-join.log)"; }
-  kubectl_ wait --for=condition=Ready "node/$n2" --timeout="${UP_TIMEOUT}s" >/dev/null \
-    || die "the second node $n2 did not become Ready"
+  # kubectl wait fails at once on a node its kubelet has not registered yet.
+  for (( i = 0; i < UP_TIMEOUT; i++ )); do
+    kubectl_ wait --for=condition=Ready "node/$n2" --timeout=1s >/dev/null 2>&1 && break
+    sleep 1
+  done
+  (( i < UP_TIMEOUT )) || die "the second node $n2 did not become Ready in ${UP_TIMEOUT}s"
   log "second node $n2 Ready at $ip2"
 }
 
