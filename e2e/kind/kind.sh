@@ -20,6 +20,7 @@
 #   kind.sh node                 print the node container's name
 #   kind.sh node-pids            print each node container's pid (nsenter -t PID -n enters
 #                                the network namespace its host-network pods listen in)
+#   kind.sh node-pid             print the first node's (the control plane's) pid
 #   kind.sh kind ARGS...         run the kind CLI with this cluster's provider settings
 #
 # The node image holds the control plane's images (kube-apiserver, kube-controller-manager,
@@ -43,6 +44,8 @@ STATE="${EDGE_MPC_KIND_STATE:-/var/lib/edge-mpc/kind}"
 KCFG="$STATE/kubeconfig"
 UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
 NODE_MONITOR_GRACE="${EDGE_MPC_NODE_MONITOR_GRACE:-20s}"
+# The CPU weight of the node containers' cgroup parent, in tasks (see weigh_nodes).
+NODE_CPU_TASKS="${EDGE_MPC_KIND_NODE_CPU_TASKS:-8}"
 SUITE="${EDGE_MPC_DEBIAN_SUITE:-bookworm}"
 MIRROR="${EDGE_MPC_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 SECURITY_MIRROR="${EDGE_MPC_DEBIAN_SECURITY_MIRROR:-http://deb.debian.org/debian-security}"
@@ -315,6 +318,7 @@ up() {
     log "created in $(( SECONDS - t0 ))s"
   fi
   write_kubeconfig
+  weigh_nodes
   local i
   for (( i = 0; i < UP_TIMEOUT; i++ )); do
     kubectl_ wait --for=condition=Ready node --all --timeout=1s >/dev/null 2>&1 \
@@ -325,6 +329,27 @@ up() {
   kubectl_ -n kube-system rollout status deployment/coredns --timeout="${UP_TIMEOUT}s" >&2
   log "kind cluster $NAME is up; node $(node_name) at $(node_address)"
   printf '%s\n' "$KCFG"
+}
+
+# Podman puts the node containers under one cgroup (libpod_parent, with its cgroupfs
+# manager), and the kernel weighs that cgroup as one task against this machine's other
+# processes: with the simulator, the operator and the test busy beside it, the whole node
+# (its control plane and the MPC pods) got a fraction of the CPU, and the UAV saw 110-140 ms
+# without commands where the local cluster (whose pods and control-plane processes each
+# weigh as their own) stays under 100. The parent gets the weight of NODE_CPU_TASKS tasks.
+weigh_nodes() {
+  local cg parent
+  cg="$(podman inspect -f '{{.State.CgroupPath}}' "$(node_name)")"
+  parent="$(dirname "$cg")"
+  if [[ -f /sys/fs/cgroup/cgroup.controllers ]]; then
+    [[ -f "/sys/fs/cgroup$parent/cpu.weight" ]] && echo $(( NODE_CPU_TASKS * 100 )) >"/sys/fs/cgroup$parent/cpu.weight"
+  elif [[ -f "/sys/fs/cgroup/cpu$parent/cpu.shares" ]]; then
+    echo $(( NODE_CPU_TASKS * 1024 )) >"/sys/fs/cgroup/cpu$parent/cpu.shares"
+  else
+    log "no CPU weight for the nodes' cgroup $parent (left as it is)"
+    return 0
+  fi
+  log "the nodes' cgroup $parent weighs as $NODE_CPU_TASKS tasks"
 }
 
 node_address() { podman inspect -f '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$(node_name)"; }
@@ -409,6 +434,13 @@ discovery:
 skipPhases:
 - preflight
 EOF
+  # The project's images, as the first node has them (loaded before, from the same cache).
+  local f
+  for f in "$EDGE_MPC_CACHE"/images/*.oci.tar; do
+    [[ -f "$f" ]] || continue
+    KIND load image-archive --name "$NAME" --nodes "$n2" "$f" >/dev/null 2>&1 \
+      || die "kind load image-archive --nodes $n2 $f failed"
+  done
   podman exec "$n2" kubeadm join --config /kind/kubeadm.conf >"$STATE/n2-join.log" 2>&1 \
     || { tail -n 20 "$STATE/n2-join.log" >&2; die "kubeadm join of $n2 failed (log: $STATE/n2-join.log)"; }
   # kubectl wait fails at once on a node its kubelet has not registered yet.
@@ -457,6 +489,7 @@ main() {
     add-node) add_node ;;
     lose-node) lose_node ;;
     remove-node) remove_node ;;
+    node-pid) podman inspect -f '{{.State.Pid}}' "$(node_name)" ;;
     node-pids)
       podman ps -q --filter "label=io.x-k8s.kind.cluster=$NAME" \
         | xargs -r podman inspect -f '{{.State.Pid}}' ;;

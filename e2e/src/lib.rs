@@ -456,6 +456,22 @@ pub async fn reachable_node(client: &Client) -> anyhow::Result<Option<IpAddr>> {
     Ok(None)
 }
 
+/// This machine's address on the route to `node` (found without sending anything): what a
+/// ROS node run here advertises so that pods on that node reach it back (the node's own
+/// address on the local cluster; the podman bridge's on kind).
+pub fn address_towards(node: IpAddr) -> anyhow::Result<IpAddr> {
+    let probe = std::net::UdpSocket::bind(SocketAddr::new(
+        if node.is_ipv4() {
+            std::net::Ipv4Addr::UNSPECIFIED.into()
+        } else {
+            std::net::Ipv6Addr::UNSPECIFIED.into()
+        },
+        0,
+    ))?;
+    probe.connect(SocketAddr::new(node, KUBELET_PORT))?;
+    Ok(probe.local_addr()?.ip())
+}
+
 /// The port every kubelet serves its API on (the node's address, TLS).
 const KUBELET_PORT: u16 = 10250;
 
@@ -771,6 +787,59 @@ pub fn listening_pid(port: u16) -> anyhow::Result<u32> {
         }
     }
     bail!("no process listens on port {port}: {}", seen.1)
+}
+
+/// TCP ports held open on the first node, where the suite's host-network pods listen, for
+/// as long as this lives: bound by this process when the node is this machine, by a
+/// process in the kind node container's network namespace (`nsenter -n`) on kind.
+#[derive(Debug)]
+pub enum HeldPorts {
+    Here(Vec<std::net::TcpListener>),
+    InNode(std::process::Child),
+}
+
+impl Drop for HeldPorts {
+    fn drop(&mut self) {
+        if let HeldPorts::InNode(child) = self {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Holds `ports` (those that can be bound) on the first node; see [`HeldPorts`].
+pub fn hold_node_ports(ports: &[u16]) -> anyhow::Result<HeldPorts> {
+    let Some(kind) = kind_cluster() else {
+        return Ok(HeldPorts::Here(
+            ports
+                .iter()
+                .filter_map(|p| std::net::TcpListener::bind(("0.0.0.0", *p)).ok())
+                .collect(),
+        ));
+    };
+    let out = Command::new(&kind).arg("node-pid").output()?;
+    ensure!(out.status.success(), "{} node-pid failed", kind.display());
+    let pid = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+    let list = ports.iter().map(|p| p.to_string()).collect::<Vec<_>>().join(",");
+    let script = format!(
+        "import socket, sys\nheld = []\nfor p in [{list}]:\n    s = socket.socket()\n    try:\n        s.bind(('0.0.0.0', p)); s.listen(1); held.append(s)\n    except OSError:\n        pass\nprint(len(held), flush=True)\nsys.stdin.read()\n"
+    );
+    let mut child = Command::new("nsenter")
+        .args(["-t", &pid, "-n", "--", "python3", "-c", &script])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .context("nsenter (util-linux) and python3 hold the ports in the kind node")?;
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().context("the holder's stdout")?),
+        &mut line,
+    )?;
+    ensure!(
+        !line.trim().is_empty(),
+        "the port holder in the kind node did not start"
+    );
+    Ok(HeldPorts::InNode(child))
 }
 
 /// `PREFIX... ss -ltnpH sport = :PORT`: the listener's pid if there is one, and what ss said.

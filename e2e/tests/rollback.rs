@@ -660,12 +660,13 @@ async fn rollouts(s: &Setup) -> anyhow::Result<()> {
     ] {
         broken.spec.rollout.progress_deadline = GoDuration::from_secs(15);
         // The crash loop: every slot but the commander's held by this process.
-        let _held: Vec<std::net::TcpListener> = if what == "that crash-loops" {
-            (1..edge_mpc_operator::desired::SLOTS)
-                .filter_map(|slot| std::net::TcpListener::bind(("0.0.0.0", s.metrics_port + slot)).ok())
-                .collect()
+        let _held = if what == "that crash-loops" {
+            let ports: Vec<u16> = (1..edge_mpc_operator::desired::SLOTS)
+                .map(|slot| s.metrics_port + slot)
+                .collect();
+            Some(hold_node_ports(&ports)?)
         } else {
-            Vec::new()
+            None
         };
         let window = never_runs(s, &name, &broken, &good_rev, what, expected).await?;
         windows.push(window);

@@ -293,7 +293,7 @@ async fn fleet_of(
         .arg("--report")
         .arg(&report)
         .args(["--connect-timeout", "120"])
-        .env("ROS_IP", node.to_string())
+        .env("ROS_IP", address_towards(node)?.to_string())
         .stdout(log.try_clone()?)
         .stderr(log)
         .stdin(Stdio::null())
