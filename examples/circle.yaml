@@ -29,3 +29,10 @@ spec:
     downlinkP99: 30ms
     deadlineMissRatio: 0.01
     window: 10s
+  controller:
+    # A CPU request makes the MPC pod Burstable. Without one it is BestEffort (cgroup CPU
+    # weight 2), and where the control plane runs as pods on the same node (kind, kubeadm)
+    # kube-apiserver and etcd (weights 256 and 102) took the CPU from it: the UAV saw
+    # 110-180 ms without commands; with 100m, under 50 ms. The loop uses about 7% of a core.
+    resources:
+      requests: {cpu: 100m}

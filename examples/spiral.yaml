@@ -21,6 +21,9 @@ spec:
     port: 11312                 # a second master on the same node needs its own port
   controller:
     metricsPort: 9101
+    # A CPU request makes the MPC pod Burstable: see examples/circle.yaml.
+    resources:
+      requests: {cpu: 100m}
   slo:
     executionP99: 5ms
     window: 10s

@@ -44,8 +44,6 @@ STATE="${EDGE_MPC_KIND_STATE:-/var/lib/edge-mpc/kind}"
 KCFG="$STATE/kubeconfig"
 UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
 NODE_MONITOR_GRACE="${EDGE_MPC_NODE_MONITOR_GRACE:-20s}"
-# The CPU weight of the node containers' cgroup parent, in tasks (see weigh_nodes).
-NODE_CPU_TASKS="${EDGE_MPC_KIND_NODE_CPU_TASKS:-8}"
 SUITE="${EDGE_MPC_DEBIAN_SUITE:-bookworm}"
 MIRROR="${EDGE_MPC_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 SECURITY_MIRROR="${EDGE_MPC_DEBIAN_SECURITY_MIRROR:-http://deb.debian.org/debian-security}"
@@ -318,7 +316,6 @@ up() {
     log "created in $(( SECONDS - t0 ))s"
   fi
   write_kubeconfig
-  weigh_nodes
   local i
   for (( i = 0; i < UP_TIMEOUT; i++ )); do
     kubectl_ wait --for=condition=Ready node --all --timeout=1s >/dev/null 2>&1 \
@@ -329,27 +326,6 @@ up() {
   kubectl_ -n kube-system rollout status deployment/coredns --timeout="${UP_TIMEOUT}s" >&2
   log "kind cluster $NAME is up; node $(node_name) at $(node_address)"
   printf '%s\n' "$KCFG"
-}
-
-# Podman puts the node containers under one cgroup (libpod_parent, with its cgroupfs
-# manager), and the kernel weighs that cgroup as one task against this machine's other
-# processes: with the simulator, the operator and the test busy beside it, the whole node
-# (its control plane and the MPC pods) got a fraction of the CPU, and the UAV saw 110-140 ms
-# without commands where the local cluster (whose pods and control-plane processes each
-# weigh as their own) stays under 100. The parent gets the weight of NODE_CPU_TASKS tasks.
-weigh_nodes() {
-  local cg parent
-  cg="$(podman inspect -f '{{.State.CgroupPath}}' "$(node_name)")"
-  parent="$(dirname "$cg")"
-  if [[ -f /sys/fs/cgroup/cgroup.controllers ]]; then
-    [[ -f "/sys/fs/cgroup$parent/cpu.weight" ]] && echo $(( NODE_CPU_TASKS * 100 )) >"/sys/fs/cgroup$parent/cpu.weight"
-  elif [[ -f "/sys/fs/cgroup/cpu$parent/cpu.shares" ]]; then
-    echo $(( NODE_CPU_TASKS * 1024 )) >"/sys/fs/cgroup/cpu$parent/cpu.shares"
-  else
-    log "no CPU weight for the nodes' cgroup $parent (left as it is)"
-    return 0
-  fi
-  log "the nodes' cgroup $parent weighs as $NODE_CPU_TASKS tasks"
 }
 
 node_address() { podman inspect -f '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$(node_name)"; }

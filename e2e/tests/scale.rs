@@ -218,6 +218,9 @@ async fn fleet_of(
     let started = Instant::now();
     for (i, &(master, metrics)) in ports.iter().enumerate() {
         let mut mpc = example("circle", master, metrics)?;
+        // Forty 100m requests do not fit the 2-core node: the fleet is flown as BestEffort
+        // pods, as its table was measured.
+        mpc.spec.controller.resources = None;
         mpc.metadata.name = Some(format!("uav-{i}"));
         mpc.spec.uav.name = format!("uav_{i}");
         mpc.spec.uav.ros_namespace = format!("/uav_{i}");
