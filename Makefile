@@ -60,9 +60,12 @@ kind-up:
 kind-down:
 	e2e/kind/kind.sh down
 
-# Every e2e test on the kind cluster, as a kind user runs them (all of them, even after a
-# failure).
-e2e-kind: kind-up
+# Every e2e test on a fresh kind cluster, as a kind user runs them (all of them, even after
+# a failure). Fresh, as CI's local cluster is: the security test cannot install the
+# admission policy twice on one API server (kubernetes/kubernetes#133827).
+e2e-kind:
+	e2e/kind/kind.sh down
+	e2e/kind/kind.sh up
 	KUBECONFIG=$$(e2e/kind/kind.sh kubeconfig) $(MAKE) e2e E2E_ARGS=--no-fail-fast
 
 bench:

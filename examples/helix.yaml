@@ -21,9 +21,12 @@ spec:
     port: 11313
   controller:
     metricsPort: 9102
+    # Requests equal to limits: the Guaranteed QoS class. Half a core is several times what
+    # the loop uses (about 7% of one) and leaves room for a control plane that runs as pods
+    # on a 2-core node (kind's asks for 850m) beside the other examples.
     resources:
-      requests: {cpu: "1", memory: 128Mi}
-      limits: {cpu: "1", memory: 128Mi}
+      requests: {cpu: 500m, memory: 128Mi}
+      limits: {cpu: 500m, memory: 128Mi}
   rollout:
     autoRollback: true
     analysis: 30s

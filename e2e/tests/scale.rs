@@ -218,9 +218,12 @@ async fn fleet_of(
     let started = Instant::now();
     for (i, &(master, metrics)) in ports.iter().enumerate() {
         let mut mpc = example("circle", master, metrics)?;
-        // Forty 100m requests do not fit the 2-core node: the fleet is flown as BestEffort
-        // pods, as its table was measured.
-        mpc.spec.controller.resources = None;
+        // Up to ten UAVs, the example's 100m CPU request each fits the 2-core node beside
+        // a control plane; a bigger fleet flies as BestEffort pods (forty requests do not
+        // fit). The table in docs/scale was measured with BestEffort pods at every K.
+        if k > 10 {
+            mpc.spec.controller.resources = None;
+        }
         mpc.metadata.name = Some(format!("uav-{i}"));
         mpc.spec.uav.name = format!("uav_{i}");
         mpc.spec.uav.ros_namespace = format!("/uav_{i}");

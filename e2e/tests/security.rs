@@ -201,8 +201,16 @@ async fn only_opted_in_namespaces_allowed_images_and_edge_nodes() -> anyhow::Res
             break;
         }
         if std::time::Instant::now() > deadline {
+            // An upstream kube-apiserver bug (kubernetes/kubernetes#133827): once the
+            // policy, its binding and its ConfigMap were deleted and created again
+            // together, the API server finds no params until it restarts.
+            let known = if said.contains("no params found") {
+                " (kubernetes/kubernetes#133827: this API server had the policy installed and deleted before, and resolves its ConfigMap params again only after a restart; run on a fresh cluster, as make e2e-kind does)"
+            } else {
+                ""
+            };
             failures.push(format!(
-                "a foreign image as the editor was not refused by the policy: {said}"
+                "a foreign image as the editor was not refused by the policy: {said}{known}"
             ));
             break;
         }

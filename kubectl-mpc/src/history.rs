@@ -207,12 +207,13 @@ fn mpc_name(mpc: &MpcController) -> String {
 }
 
 /// The JSON patch that puts `spec` back: the UAV, the MPC and the MPC pod replaced whole,
-/// `slo.window` set; guarded by the object's resourceVersion, so a spec changed meanwhile
-/// is not overwritten.
+/// `slo.window` set; guarded by the object's generation, so a spec changed meanwhile is
+/// not overwritten. (Not by its resourceVersion: the operator's status writes move that
+/// every few seconds while a controller flies, and the undo failed on one of them.)
 pub fn undo_patch(mpc: &MpcController, spec: &RevisionSpec) -> Value {
     let mut ops = Vec::new();
-    if let Some(rv) = &mpc.metadata.resource_version {
-        ops.push(serde_json::json!({"op": "test", "path": "/metadata/resourceVersion", "value": rv}));
+    if let Some(generation) = mpc.metadata.generation {
+        ops.push(serde_json::json!({"op": "test", "path": "/metadata/generation", "value": generation}));
     }
     ops.push(serde_json::json!({"op": "add", "path": "/spec/uav", "value": spec.uav}));
     ops.push(serde_json::json!({"op": "add", "path": "/spec/mpc", "value": spec.mpc}));

@@ -349,16 +349,26 @@ fn undo_guards_against_a_spec_changed_meanwhile() {
     let history = real_history(&base);
     let mut mpc = spec_of(&base, 3);
     mpc.metadata.resource_version = Some("4711".into());
+    mpc.metadata.generation = Some(7);
     let update = desired::revision(&mpc).hash;
     let (_, _, spec) = history::undo_target(&mpc, &update, &history, None).expect("a target");
-    let patch = history::undo_patch(&mpc, &spec);
+    let patch: json_patch::Patch = serde_json::from_value(history::undo_patch(&mpc, &spec)).expect("a JSON patch");
+    // The operator wrote the status meanwhile: a new resourceVersion, the same spec.
+    let mut status_written = mpc.clone();
+    status_written.metadata.resource_version = Some("4712".into());
+    let mut doc = serde_json::to_value(&status_written).expect("json");
+    assert!(
+        json_patch::patch(&mut doc, &patch).is_ok(),
+        "a status write is no reason to refuse"
+    );
+    // Someone changed the spec meanwhile: a new generation.
     let mut newer = mpc.clone();
-    newer.metadata.resource_version = Some("4712".into());
+    newer.metadata.resource_version = Some("4713".into());
+    newer.metadata.generation = Some(8);
     let mut doc = serde_json::to_value(&newer).expect("json");
-    let patch: json_patch::Patch = serde_json::from_value(patch).expect("a JSON patch");
     assert!(
         json_patch::patch(&mut doc, &patch).is_err(),
-        "the test op refuses a newer object"
+        "the test op refuses a newer spec"
     );
 }
 

@@ -370,7 +370,7 @@ fn resources_and_placement_come_from_the_spec() {
     assert_eq!(s.tolerations.as_ref().map(Vec::len), Some(1));
     let resources: &ResourceRequirements = container(&pod).resources.as_ref().expect("resources");
     let cpu = |m: &Option<BTreeMap<String, Quantity>>| m.as_ref().and_then(|m| m.get("cpu")).cloned();
-    assert_eq!(cpu(&resources.limits), Some(Quantity("1".into())));
+    assert_eq!(cpu(&resources.limits), Some(Quantity("500m".into())));
     assert_eq!(
         cpu(&resources.requests),
         cpu(&resources.limits),
