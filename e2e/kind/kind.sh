@@ -44,6 +44,7 @@ STATE="${EDGE_MPC_KIND_STATE:-/var/lib/edge-mpc/kind}"
 KCFG="$STATE/kubeconfig"
 UP_TIMEOUT="${EDGE_MPC_UP_TIMEOUT:-300}"
 NODE_MONITOR_GRACE="${EDGE_MPC_NODE_MONITOR_GRACE:-20s}"
+MAX_PODS="${EDGE_MPC_MAX_PODS:-250}"
 SUITE="${EDGE_MPC_DEBIAN_SUITE:-bookworm}"
 MIRROR="${EDGE_MPC_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 SECURITY_MIRROR="${EDGE_MPC_DEBIAN_SECURITY_MIRROR:-http://deb.debian.org/debian-security}"
@@ -279,6 +280,9 @@ kubeadmConfigPatches:
   kind: KubeletConfiguration
   # root cannot lower oom_score_adj here (no CAP_SYS_RESOURCE)
   oomScoreAdj: 0
+  # a fleet of K UAVs with a master each is 2 K pods (make scale flies 60), as on the
+  # local cluster; host-network pods take no pod address
+  maxPods: $MAX_PODS
 - |
   kind: KubeProxyConfiguration
   oomScoreAdj: 0
