@@ -1377,7 +1377,15 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
             let r: Value = serde_json::from_str(&body)?;
             paused_commands = Some(r["counters"]["commands_total"].clone());
             assert_eq!(r["role"], "shadow", "the resumed commander is fenced: {r}");
-            assert_eq!(r["counters"]["stalls_total"], 1, "{r}");
+            // Which check stops it is a race after SIGCONT, and both are safe: its own step
+            // sees the gap and it listens before publishing (a stall, then fenced), or the
+            // new commander's later seq is read before its first step (fenced, no stall).
+            // That it published nothing is shown at the UAV (no seq regression below).
+            let (stalls, fenced) = (&r["counters"]["stalls_total"], &r["counters"]["fenced_total"]);
+            assert!(
+                fenced.as_u64() >= Some(1) && stalls.as_u64() <= Some(1),
+                "the resumed commander saw the new one (fenced {fenced}, stalls {stalls}): {r}"
+            );
             tokio::time::sleep(Duration::from_secs(1)).await;
             let (_, body) = http(SocketAddr::new(s.node, port), "GET", "/status", "application/json", "").await?;
             let again: Value = serde_json::from_str(&body)?;
