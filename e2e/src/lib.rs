@@ -618,14 +618,35 @@ pub fn workspace_binary(package: &str, bin: &str) -> anyhow::Result<PathBuf> {
     if release {
         args.push("--release");
     }
-    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-        .args(&args)
-        .current_dir(repo_root())
-        .status()?;
+    let mut cargo = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    // What cargo sets for this test binary (its package's manifest, name, version) must not
+    // reach the nested build: build scripts that track those variables (ring's) would
+    // rebuild there, and again in the next top-level build.
+    for (k, _) in std::env::vars_os() {
+        let k = k.to_string_lossy().into_owned();
+        if is_set_by_cargo_for_the_test(&k) {
+            cargo.env_remove(k);
+        }
+    }
+    let status = cargo.args(&args).current_dir(repo_root()).status()?;
     if !status.success() || !path.exists() {
         bail!("could not build {}", path.display());
     }
     Ok(path)
+}
+
+/// An environment variable cargo sets for the test binary it runs (not one of cargo's
+/// own settings, such as `CARGO_TARGET_DIR` or `CARGO_HOME`).
+fn is_set_by_cargo_for_the_test(name: &str) -> bool {
+    matches!(
+        name,
+        "CARGO_MANIFEST_DIR"
+            | "CARGO_MANIFEST_PATH"
+            | "CARGO_CRATE_NAME"
+            | "CARGO_PRIMARY_PACKAGE"
+            | "CARGO_TARGET_TMPDIR"
+    ) || name.starts_with("CARGO_PKG_")
+        || name.starts_with("CARGO_BIN_")
 }
 
 /// The operator binary of this workspace, built if needed.
@@ -1075,4 +1096,34 @@ pub fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
         return (f64::NAN, f64::NAN);
     }
     (v[(v.len() - 1) / 2], v[v.len() - 1])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::is_set_by_cargo_for_the_test;
+
+    #[test]
+    fn the_test_packages_variables_leave_nested_builds_and_cargos_settings_stay() {
+        // cargo runs this test with its package's variables, which a nested build must not see.
+        assert!(std::env::var_os("CARGO_MANIFEST_DIR").is_some());
+        for name in [
+            "CARGO_MANIFEST_DIR",
+            "CARGO_MANIFEST_PATH",
+            "CARGO_PKG_NAME",
+            "CARGO_PKG_VERSION",
+            "CARGO_CRATE_NAME",
+        ] {
+            assert!(is_set_by_cargo_for_the_test(name), "{name}");
+        }
+        for name in [
+            "CARGO",
+            "CARGO_TARGET_DIR",
+            "CARGO_HOME",
+            "CARGO_BUILD_JOBS",
+            "CARGO_PROFILE_DEV_DEBUG",
+            "PATH",
+        ] {
+            assert!(!is_set_by_cargo_for_the_test(name), "{name}");
+        }
+    }
 }
