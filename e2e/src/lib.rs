@@ -622,11 +622,8 @@ pub fn workspace_binary(package: &str, bin: &str) -> anyhow::Result<PathBuf> {
     // What cargo sets for this test binary (its package's manifest, name, version) must not
     // reach the nested build: build scripts that track those variables (ring's) would
     // rebuild there, and again in the next top-level build.
-    for (k, _) in std::env::vars_os() {
-        let k = k.to_string_lossy().into_owned();
-        if is_set_by_cargo_for_the_test(&k) {
-            cargo.env_remove(k);
-        }
+    for (k, _) in std::env::vars_os().filter(|(k, _)| k.to_str().is_some_and(is_set_by_cargo_for_the_test)) {
+        cargo.env_remove(k);
     }
     let status = cargo.args(&args).current_dir(repo_root()).status()?;
     if !status.success() || !path.exists() {

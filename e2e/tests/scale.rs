@@ -33,6 +33,10 @@ use kube::api::{Api, ListParams};
 use uav_sim::fleet::FleetSummary;
 use uav_sim::scale::{ScalePoint, draw_scale, knee, scale_markdown};
 
+/// The largest fleet whose MPC pods keep the example's 100m CPU request: ten of them fit the
+/// 2-core node beside a control plane, forty do not.
+const REQUESTS_FIT: usize = 10;
+
 fn fleet_sizes() -> Vec<usize> {
     std::env::var("EDGE_MPC_SCALE_KS")
         .unwrap_or_else(|_| "1,10,20,40,60".into())
@@ -221,7 +225,7 @@ async fn fleet_of(
         // Up to ten UAVs, the example's 100m CPU request each fits the 2-core node beside
         // a control plane; a bigger fleet flies as BestEffort pods (forty requests do not
         // fit). The table in docs/scale was measured with BestEffort pods at every K.
-        if k > 10 {
+        if k > REQUESTS_FIT {
             mpc.spec.controller.resources = None;
         }
         mpc.metadata.name = Some(format!("uav-{i}"));
