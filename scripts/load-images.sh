@@ -22,7 +22,10 @@ die() { log "ERROR: $*"; exit 1; }
 (( $# )) || die "usage: $0 FILE..."
 for f in "$@"; do [[ -f "$f" ]] || die "no such image archive: $f"; done
 
-if [[ -z "${KUBECONFIG:-}" ]]; then
+# The local cluster: no KUBECONFIG, or the one its script wrote (make demo names it).
+local_kubeconfig="$("$ROOT/e2e/cluster/cluster.sh" kubeconfig 2>/dev/null || true)"
+if [[ -z "${KUBECONFIG:-}" ]] \
+  || [[ -n "$local_kubeconfig" && "$(realpath -m "$KUBECONFIG")" == "$(realpath -m "$local_kubeconfig")" ]]; then
   for f in "$@"; do "$ROOT/e2e/cluster/cluster.sh" import-image "$f"; done
   exit 0
 fi
