@@ -55,7 +55,8 @@ pub struct Args {
     /// in shadow.
     #[arg(long, env = "EDGE_MPC_ROLE", default_value = "active", value_parser = parse_role)]
     pub role: Role,
-    /// Abort the process (like `kill -9`) at a point of the handover protocol, for fault tests.
+    /// Abort the process (like `kill -9`) at a point of the handover protocol, or stop it
+    /// (`stop-before-command`), for fault tests.
     #[arg(long, value_enum, env = "EDGE_MPC_FAILPOINT")]
     pub failpoint: Option<Failpoint>,
     /// Keep the record of its last command in this file (on a memory-backed volume that
@@ -97,6 +98,10 @@ pub enum Failpoint {
     TakeoverAfterYield,
     /// Incoming: after its first command, before the takeover answer.
     TakeoverAfterFirstCommand,
+    /// Commanding: after SIGUSR1, its next step planned to publish stops the whole process
+    /// (SIGSTOP to itself) after the solve, before the command goes out: the worst moment
+    /// for a stall. SIGCONT resumes it there. It does not abort.
+    StopBeforeCommand,
 }
 
 /// Reads the config file and applies the environment (`ROS_MASTER_URI`); the error names the field.
@@ -179,6 +184,9 @@ pub struct Shared {
     /// Mass of the UAV, to read the input back from another controller's command.
     mass_kg: f64,
     failpoint: Option<Failpoint>,
+    /// SIGUSR1 arrived: the `stop-before-command` failpoint stops the process at the next
+    /// step that publishes.
+    stop_requested: AtomicBool,
     /// The commanding pod the standby was armed for, for the status.
     armed_for: Mutex<Option<String>>,
 }
@@ -215,6 +223,7 @@ impl Shared {
             wake_lock: Mutex::new(()),
             mass_kg: 0.716,
             failpoint: None,
+            stop_requested: AtomicBool::new(false),
             armed_for: Mutex::new(None),
         }
     }
@@ -257,6 +266,21 @@ impl Shared {
         if self.failpoint == Some(at) {
             eprintln!("edge-mpc-controller: failpoint {at:?} reached: abort");
             std::process::abort();
+        }
+    }
+
+    /// The `stop-before-command` failpoint, if SIGUSR1 asked for it: stops the process
+    /// here; it goes on when SIGCONT comes.
+    fn stop_point(&self) {
+        if self.failpoint == Some(Failpoint::StopBeforeCommand) && self.stop_requested.swap(false, Ordering::AcqRel) {
+            eprintln!("edge-mpc-controller: failpoint StopBeforeCommand reached: SIGSTOP to itself");
+            if let Err(e) = rustix::process::kill_process(rustix::process::getpid(), rustix::process::Signal::STOP) {
+                eprintln!("edge-mpc-controller: failpoint StopBeforeCommand: cannot stop: {e}");
+            }
+            // A signal to the process stops its threads a moment later, this one too: it
+            // must not go on to the command before it is stopped. The sleep is where it
+            // stops; it returns when SIGCONT comes and the rest of the sleep has passed.
+            std::thread::sleep(Duration::from_millis(50));
         }
     }
 
@@ -749,7 +773,16 @@ pub fn control_loop(
         }
         controller.set_publishing(plan.publish);
         let result = controller.step(state.as_ref(), &reference, start, wall, d3);
-        let published = if plan.publish {
+        // The plan was made before the solve: the last word is had just before the write.
+        let publish = plan.publish && {
+            shared.stop_point();
+            let (publish, change) = lock(&shared.handover).may_publish(Instant::now());
+            if let Some(c) = change {
+                shared.apply(c);
+            }
+            publish
+        };
+        let published = if publish {
             let mut cmd = result.command;
             if let Some(seq) = plan.next_seq {
                 publisher.set_next_seq(seq);
@@ -1226,8 +1259,20 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             args.failpoint,
         ),
     );
-    if let Some(f) = args.failpoint {
-        warn!(failpoint = ?f, "failpoint armed: the process aborts there");
+    match args.failpoint {
+        Some(Failpoint::StopBeforeCommand) => {
+            use tokio::signal::unix::{SignalKind, signal};
+            let mut usr1 = signal(SignalKind::user_defined1()).context("cannot watch SIGUSR1")?;
+            let shared = shared.clone();
+            tokio::spawn(async move {
+                while usr1.recv().await.is_some() {
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
+            });
+            warn!("failpoint armed: after SIGUSR1, the process stops itself before its next command");
+        }
+        Some(f) => warn!(failpoint = ?f, "failpoint armed: the process aborts there"),
+        None => {}
     }
 
     let host = advertise_host(&rt.ros_master_uri, env)

@@ -246,6 +246,9 @@ pub struct Handover {
     armed_at: Option<Instant>,
     /// Start of its last control step: a gap above 3 periods is a stall.
     last_step: Option<Instant>,
+    /// Start of the step before it: [`Handover::may_publish`] measures the gap from it
+    /// to the moment the command goes out, so a stop during the solve counts too.
+    step_before: Option<Instant>,
     /// A standby that stalled itself does not fail over before this: the commands queued
     /// while it was stopped must be read first.
     quiet_until: Option<Instant>,
@@ -284,6 +287,7 @@ impl Handover {
             standby: Standby::default(),
             armed_at: None,
             last_step: None,
+            step_before: None,
             quiet_until: None,
             failing_over: None,
             last_failover: None,
@@ -731,6 +735,7 @@ impl Handover {
     /// arrives (a standby without it never takes command).
     pub fn plan_step_with(&mut self, now: Now, state_fresh: bool) -> (StepPlan, Option<Change>) {
         let own_gap = self.last_step.map(|l| now.at.saturating_duration_since(l));
+        self.step_before = self.last_step;
         self.last_step = Some(now.at);
         let stalled = own_gap.filter(|g| silent_periods_after_own_gap(*g, self.period) > 0);
         let listen = self.period * STALL_LISTEN_PERIODS;
@@ -869,6 +874,29 @@ impl Handover {
         }
     }
 
+    /// Whether the command of a step planned to publish goes out `now`, its last moment
+    /// before the write: the step's plan was made before the solve, and the process can
+    /// stop in between (SIGSTOP, a starved CPU) while a standby fails over. Not if it was
+    /// fenced while the step ran; not if, commanding steadily, the gap from the start of
+    /// its step before to now exceeds 3 periods: the same stall as at the start of a
+    /// step, it listens first (`Stalled`). A takeover's first command is not held back:
+    /// the controller it takes over from has stopped commanding.
+    pub fn may_publish(&mut self, now: Instant) -> (bool, Option<Change>) {
+        if self.role != Role::Active {
+            return (false, None);
+        }
+        let gap = self.step_before.map(|b| now.saturating_duration_since(b));
+        match (&self.phase, gap) {
+            (Phase::Steady, Some(gap)) if silent_periods_after_own_gap(gap, self.period) > 0 => {
+                self.phase = Phase::Listening {
+                    until: now + self.period * STALL_LISTEN_PERIODS,
+                };
+                (false, Some(Change::Stalled { term: self.term, gap }))
+            }
+            _ => (true, None),
+        }
+    }
+
     /// The failover an armed standby makes at this step, if it makes one.
     fn standby_failover(&self, now: Instant, state_fresh: bool) -> Option<Failover> {
         if !state_fresh || self.quiet_until.is_some_and(|u| now < u) {
@@ -952,7 +980,7 @@ impl Handover {
         };
         self.own_last = Some(p);
         if self.role != Role::Active {
-            // Fenced while the step ran: this was its one overlapping command.
+            // Fenced between `may_publish` and the write: this was its one overlapping command.
             return None;
         }
         self.holder = Some(p.cmd);
@@ -1121,11 +1149,23 @@ mod tests {
 
         /// One step at `now`: the command it published, and the changes.
         fn step(&mut self, now: Now) -> (Option<Stamped>, Vec<Change>) {
+            self.step_stopped_in_solve(now, now)
+        }
+
+        /// One step planned at `now` whose command is due at `out` (the solve ran, or
+        /// the process was stopped, in between).
+        fn step_stopped_in_solve(&mut self, now: Now, out: Now) -> (Option<Stamped>, Vec<Change>) {
             let (plan, change) = self.h.plan_step(now);
             let mut changes: Vec<Change> = change.into_iter().collect();
             if !plan.publish {
                 return (None, changes);
             }
+            let (publish, change) = self.h.may_publish(out.at);
+            changes.extend(change);
+            if !publish {
+                return (None, changes);
+            }
+            let now = out;
             if let Some(s) = plan.next_seq {
                 self.next_seq = s;
             }
@@ -1889,6 +1929,79 @@ mod tests {
         let mut all: Vec<_> = f.wire.clone();
         all.sort_by_key(|w| w.0.seq);
         assert!(continuous(&all));
+    }
+
+    #[test]
+    fn a_commander_stopped_during_its_solve_publishes_nothing_when_it_resumes() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        let mut b = Ctl::new("b", Role::Shadow, c);
+        standing_by(c, &mut a, &mut b, 1);
+        // A solve of 5 ms is a step like any other: its command goes out.
+        let (cmd, ch) = a.step_stopped_in_solve(c.at(300.0), c.at(305.0));
+        assert!(cmd.is_some() && ch.is_empty(), "{ch:?}");
+        // SIGSTOP after the plan of the step at 310 ms, before its command: b fails over.
+        let (plan, _) = a.h.plan_step(c.at(310.0));
+        assert!(plan.publish, "the step was planned to publish");
+        let f = fly(c, &mut a, &mut b, 313.0, 2300.0, 3.0, false, true);
+        let newest = f
+            .wire
+            .last()
+            .map(|w| w.0)
+            .unwrap_or_else(|| panic!("b never commanded"));
+        // SIGCONT at 2300 ms: the command of the step planned 2 s ago does not go out; a
+        // listens and b's command fences it.
+        let (publish, ch) = a.h.may_publish(c.at(2300.0).at);
+        assert!(!publish, "a published the step it planned before its stop");
+        assert!(matches!(ch, Some(Change::Stalled { term: 0, .. })), "{ch:?}");
+        assert_eq!(
+            a.h.foreign_command(newest, Some(HOVER), c.at(2301.0)),
+            Some(Change::Fenced { term: 0, by: newest })
+        );
+        let f = fly(c, &mut a, &mut b, 2310.0, 2600.0, 3.0, true, true);
+        assert!(f.wire.iter().all(|w| w.1 == "b") && f.changes.is_empty(), "{f:?}");
+        assert_eq!((a.h.role(), b.h.role()), (Role::Shadow, Role::Active));
+    }
+
+    #[test]
+    fn a_commander_fenced_while_its_step_ran_does_not_send_that_step_command() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        assert!(a.step(c.at(0.0)).0.is_some());
+        let (plan, _) = a.h.plan_step(c.at(10.0));
+        assert!(plan.publish);
+        let later = Stamped {
+            seq: 7,
+            stamp_ns: c.at(10.5).wall_ns,
+        };
+        assert!(matches!(
+            a.h.foreign_command(later, Some(HOVER), c.at(10.6)),
+            Some(Change::Fenced { .. })
+        ));
+        assert_eq!(a.h.may_publish(c.at(11.0).at), (false, None));
+    }
+
+    #[test]
+    fn a_step_whose_command_goes_out_more_than_three_periods_after_the_step_before_is_a_stall() {
+        let c = Clock::new();
+        let mut a = Ctl::new("a", Role::Active, c);
+        assert!(a.step(c.at(0.0)).0.is_some());
+        // Planned 10 ms after the step before, out at 29 ms: within 3 periods.
+        assert!(a.step_stopped_in_solve(c.at(10.0), c.at(29.0)).0.is_some());
+        // Planned at 20 ms, out at 41 ms: 31 ms after the start of the step at 10 ms.
+        let (cmd, ch) = a.step_stopped_in_solve(c.at(20.0), c.at(41.0));
+        assert!(
+            cmd.is_none() && matches!(ch.as_slice(), [Change::Stalled { .. }]),
+            "{ch:?}"
+        );
+        assert!(
+            near(a.h.step_due(), c.at(61.0)),
+            "listens 2 periods from the stop's end"
+        );
+        assert_eq!(a.step(c.at(51.0)).0, None);
+        let (cmd, ch) = a.step(c.at(61.0));
+        assert_eq!(cmd.map(|s| s.seq), Some(2), "nobody commanded: its sequence goes on");
+        assert!(matches!(ch.as_slice(), [Change::ResumedAfterStall { .. }]));
     }
 
     #[test]

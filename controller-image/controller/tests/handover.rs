@@ -645,6 +645,60 @@ fn a_commander_paused_for_two_seconds_never_commands_again_after_the_failover() 
     assert_eq!((sb.role, sb.counters.failovers_total), (Role::Active, 1));
 }
 
+/// The process' state letter in `/proc/PID/stat` (`T`: stopped).
+fn process_state(ctl: &Controller) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{}/stat", ctl.proc.0.id())).ok()?;
+    stat.rsplit_once(") ").and_then(|(_, rest)| rest.chars().next())
+}
+
+#[test]
+fn a_commander_stopped_between_its_solve_and_its_command_sends_nothing_after_the_failover() {
+    let _serial = serial();
+    let Some(r) = rig(&[("EDGE_MPC_FAILPOINT", "stop-before-command")], &[]) else {
+        return;
+    };
+    assert_eq!(arm(&r.b, 0, 30.0).0, 200);
+    wait_for_status("b armed", &r.b, |s| s.standby.armed && s.standby.unable.is_none());
+    std::thread::sleep(Duration::from_millis(300));
+    // The failpoint: a's next step planned to publish stops the process after its solve.
+    signal(&r.a, "-USR1");
+    wait_for("a stopped at the failpoint", Duration::from_secs(5), || {
+        (process_state(&r.a) == Some('T')).then_some(())
+    });
+    let stopped = Instant::now();
+    wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
+    std::thread::sleep(Duration::from_millis(2000));
+    let resumed = Instant::now();
+    signal(&r.a, "-CONT");
+    let sa = wait_for_status("a fenced", &r.a, |s| s.role == Role::Shadow);
+    std::thread::sleep(Duration::from_millis(500));
+    let sa2 = r.a.status();
+    let arrivals = r.uav.arrivals();
+    let after = arrivals.iter().filter(|a| a.at >= resumed).count();
+    // The command planned before the stop would arrive after the standby's: a seq regression.
+    assert_increasing(&arrivals);
+    assert!(sa.counters.stalls_total <= 1, "{sa:?}");
+    assert_eq!(sa.counters.fenced_total, 1, "{sa:?}");
+    assert_eq!(
+        sa2.counters.commands_total, sa.counters.commands_total,
+        "a published after SIGCONT"
+    );
+    let (gap, _) = switch(&arrivals);
+    assert!(gap <= FAILOVER_GAP_MAX_MS, "failover gap {gap:.2} ms");
+    assert!(
+        arrivals.iter().any(|a| a.at > stopped && a.at < resumed),
+        "the standby commanded while a was stopped"
+    );
+    let sb = r.b.status();
+    assert_eq!((sb.role, sb.counters.failovers_total), (Role::Active, 1));
+    println!(
+        "SIGSTOP between solve and command: the standby commanded; after SIGCONT the old commander \
+         ({} stall, fenced {}) sent nothing of the step it had planned; {after} commands at the UAV since, \
+         seqs increasing",
+        sa.counters.stalls_total, sa.counters.fenced_total
+    );
+}
+
 #[test]
 fn a_held_standby_waits_out_a_short_pause_and_the_commander_goes_on() {
     let _serial = serial();
