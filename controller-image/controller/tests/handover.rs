@@ -604,6 +604,18 @@ fn an_armed_standby_takes_command_when_the_commander_is_killed() {
     assert_eq!(r.b.metric("edge_mpc_failovers_total"), Some(1.0));
 }
 
+/// With `a` stopped: waits for `b` to take command, resumes `a` 2 s later, waits until it
+/// is fenced. `a`'s status then and 500 ms later, and when it was resumed.
+fn fail_over_and_resume(r: &Rig) -> (StatusReport, StatusReport, Instant) {
+    wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
+    std::thread::sleep(Duration::from_millis(2000));
+    let resumed = Instant::now();
+    signal(&r.a, "-CONT");
+    let sa = wait_for_status("a fenced", &r.a, |s| s.role == Role::Shadow);
+    std::thread::sleep(Duration::from_millis(500));
+    (sa, r.a.status(), resumed)
+}
+
 #[test]
 fn a_commander_paused_for_two_seconds_never_commands_again_after_the_failover() {
     let _serial = serial();
@@ -612,13 +624,7 @@ fn a_commander_paused_for_two_seconds_never_commands_again_after_the_failover() 
     wait_for_status("b armed", &r.b, |s| s.standby.armed && s.standby.unable.is_none());
     std::thread::sleep(Duration::from_millis(300));
     signal(&r.a, "-STOP");
-    wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
-    std::thread::sleep(Duration::from_millis(2000));
-    let resumed = Instant::now();
-    signal(&r.a, "-CONT");
-    let sa = wait_for_status("a fenced", &r.a, |s| s.role == Role::Shadow);
-    std::thread::sleep(Duration::from_millis(500));
-    let sa2 = r.a.status();
+    let (sa, sa2, resumed) = fail_over_and_resume(&r);
     let arrivals = r.uav.arrivals();
     let after: Vec<&Arrival> = arrivals.iter().filter(|a| a.at >= resumed).collect();
     println!(
@@ -666,13 +672,7 @@ fn a_commander_stopped_between_its_solve_and_its_command_sends_nothing_after_the
         (process_state(&r.a) == Some('T')).then_some(())
     });
     let stopped = Instant::now();
-    wait_for_status("b commanding", &r.b, |s| s.role == Role::Active);
-    std::thread::sleep(Duration::from_millis(2000));
-    let resumed = Instant::now();
-    signal(&r.a, "-CONT");
-    let sa = wait_for_status("a fenced", &r.a, |s| s.role == Role::Shadow);
-    std::thread::sleep(Duration::from_millis(500));
-    let sa2 = r.a.status();
+    let (sa, sa2, resumed) = fail_over_and_resume(&r);
     let arrivals = r.uav.arrivals();
     let after = arrivals.iter().filter(|a| a.at >= resumed).count();
     // The command planned before the stop would arrive after the standby's: a seq regression.
