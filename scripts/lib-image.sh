@@ -9,14 +9,15 @@ BUILDAH=(buildah --root "$EDGE_MPC_CACHE/buildah/root" --runroot "$EDGE_MPC_CACH
 image_log() { printf '[images %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 image_die() { image_log "ERROR: $*"; exit 1; }
 
-# static_binary PACKAGE BIN: builds a statically linked release binary, prints its path.
+# static_binary PACKAGE BIN: builds a statically linked binary (the `image` profile:
+# release without LTO), prints its path.
 static_binary() {
   local target_dir="${CARGO_TARGET_DIR:-$IMAGE_ROOT/target}/static"
   image_log "building static $2"
-  RUSTFLAGS="-C target-feature=+crt-static" cargo build --release --locked -q \
+  RUSTFLAGS="-C target-feature=+crt-static" cargo build --profile image --locked -q \
     --manifest-path "$IMAGE_ROOT/Cargo.toml" -p "$1" --bin "$2" --target x86_64-unknown-linux-gnu \
     --target-dir "$target_dir" >&2
-  local bin="$target_dir/x86_64-unknown-linux-gnu/release/$2"
+  local bin="$target_dir/x86_64-unknown-linux-gnu/image/$2"
   if ! ldd "$bin" 2>&1 | grep -Eq 'not a dynamic executable|statically linked'; then
     image_die "$bin is dynamically linked: $(ldd "$bin" 2>&1 | tr '\n' ' ')"
   fi

@@ -1378,8 +1378,9 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
             paused_commands = Some(r["counters"]["commands_total"].clone());
             assert_eq!(r["role"], "shadow", "the resumed commander is fenced: {r}");
             // Which check stops it is a race after SIGCONT, and both are safe: its own step
-            // sees the gap and it listens before publishing (a stall, then fenced), or the
-            // new commander's later seq is read before its first step (fenced, no stall).
+            // sees the gap and it listens before publishing (a stall, then fenced; also the
+            // step it was stopped in, checked again before its command goes out), or the
+            // new commander's later seq is read first (fenced, no stall).
             // That it published nothing is shown at the UAV (no seq regression below).
             let (stalls, fenced) = (&r["counters"]["stalls_total"], &r["counters"]["fenced_total"]);
             assert!(
