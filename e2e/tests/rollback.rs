@@ -1420,12 +1420,18 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
         );
         // The first command's stamp, to the nanosecond (the status' times are in seconds).
         let reports = controller_reports(&s.ns, &name, s.node, s.metrics_port).await?;
-        let took = reports
+        let record = reports
             .iter()
             .find(|(p, _, _)| *p == standby)
-            .and_then(|(_, _, r)| r["last_failover"]["at_ns"].as_i64())
+            .map(|(_, _, r)| r["last_failover"].clone())
             .ok_or_else(|| anyhow::anyhow!("{standby} reports no last_failover"))?;
-        faults_at.push((fault, at, took as f64 / 1e9));
+        let field = |k: &str| {
+            record[k]
+                .as_u64()
+                .ok_or_else(|| anyhow::anyhow!("{standby}'s last_failover has no {k}: {record}"))
+        };
+        let (took, first_seq, last_seen) = (field("at_ns")?, field("first_seq")?, field("last_seen_seq")?);
+        faults_at.push((fault, at, took as f64 / 1e9, first_seq, last_seen));
     }
     let events = event_count(&s.ns, "FailedOver", "took command by itself").await;
     // The UAV flies on the circle to the end.
@@ -1437,7 +1443,7 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
     let errors = axis_errors(&report)?;
     let arrived = arrivals(&report)?;
     let mut worst = 0.0f64;
-    for (fault, at, took) in &faults_at {
+    for (fault, at, took, first_seq, last_seen) in &faults_at {
         let t = at - started;
         let switch = switch_at(&arrived, *took).ok_or_else(|| anyhow::anyhow!("{fault:?}: no switch at the UAV"))?;
         let gaps = command_gaps(&report, t - AROUND_S, t + 3.0)?;
@@ -1454,9 +1460,15 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
             gaps["seq_regressions"],
             gaps["seq_duplicates"]
         );
+        // The silent periods are skipped after the highest seq the standby had seen. The
+        // UAV may have had one command more, or one less: a commander killed between the
+        // writes to its subscribers (one link after the other) reached only the first.
         assert!(
-            switch.gap_ms <= FAILOVER_GAP_MS && switch.seq_after > switch.seq_before + 3,
-            "{fault:?}: {switch:?}"
+            switch.gap_ms <= FAILOVER_GAP_MS
+                && switch.seq_after == *first_seq
+                && *first_seq > last_seen + 3
+                && (last_seen.saturating_sub(1)..=last_seen + 1).contains(&switch.seq_before),
+            "{fault:?}: {switch:?}, the standby's first seq {first_seq} after {last_seen}"
         );
         assert!(
             gap_ms <= JITTER_GAP_MS,
