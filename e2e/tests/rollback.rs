@@ -1420,18 +1420,14 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
         );
         // The first command's stamp, to the nanosecond (the status' times are in seconds).
         let reports = controller_reports(&s.ns, &name, s.node, s.metrics_port).await?;
-        let record = reports
+        let (_, _, report) = reports
             .iter()
             .find(|(p, _, _)| *p == standby)
-            .map(|(_, _, r)| r["last_failover"].clone())
+            .ok_or_else(|| anyhow::anyhow!("{standby} sent no status"))?;
+        let record = serde_json::from_value::<edge_mpc_controller::status::StatusReport>(report.clone())?
+            .last_failover
             .ok_or_else(|| anyhow::anyhow!("{standby} reports no last_failover"))?;
-        let field = |k: &str| {
-            record[k]
-                .as_u64()
-                .ok_or_else(|| anyhow::anyhow!("{standby}'s last_failover has no {k}: {record}"))
-        };
-        let (took, first_seq, last_seen) = (field("at_ns")?, field("first_seq")?, field("last_seen_seq")?);
-        faults_at.push((fault, at, took as f64 / 1e9, first_seq, last_seen));
+        faults_at.push((fault, at, record));
     }
     let events = event_count(&s.ns, "FailedOver", "took command by itself").await;
     // The UAV flies on the circle to the end.
@@ -1443,9 +1439,11 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
     let errors = axis_errors(&report)?;
     let arrived = arrivals(&report)?;
     let mut worst = 0.0f64;
-    for (fault, at, took, first_seq, last_seen) in &faults_at {
+    for (fault, at, record) in &faults_at {
         let t = at - started;
-        let switch = switch_at(&arrived, *took).ok_or_else(|| anyhow::anyhow!("{fault:?}: no switch at the UAV"))?;
+        let (first_seq, last_seen) = (u64::from(record.first_seq), u64::from(record.last_seen_seq));
+        let switch = switch_at(&arrived, record.at_ns as f64 / 1e9)
+            .ok_or_else(|| anyhow::anyhow!("{fault:?}: no switch at the UAV"))?;
         let gaps = command_gaps(&report, t - AROUND_S, t + 3.0)?;
         let gap_ms = num(&gaps, "max_gap_ms");
         let (during, _) = max_axis_error(&errors, t, t + 5.0);
@@ -1465,8 +1463,8 @@ async fn a_hot_standby_takes_command_when_the_active_dies_or_hangs() -> anyhow::
         // writes to its subscribers (one link after the other) reached only the first.
         assert!(
             switch.gap_ms <= FAILOVER_GAP_MS
-                && switch.seq_after == *first_seq
-                && *first_seq > last_seen + 3
+                && switch.seq_after == first_seq
+                && first_seq > last_seen + 3
                 && (last_seen.saturating_sub(1)..=last_seen + 1).contains(&switch.seq_before),
             "{fault:?}: {switch:?}, the standby's first seq {first_seq} after {last_seen}"
         );

@@ -756,10 +756,7 @@ impl Handover {
         };
         match &mut self.phase {
             Phase::Steady if self.role == Role::Active => match stalled {
-                Some(gap) => {
-                    self.phase = Phase::Listening { until: now.at + listen };
-                    (quiet, Some(Change::Stalled { term: self.term, gap }))
-                }
+                Some(gap) => (quiet, Some(self.listen_after_stall(now.at, gap))),
                 None => (active, None),
             },
             Phase::Steady => {
@@ -888,13 +885,19 @@ impl Handover {
         let gap = self.step_before.map(|b| now.saturating_duration_since(b));
         match (&self.phase, gap) {
             (Phase::Steady, Some(gap)) if silent_periods_after_own_gap(gap, self.period) > 0 => {
-                self.phase = Phase::Listening {
-                    until: now + self.period * STALL_LISTEN_PERIODS,
-                };
-                (false, Some(Change::Stalled { term: self.term, gap }))
+                (false, Some(self.listen_after_stall(now, gap)))
             }
             _ => (true, None),
         }
+    }
+
+    /// A commander whose own steps stopped for `gap` publishes nothing for
+    /// [`STALL_LISTEN_PERIODS`] from `now` and reads the topic meanwhile.
+    fn listen_after_stall(&mut self, now: Instant, gap: Duration) -> Change {
+        self.phase = Phase::Listening {
+            until: now + self.period * STALL_LISTEN_PERIODS,
+        };
+        Change::Stalled { term: self.term, gap }
     }
 
     /// The failover an armed standby makes at this step, if it makes one.
